@@ -1,0 +1,38 @@
+"""The Python API: ``nearbit.process(stream, method=..., ...)``; the CLI is a thin wrapper."""
+from __future__ import annotations
+
+from typing import Optional
+
+from .streams.results import SurveyResult
+from .streams.stream import ReferenceField, SensorStream
+
+#: method names; ``DEFAULT_METHOD`` is the project's best
+METHODS = ("direct",)
+DEFAULT_METHOD = "direct"
+
+
+def process(
+    stream: SensorStream,
+    method: str = DEFAULT_METHOD,
+    reference: Optional[ReferenceField] = None,
+    accel_offset_m=(0.0, 0.0),
+    config=None,
+) -> SurveyResult:
+    """Survey angles for every sample of ``stream``.
+
+    reference: the geomagnetic reference (defaults to ``stream.reference``); accel_offset_m:
+    radial offset (rx, ry) of the accelerometers, metres; config: method settings (a mapping
+    or a settings object). Returns a SurveyResult (``.to_dataframe()`` for pandas).
+    """
+    reference = reference or stream.reference
+    if reference is None:
+        raise ValueError("a reference field is needed (total field, dip, declination)")
+    if method == "direct":
+        return process_direct_method(stream, reference)
+    raise ValueError(f"unknown method '{method}' (choose from {', '.join(METHODS)})")
+
+
+def process_direct_method(stream, reference):
+    from .fusion.direct import process_direct
+
+    return process_direct(stream, reference)

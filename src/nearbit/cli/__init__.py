@@ -1,0 +1,1 @@
+"""The command line: ``nearbit simulate | process | evaluate | demo | ...``."""

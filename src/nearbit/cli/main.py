@@ -1,0 +1,216 @@
+"""The ``nearbit`` command line (IO-CONTRACT.md): a thin layer over the Python API.
+
+A user's mistake (a file that is not a stream, a bad option value) is one line on stderr,
+``nearbit: <file>: <where>: <what>``, and exit status 2; no traceback.
+"""
+from __future__ import annotations
+
+import functools
+import json
+import sys
+from pathlib import Path
+
+import click
+import numpy as np
+
+from ..config import ConfigError
+from ..sim.scenario import ScenarioError
+from ..streams.io import StreamError
+
+EXIT_USAGE = 2
+
+
+class UserError(Exception):
+    """A mistake of the user's, reported in one line."""
+
+
+def report_user_errors(fn):
+    @functools.wraps(fn)
+    def wrapper(*args, **kwargs):
+        try:
+            return fn(*args, **kwargs)
+        except (StreamError, ScenarioError, ConfigError, UserError) as exc:
+            click.echo(f"nearbit: {exc}", err=True)
+            sys.exit(EXIT_USAGE)
+        except BrokenPipeError:  # pragma: no cover - `nearbit ... | head`
+            sys.exit(0)
+    return wrapper
+
+
+def warn(line: str) -> None:
+    click.echo(f"nearbit: warning: {line}", err=True)
+
+
+def parse_pair(text, name):
+    try:
+        parts = [float(x) for x in str(text).split(",")]
+    except ValueError:
+        raise UserError(f"{name} takes two numbers separated by a comma, got '{text}'") from None
+    if len(parts) != 2 or not all(np.isfinite(parts)):
+        raise UserError(f"{name} takes two numbers separated by a comma, got '{text}'")
+    return tuple(parts)
+
+
+unit_options = [
+    click.option("--accel-unit", type=click.Choice(["m/s2", "g"]), default="m/s2", show_default=True,
+                 help="unit of acc_x/y/z in the input"),
+    click.option("--mag-unit", type=click.Choice(["uT", "nT", "gauss"]), default="uT", show_default=True,
+                 help="unit of mag_x/y/z in the input"),
+    click.option("--gyro-unit", type=click.Choice(["rad/s", "deg/s"]), default="rad/s", show_default=True,
+                 help="unit of gyr_x/y/z in the input"),
+    click.option("--depth-unit", type=click.Choice(["m", "ft"]), default="m", show_default=True,
+                 help="unit of md_m in the input"),
+    click.option("--accel-range-g", type=float, default=None,
+                 help="accelerometer full scale (g); readings at it are saturated (default: detect clipping)"),
+    click.option("--mag-range-ut", type=float, default=None, help="fluxgate full scale (µT)"),
+    click.option("--gyro-range-dps", type=float, default=None, help="gyro full scale (deg/s)"),
+]
+
+
+def with_unit_options(fn):
+    for opt in reversed(unit_options):
+        fn = opt(fn)
+    return fn
+
+
+def load_stream(path, accel_unit, mag_unit, gyro_unit, depth_unit, accel_range_g, mag_range_ut,
+                gyro_range_dps, reference=None):
+    from ..streams.io import G_STANDARD, SensorRanges, Units, read_stream
+
+    stream, report = read_stream(
+        path, Units(accel_unit, mag_unit, gyro_unit, depth_unit),
+        SensorRanges(None if accel_range_g is None else accel_range_g * G_STANDARD, mag_range_ut,
+                     None if gyro_range_dps is None else np.radians(gyro_range_dps)),
+        reference=reference,
+    )
+    for line in report.warnings:
+        warn(line)
+    return stream
+
+
+@click.group(context_settings={"help_option_names": ["-h", "--help"]})
+@click.version_option(package_name="nearbit")
+def cli():
+    """nearbit: dynamic near-bit surveying (inclination, azimuth, toolface, depth).
+
+    Frames and signs follow the industry/ISCWSA tool frame: z downhole along the axis, y at
+    the high side at toolface 0; files in m/s², µT, rad/s, s, m; angles in degrees.
+    """
+
+
+@cli.command()
+@click.argument("scenario")
+@click.option("--out", "out_dir", required=True, type=click.Path(file_okay=False), help="output folder")
+@click.option("--duration-s", type=float, default=None, help="simulate only the first S seconds")
+@click.option("--seed", type=int, default=None, help="override the scenario's random seed")
+@click.option("--format", "fmt", type=click.Choice(["csv", "parquet"]), default="csv", show_default=True)
+@report_user_errors
+def simulate(scenario, out_dir, duration_s, seed, fmt):
+    """Simulate SCENARIO (a TOML file or a shipped name: lab, interference, field,
+    field-full) into OUT/sensors.csv, OUT/truth.csv and OUT/run.json."""
+    from ..sim import load_scenario
+    from ..sim.simulate import simulate as run_sim
+    from ..streams.io import write_stream, write_table
+
+    sc = load_scenario(scenario)
+    if seed is not None:
+        sc.seed = seed
+    stream, truth = run_sim(sc, duration_s)
+    out = Path(out_dir)
+    out.mkdir(parents=True, exist_ok=True)
+    ext = "csv" if fmt == "csv" else "parquet"
+    write_stream(stream, out / f"sensors.{ext}")
+    write_table(truth.columns(), out / f"truth.{ext}")
+    info = {
+        "scenario": sc.name, "description": sc.description, "seed": sc.seed,
+        "sample_rate_hz": sc.sample_rate_hz, "samples": len(stream), "duration_s": len(stream) / sc.sample_rate_hz,
+        "reference": stream.reference.as_dict(), "accel_offset_m": list(sc.accel.offset_m),
+    }
+    (out / "run.json").write_text(json.dumps(info, indent=2) + "\n")
+    click.echo(f"{sc.name}: {len(stream)} samples at {sc.sample_rate_hz:g} Hz -> {out}/sensors.{ext}, truth.{ext}, run.json")
+
+
+@cli.command()
+@click.argument("sensors", type=click.Path(dir_okay=False))
+@click.option("-o", "--output", required=True, type=click.Path(dir_okay=False), help="RESULT.csv (or .parquet)")
+@click.option("--field-ut", type=float, default=None, help="reference total field F, µT")
+@click.option("--dip-deg", type=float, default=None, help="reference dip, degrees, down positive")
+@click.option("--declination-deg", type=float, default=0.0, show_default=True,
+              help="declination, degrees east positive (0: azimuths are magnetic)")
+@click.option("--accel-offset-m", default="0,0", show_default=True, help="radial offset RX,RY of the accelerometers, m")
+@click.option("--method", default=None, help="direct | paper | ... (default: the project's best)")
+@click.option("--config", "config_path", type=click.Path(dir_okay=False), default=None, help="method settings, TOML")
+@with_unit_options
+@report_user_errors
+def process(sensors, output, field_ut, dip_deg, declination_deg, accel_offset_m, method, config_path, **units):
+    """Survey angles for every sample of SENSORS (IO-CONTRACT.md)."""
+    from .. import api
+    from ..streams.stream import ReferenceField
+
+    method = method or api.DEFAULT_METHOD
+    if method not in api.METHODS:
+        raise UserError(f"--method: unknown method '{method}' (choose from {', '.join(api.METHODS)})")
+    if field_ut is None or dip_deg is None:
+        raise UserError("the reference field is needed: give --field-ut and --dip-deg")
+    if not (1.0 <= field_ut <= 100.0):
+        raise UserError(f"--field-ut {field_ut:g}: an Earth field is 20-70 µT (is it in nT?)")
+    if not (-90.0 <= dip_deg <= 90.0):
+        raise UserError(f"--dip-deg {dip_deg:g}: dip must be within ±90°")
+    offset = parse_pair(accel_offset_m, "--accel-offset-m")
+    reference = ReferenceField(field_ut, dip_deg, declination_deg)
+    config = None
+    if config_path:
+        from ..config import load_config
+
+        config = load_config(config_path)
+    stream = load_stream(sensors, reference=reference, **units)
+    result = api.process(stream, method=method, reference=reference, accel_offset_m=offset, config=config)
+    result.write(output)
+    n_no = int(np.sum(~np.isfinite(result.inc)))
+    click.echo(f"{method}: {len(result)} rows -> {output}" + (f" ({n_no} without an estimate, see status)" if n_no else ""))
+
+
+@cli.command()
+@click.argument("result", type=click.Path(dir_okay=False))
+@click.argument("truth", type=click.Path(dir_okay=False))
+@click.option("--settle-s", type=float, default=0.0, show_default=True,
+              help="score only samples whose true attitude has been steady this long (s)")
+@click.option("--json", "as_json", is_flag=True, help="print JSON instead of a table")
+@report_user_errors
+def evaluate(result, truth, settle_s, as_json):
+    """Error statistics of RESULT against TRUTH per angle (the seed's section 3)."""
+    from ..evaluation.metrics import evaluate as run_eval, format_table, to_json
+    from ..streams.io import read_table
+    from ..streams.results import read_result
+
+    res = read_result(result).columns()
+    tru = read_table(truth, required=("time_s", "inc_deg", "azi_deg", "gtf_deg", "mtf_deg"))
+    try:
+        stats = run_eval(res, tru, settle_s=settle_s)
+    except StreamError as exc:
+        raise UserError(f"{result} vs {truth}: {exc}") from None
+    if as_json:
+        click.echo(to_json(stats, result=str(result), truth=str(truth), settle_s=settle_s))
+    else:
+        click.echo(format_table(stats, f"{result} vs {truth}" + (f" (settled >= {settle_s:g} s)" if settle_s else "")))
+
+
+@cli.command()
+@click.option("--out", "out_dir", default="nearbit-demo", show_default=True, type=click.Path(file_okay=False),
+              help="folder for the simulated data, results and plots")
+@click.option("--full", is_flag=True, help="use the full-length field scenario (slow)")
+@click.option("--no-plots", is_flag=True, help="skip the PNG plots")
+@report_user_errors
+def demo(out_dir, full, no_plots):
+    """Simulate the shipped scenarios, run every method and print the evaluation tables."""
+    from ..demo import run_demo
+
+    run_demo(Path(out_dir), full=full, plots=not no_plots, echo=click.echo)
+
+
+def main(argv=None):
+    cli.main(args=argv, prog_name="nearbit")
+
+
+if __name__ == "__main__":  # pragma: no cover
+    main()

@@ -1,0 +1,425 @@
+"""Reading and writing sensor streams (IO-CONTRACT.md): CSV and Parquet.
+
+CSV is parsed by pyarrow's multi-threaded reader (a million rows in well under a second here),
+Parquet by pyarrow too, so both paths share one validation. A file that cannot be read as a
+stream raises :class:`StreamError` with one line naming the file, the line or column and the
+problem; the CLI prints that line and exits non-zero. Bad samples inside a readable stream are
+kept, flagged per row (``SensorStream.flags``) and summarised in :class:`ReadReport`.
+"""
+from __future__ import annotations
+
+import csv
+import os
+from dataclasses import dataclass, field
+from pathlib import Path
+from typing import Optional
+
+import numpy as np
+
+from .stream import FLAG_GAP, FLAG_NAN, FLAG_SATURATED, G_STANDARD, ReferenceField, SensorStream
+
+SENSOR_COLUMNS = ("acc_x", "acc_y", "acc_z", "mag_x", "mag_y", "mag_z", "gyr_x", "gyr_y", "gyr_z")
+REQUIRED_COLUMNS = ("time_s",) + SENSOR_COLUMNS
+OPTIONAL_COLUMNS = ("md_m",)
+
+ACCEL_UNITS = {"m/s2": 1.0, "g": G_STANDARD}
+MAG_UNITS = {"uT": 1.0, "nT": 1e-3, "gauss": 100.0}
+GYRO_UNITS = {"rad/s": 1.0, "deg/s": np.pi / 180.0}
+DEPTH_UNITS = {"m": 1.0, "ft": 0.3048}
+
+#: a step longer than this many nominal periods is a gap
+GAP_FACTOR = 1.5
+
+
+class StreamError(ValueError):
+    """A file that cannot be read as a stream; str() is the one line shown to the user."""
+
+
+@dataclass
+class ReadReport:
+    """What the reader noticed in a readable stream: warnings (one line each) and counts."""
+
+    warnings: list = field(default_factory=list)
+    n_nan: int = 0
+    n_saturated: int = 0
+    n_gap: int = 0
+
+
+@dataclass(frozen=True)
+class Units:
+    """Units of the input file's channels (converted to canonical on reading)."""
+
+    accel: str = "m/s2"
+    mag: str = "uT"
+    gyro: str = "rad/s"
+    depth: str = "m"
+
+    def __post_init__(self):
+        for name, table, value in (
+            ("accel", ACCEL_UNITS, self.accel), ("mag", MAG_UNITS, self.mag),
+            ("gyro", GYRO_UNITS, self.gyro), ("depth", DEPTH_UNITS, self.depth),
+        ):
+            if value not in table:
+                raise StreamError(f"unknown {name} unit '{value}' (choose from {', '.join(table)})")
+
+
+@dataclass(frozen=True)
+class SensorRanges:
+    """Full-scale ranges in canonical units; a reading at or beyond one is saturated. None
+    means: detect clipping as a run of readings stuck at the channel's extreme."""
+
+    accel: Optional[float] = None
+    mag: Optional[float] = None
+    gyro: Optional[float] = None
+
+
+def _read_header(path: Path) -> list:
+    with open(path, newline="", encoding="utf-8-sig") as fh:
+        first = fh.readline()
+    if not first.strip():
+        raise StreamError(f"{path}: empty file (no header row)")
+    return [c.strip() for c in next(csv.reader([first]))]
+
+
+def _check_columns(path: Path, names: list, report: ReadReport) -> None:
+    seen = set()
+    for i, name in enumerate(names):
+        if name in seen:
+            raise StreamError(f"{path}: duplicate column '{name}' (column {i + 1} of the header)")
+        seen.add(name)
+    missing = [c for c in REQUIRED_COLUMNS if c not in seen]
+    if missing:
+        raise StreamError(f"{path}: missing column{'s' if len(missing) > 1 else ''} {', '.join(missing)}")
+    extra = [c for c in names if c not in REQUIRED_COLUMNS + OPTIONAL_COLUMNS]
+    if extra:
+        report.warnings.append(f"{path}: ignoring extra column{'s' if len(extra) > 1 else ''} {', '.join(extra)}")
+
+
+def _first_bad_cell(path: Path, column: str, names: list) -> str:
+    """Locate the first non-numeric cell of a column (slow path, only on error)."""
+    col = names.index(column)
+    with open(path, newline="", encoding="utf-8-sig") as fh:
+        reader = csv.reader(fh)
+        next(reader)
+        for lineno, row in enumerate(reader, start=2):
+            if col >= len(row):
+                return f"{path}: line {lineno}: missing value in column '{column}' (row too short)"
+            cell = row[col].strip()
+            if cell == "":
+                continue
+            try:
+                float(cell)
+            except ValueError:
+                return f"{path}: line {lineno}, column '{column}': non-numeric value '{cell[:40]}'"
+    return f"{path}: column '{column}' is not numeric"
+
+
+def _table_from_csv(path: Path, names: list):
+    import pyarrow as pa
+    import pyarrow.csv as pacsv
+
+    wanted = [c for c in REQUIRED_COLUMNS + OPTIONAL_COLUMNS if c in names]
+    try:
+        table = pacsv.read_csv(
+            path,
+            read_options=pacsv.ReadOptions(use_threads=True),
+            convert_options=pacsv.ConvertOptions(
+                include_columns=wanted,
+                column_types={c: pa.float64() for c in wanted},
+                strings_can_be_null=True,
+            ),
+        )
+    except pa.ArrowInvalid as exc:
+        text = str(exc)
+        for c in wanted:
+            if f"'{c}'" in text or f"column #{names.index(c)}" in text:
+                raise StreamError(_first_bad_cell(path, c, names)) from None
+        if "Expected" in text and "columns" in text:
+            raise StreamError(f"{path}: {text.splitlines()[0].replace('CSV parse error: ', '')}") from None
+        raise StreamError(f"{path}: cannot parse as CSV: {text.splitlines()[0]}") from None
+    return table
+
+
+def _table_from_parquet(path: Path):
+    import pyarrow as pa
+    import pyarrow.parquet as pq
+
+    try:
+        table = pq.read_table(path)
+    except (pa.ArrowInvalid, OSError) as exc:
+        raise StreamError(f"{path}: cannot read as Parquet: {str(exc).splitlines()[0]}") from None
+    return table
+
+
+def read_stream(
+    path,
+    units: Units = Units(),
+    ranges: SensorRanges = SensorRanges(),
+    reference: Optional[ReferenceField] = None,
+    check_units: bool = True,
+) -> tuple[SensorStream, ReadReport]:
+    """Read a sensor stream file (CSV or ``.parquet``) per IO-CONTRACT.md.
+
+    Raises StreamError for a file that is not a stream. Returns the stream and a report whose
+    warnings the caller prints (extra columns, NaN/inf readings, saturation, time gaps).
+    """
+    path = Path(path)
+    if not path.exists():
+        raise StreamError(f"{path}: no such file")
+    if path.is_dir():
+        raise StreamError(f"{path}: is a directory, not a stream file")
+    report = ReadReport()
+    if path.suffix.lower() in (".parquet", ".pq"):
+        table = _table_from_parquet(path)
+        names = list(table.column_names)
+        _check_columns(path, names, report)
+        cols = {}
+        for c in REQUIRED_COLUMNS + OPTIONAL_COLUMNS:
+            if c in names:
+                arr = table.column(c)
+                try:
+                    cols[c] = arr.to_numpy(zero_copy_only=False).astype(float)
+                except (TypeError, ValueError):
+                    raise StreamError(f"{path}: column '{c}' is not numeric") from None
+    else:
+        if os.path.getsize(path) == 0:
+            raise StreamError(f"{path}: empty file (no header row)")
+        names = _read_header(path)
+        _check_columns(path, names, report)
+        table = _table_from_csv(path, names)
+        cols = {c: table.column(c).to_numpy(zero_copy_only=False).astype(float) for c in table.column_names}
+    n = len(cols["time_s"])
+    if n == 0:
+        raise StreamError(f"{path}: header only, no data rows")
+    return _build_stream(path, cols, units, ranges, reference, report, check_units)
+
+
+def stream_from_columns(cols: dict, source="<memory>", units: Units = Units(),
+                        ranges: SensorRanges = SensorRanges(), reference=None, check_units=True):
+    """Validate and build a stream from a mapping of column name to array (e.g. a DataFrame)."""
+    report = ReadReport()
+    names = list(cols)
+    _check_columns(Path(source), names, report)
+    arrays = {c: np.asarray(cols[c], dtype=float) for c in REQUIRED_COLUMNS + OPTIONAL_COLUMNS if c in cols}
+    if len(arrays["time_s"]) == 0:
+        raise StreamError(f"{source}: header only, no data rows")
+    return _build_stream(Path(source), arrays, units, ranges, reference, report, check_units)
+
+
+def _stuck_at_extreme(x: np.ndarray, min_level: float) -> np.ndarray:
+    """Rows whose reading sits at the channel's extreme value in a run of >= 3 samples:
+    the signature of a clipped (saturated) sensor when its range is not given."""
+    finite = np.isfinite(x)
+    if not finite.any():
+        return np.zeros(x.shape, bool)
+    out = np.zeros(x.shape, bool)
+    for extreme in (np.nanmax(np.where(finite, x, np.nan)), np.nanmin(np.where(finite, x, np.nan))):
+        if abs(extreme) < min_level:
+            continue
+        at = x == extreme
+        if at.sum() < 3:
+            continue
+        # a run of three equal extremes in a row
+        run = at[:-2] & at[1:-1] & at[2:]
+        if run.any():
+            out |= at
+    return out
+
+
+def _build_stream(path, cols, units, ranges, reference, report, check_units):
+    n = len(cols["time_s"])
+    t = cols["time_s"]
+    if not np.isfinite(t).all():
+        i = int(np.flatnonzero(~np.isfinite(t))[0])
+        raise StreamError(f"{path}: line {i + 2}, column 'time_s': missing or non-finite time")
+    dt = np.diff(t)
+    if (dt <= 0).any():
+        i = int(np.flatnonzero(dt <= 0)[0])
+        raise StreamError(
+            f"{path}: line {i + 3}, column 'time_s': time not strictly increasing "
+            f"({t[i + 1]!r} after {t[i]!r})"
+        )
+    acc = np.column_stack([cols[c] for c in SENSOR_COLUMNS[0:3]]) * ACCEL_UNITS[units.accel]
+    mag = np.column_stack([cols[c] for c in SENSOR_COLUMNS[3:6]]) * MAG_UNITS[units.mag]
+    gyr = np.column_stack([cols[c] for c in SENSOR_COLUMNS[6:9]]) * GYRO_UNITS[units.gyro]
+    md = cols["md_m"] * DEPTH_UNITS[units.depth] if "md_m" in cols else None
+
+    if check_units:
+        _check_unit_sizes(path, acc, mag, units)
+
+    flags = np.zeros(n, dtype=np.uint8)
+    bad = ~np.isfinite(np.hstack([acc, mag, gyr])).all(axis=1)
+    flags[bad] |= FLAG_NAN
+    sat = np.zeros(n, bool)
+    for arr, rng, floor in ((acc, ranges.accel, 2.0 * G_STANDARD), (mag, ranges.mag, 200.0),
+                            (gyr, ranges.gyro, 10.0)):
+        for k in range(3):
+            x = arr[:, k]
+            if rng is not None:
+                sat |= np.abs(x) >= rng
+            else:
+                sat |= _stuck_at_extreme(x, floor)
+    flags[sat] |= FLAG_SATURATED
+    if n > 2:
+        period = float(np.median(dt))
+        gap = np.zeros(n, bool)
+        gap[1:] = dt > GAP_FACTOR * period
+        flags[gap] |= FLAG_GAP
+    else:
+        gap = np.zeros(n, bool)
+
+    report.n_nan, report.n_saturated, report.n_gap = int(bad.sum()), int(sat.sum()), int(gap.sum())
+    if report.n_nan:
+        i = int(np.flatnonzero(bad)[0])
+        report.warnings.append(
+            f"{path}: {report.n_nan} row(s) with NaN or inf readings, first at line {i + 2} "
+            f"(t = {t[i]:.6g} s); kept and flagged 'nan_reading'")
+    if report.n_saturated:
+        i = int(np.flatnonzero(sat)[0])
+        report.warnings.append(
+            f"{path}: {report.n_saturated} row(s) with saturated readings, first at line {i + 2} "
+            f"(t = {t[i]:.6g} s); kept and flagged 'saturated'")
+    if report.n_gap:
+        idx = np.flatnonzero(gap)
+        i = int(idx[0])
+        longest = float(dt[idx - 1].max())
+        report.warnings.append(
+            f"{path}: {report.n_gap} time gap(s), first at line {i + 2} "
+            f"({t[i - 1]:.6g} s to {t[i]:.6g} s, {t[i] - t[i - 1]:.6g} s), longest {longest:.6g} s; "
+            f"rows flagged 'time_gap'")
+    stream = SensorStream(
+        time=t, acc=acc, mag=mag, gyr=gyr, md=md, flags=flags, reference=reference,
+        source=str(path), units={"acc": units.accel, "mag": units.mag, "gyr": units.gyro, "md": units.depth},
+    )
+    return stream, report
+
+
+def _check_unit_sizes(path, acc, mag, units):
+    """Refuse readings whose size says the unit is wrong (median over finite rows)."""
+    g = np.sqrt(np.nansum(acc**2, axis=1))
+    g = g[np.isfinite(g) & (g > 0)]
+    if g.size:
+        gm = float(np.median(g))
+        if 0.3 < gm < 3.0:
+            raise StreamError(
+                f"{path}: columns acc_x, acc_y, acc_z: median |G| = {gm:.3g} m/s², which looks like g; "
+                f"pass --accel-unit g")
+        if gm > 300.0 or gm < 0.3:
+            raise StreamError(
+                f"{path}: columns acc_x, acc_y, acc_z: median |G| = {gm:.4g} {'m/s²' if units.accel == 'm/s2' else 'after conversion'}"
+                f", not near 9.81 m/s²; check --accel-unit")
+    b = np.sqrt(np.nansum(mag**2, axis=1))
+    b = b[np.isfinite(b) & (b > 0)]
+    if b.size:
+        bm = float(np.median(b))
+        if 5_000.0 < bm < 500_000.0:
+            raise StreamError(
+                f"{path}: columns mag_x, mag_y, mag_z: median |B| = {bm:.5g} µT, which looks like nT; "
+                f"pass --mag-unit nT")
+        if 0.05 < bm < 5.0:
+            raise StreamError(
+                f"{path}: columns mag_x, mag_y, mag_z: median |B| = {bm:.3g} µT, which looks like gauss; "
+                f"pass --mag-unit gauss")
+        if bm >= 500_000.0 or bm <= 0.05:
+            raise StreamError(
+                f"{path}: columns mag_x, mag_y, mag_z: median |B| = {bm:.4g} µT, not an Earth field; check --mag-unit")
+
+
+def _write_table(columns: dict, path: Path, null_masks: Optional[dict] = None) -> None:
+    """Write columns atomically (temp file then rename) as CSV or Parquet by extension, so a
+    failure never leaves a partial file that looks complete. NaN in a masked column is written
+    as an empty field."""
+    import pyarrow as pa
+    import pyarrow.csv as pacsv
+    import pyarrow.parquet as pq
+
+    arrays = {}
+    for name, values in columns.items():
+        values = np.asarray(values)
+        if values.dtype == object:
+            arrays[name] = pa.array(values.tolist(), type=pa.string())
+        elif null_masks and name in null_masks:
+            arrays[name] = pa.array(values, mask=null_masks[name])
+        else:
+            arrays[name] = pa.array(values)
+    table = pa.table(arrays)
+    path = Path(path)
+    path.parent.mkdir(parents=True, exist_ok=True)
+    tmp = path.with_name(f".{path.name}.partial")
+    try:
+        if path.suffix.lower() in (".parquet", ".pq"):
+            pq.write_table(table, tmp)
+        else:
+            pacsv.write_csv(table, tmp, write_options=pacsv.WriteOptions(quoting_style="none"))
+        os.replace(tmp, path)
+    finally:
+        if tmp.exists():
+            tmp.unlink()
+
+
+def write_stream(stream: SensorStream, path) -> None:
+    """Write a stream in canonical units (CSV or Parquet by extension)."""
+    cols = {"time_s": stream.time}
+    for i, c in enumerate(SENSOR_COLUMNS[0:3]):
+        cols[c] = stream.acc[:, i]
+    for i, c in enumerate(SENSOR_COLUMNS[3:6]):
+        cols[c] = stream.mag[:, i]
+    for i, c in enumerate(SENSOR_COLUMNS[6:9]):
+        cols[c] = stream.gyr[:, i]
+    masks = None
+    if stream.md is not None:
+        cols["md_m"] = stream.md
+        masks = {"md_m": ~np.isfinite(stream.md)}
+    _write_table(cols, Path(path), masks)
+
+
+def write_table(columns: dict, path, empty_where_nan=()) -> None:
+    """Write a column mapping as CSV/Parquet, NaN written empty in the named columns."""
+    masks = {c: ~np.isfinite(np.asarray(columns[c], float)) for c in empty_where_nan if c in columns}
+    _write_table(columns, Path(path), masks)
+
+
+def read_table(path, required=()) -> dict:
+    """Read a CSV/Parquet table of numbers (and a text 'status' column) into arrays."""
+    import pyarrow as pa
+    import pyarrow.csv as pacsv
+    import pyarrow.parquet as pq
+
+    path = Path(path)
+    if not path.exists():
+        raise StreamError(f"{path}: no such file")
+    if path.stat().st_size == 0:
+        raise StreamError(f"{path}: empty file (no header row)")
+    try:
+        if path.suffix.lower() in (".parquet", ".pq"):
+            table = pq.read_table(path)
+        else:
+            names = _read_header(path)
+            seen = set()
+            for i, c in enumerate(names):
+                if c in seen:
+                    raise StreamError(f"{path}: duplicate column '{c}' (column {i + 1} of the header)")
+                seen.add(c)
+            types = {c: (pa.string() if c == "status" else pa.float64()) for c in names}
+            table = pacsv.read_csv(path, convert_options=pacsv.ConvertOptions(
+                column_types=types, strings_can_be_null=True))
+    except pa.ArrowInvalid as exc:
+        text = str(exc)
+        names = _read_header(path)
+        for c in names:
+            if f"'{c}'" in text:
+                raise StreamError(_first_bad_cell(path, c, names)) from None
+        raise StreamError(f"{path}: cannot parse: {text.splitlines()[0]}") from None
+    missing = [c for c in required if c not in table.column_names]
+    if missing:
+        raise StreamError(f"{path}: missing column{'s' if len(missing) > 1 else ''} {', '.join(missing)}")
+    if table.num_rows == 0:
+        raise StreamError(f"{path}: header only, no data rows")
+    out = {}
+    for c in table.column_names:
+        col = table.column(c)
+        if pa.types.is_string(col.type) or pa.types.is_large_string(col.type):
+            out[c] = np.array(col.fill_null("").to_pylist(), dtype=object)
+        else:
+            out[c] = col.to_numpy(zero_copy_only=False).astype(float)
+    return out

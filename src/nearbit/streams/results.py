@@ -1,0 +1,90 @@
+"""The survey result of a run: one row per input sample, in input order (IO-CONTRACT.md).
+
+Angles are degrees in files and here (inclination in [0, 180], the others in [0, 360)); NaN
+means "no estimate" and is written as an empty field, with the reason in ``status``.
+"""
+from __future__ import annotations
+
+from dataclasses import dataclass, field
+from typing import Optional
+
+import numpy as np
+
+from ..conventions.formulas import wrap_deg
+from .io import StreamError, read_table, write_table
+from .stream import ReferenceField
+
+ANGLE_COLUMNS = ("inc_deg", "azi_deg", "gtf_deg", "mtf_deg")
+
+
+@dataclass
+class SurveyResult:
+    """Per-sample survey angles of one run.
+
+    time (s); inc, azi (true north when the declination is known), gtf, mtf in degrees, NaN
+    where there is no estimate; md (m, NaN where unknown); status: 'ok' or the reasons;
+    extra: further per-sample columns (1σ, corrections in use, ...), written after the
+    contract's columns.
+    """
+
+    time: np.ndarray
+    inc: np.ndarray
+    azi: np.ndarray
+    gtf: np.ndarray
+    mtf: np.ndarray
+    status: np.ndarray
+    md: Optional[np.ndarray] = None
+    method: str = ""
+    reference: Optional[ReferenceField] = None
+    extra: dict = field(default_factory=dict)
+
+    def __post_init__(self):
+        n = len(self.time)
+        self.inc = np.asarray(self.inc, float)
+        self.azi = wrap_deg(np.asarray(self.azi, float))
+        self.gtf = wrap_deg(np.asarray(self.gtf, float))
+        self.mtf = wrap_deg(np.asarray(self.mtf, float))
+        self.status = np.asarray(self.status, dtype=object)
+        for name in ("inc", "azi", "gtf", "mtf", "status"):
+            if len(getattr(self, name)) != n:
+                raise ValueError(f"result column {name} has {len(getattr(self, name))} rows, time has {n}")
+
+    def __len__(self):
+        return len(self.time)
+
+    def columns(self) -> dict:
+        cols = {
+            "time_s": self.time, "inc_deg": self.inc, "azi_deg": self.azi,
+            "gtf_deg": self.gtf, "mtf_deg": self.mtf,
+        }
+        cols["md_m"] = self.md if self.md is not None else np.full(len(self), np.nan)
+        cols["status"] = self.status
+        cols.update(self.extra)
+        return cols
+
+    def to_dataframe(self):
+        import pandas as pd
+
+        return pd.DataFrame(self.columns())
+
+    def write(self, path) -> None:
+        cols = self.columns()
+        empty = [k for k, v in cols.items() if k not in ("time_s", "status") and np.asarray(v).dtype != object]
+        write_table(cols, path, empty_where_nan=empty)
+
+
+def read_result(path) -> SurveyResult:
+    """Read a RESULT.csv written by nearbit (or any file with the contract's columns)."""
+    cols = read_table(path, required=("time_s",) + ANGLE_COLUMNS)
+    n = len(cols["time_s"])
+    for c in ANGLE_COLUMNS:
+        bad = np.isfinite(cols[c]) & ((cols[c] < 0) | (cols[c] > (180.0 if c == "inc_deg" else 360.0)))
+        if bad.any():
+            i = int(np.flatnonzero(bad)[0])
+            raise StreamError(f"{path}: line {i + 2}, column '{c}': angle {cols[c][i]!r} out of range")
+    status = cols.get("status", np.full(n, "ok", dtype=object))
+    extra = {k: v for k, v in cols.items() if k not in ("time_s", "md_m", "status") + ANGLE_COLUMNS}
+    return SurveyResult(
+        time=cols["time_s"], inc=cols["inc_deg"], azi=cols["azi_deg"], gtf=cols["gtf_deg"],
+        mtf=cols["mtf_deg"], status=status, md=cols.get("md_m"), extra=extra,
+    )

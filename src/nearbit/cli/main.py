@@ -208,6 +208,11 @@ def demo(out_dir, full, no_plots):
     run_demo(Path(out_dir), full=full, plots=not no_plots, echo=click.echo)
 
 
+from . import survey_cmds  # noqa: E402
+
+survey_cmds.register(cli)
+
+
 def main(argv=None):
     cli.main(args=argv, prog_name="nearbit")
 

@@ -21,7 +21,9 @@ def wrap_2pi(a):
 
 def wrap_pi(a):
     """Angle wrapped to [−π, π): the signed difference form."""
-    return np.mod(np.asarray(a, float) + np.pi, TWO_PI) - np.pi
+    out = np.mod(np.asarray(a, float) + np.pi, TWO_PI) - np.pi
+    # np.mod returns exactly 2π for tiny negative arguments: that is −π, not π
+    return np.where(out >= np.pi, out - TWO_PI, out)
 
 
 def wrap_deg(a):
@@ -32,7 +34,8 @@ def wrap_deg(a):
 
 def angle_diff_deg(a, b):
     """Signed difference a − b in degrees, wrapped to [−180, 180)."""
-    return np.mod(np.asarray(a, float) - np.asarray(b, float) + 180.0, 360.0) - 180.0
+    out = np.mod(np.asarray(a, float) - np.asarray(b, float) + 180.0, 360.0) - 180.0
+    return np.where(out >= 180.0, out - 360.0, out)
 
 
 def circular_mean(a, axis=None, weights=None):

@@ -1,0 +1,150 @@
+"""LAS 2.0 (Canadian Well Logging Society Log ASCII Standard, version 2.0) through lasio.
+
+Two logs: the dynamic log (one row per sample of a RESULT, indexed by TIME in seconds) and
+the station log (one row per survey station, indexed by DEPT, measured depth in metres).
+NULL is -999.25, as is customary. Curve mnemonics and units:
+
+dynamic: TIME s, MD m, INC deg, AZI deg, GTF deg, MTF deg (+ numeric extra columns);
+stations: DEPT m, INC deg, AZI deg, TVD m, NS m, EW m, DLS deg/30m, BUR deg/30m,
+TUR deg/30m, VS m (+ GTF, MTF where known).
+"""
+from __future__ import annotations
+
+from pathlib import Path
+
+import numpy as np
+
+from ..streams.io import StreamError
+from .stations import Stations
+from .trajectory import TieIn, Trajectory
+
+LAS_NULL = -999.25
+
+
+def _new_las(well: str, index_mnemonic: str):
+    import lasio
+
+    las = lasio.LASFile()
+    las.well["NULL"].value = LAS_NULL
+    las.well["WELL"].value = well
+    las.well["COMP"].value = ""
+    las.well["SRVC"].value = "nearbit"
+    las.other = f"Written by nearbit; index {index_mnemonic}."
+    return las
+
+
+def _write(las, path):
+    path = Path(path)
+    path.parent.mkdir(parents=True, exist_ok=True)
+    tmp = path.with_name(f".{path.name}.partial")
+    try:
+        with open(tmp, "w", encoding="utf-8") as fh:
+            las.write(fh, version=2.0, fmt="%.6f")
+        tmp.replace(path)
+    finally:
+        if tmp.exists():
+            tmp.unlink()
+
+
+def write_las_dynamic(result, path, well: str = "") -> None:
+    """The per-sample log of a :class:`~nearbit.streams.results.SurveyResult` (index TIME)."""
+    las = _new_las(well, "TIME")
+    las.append_curve("TIME", np.asarray(result.time, float), unit="s", descr="sample time")
+    md = result.md if result.md is not None else np.full(len(result), np.nan)
+    las.append_curve("MD", np.asarray(md, float), unit="m", descr="measured depth")
+    for mn, arr, d in (("INC", result.inc, "inclination"), ("AZI", result.azi, "azimuth"),
+                       ("GTF", result.gtf, "gravity toolface"), ("MTF", result.mtf, "magnetic toolface")):
+        las.append_curve(mn, np.asarray(arr, float), unit="deg", descr=d)
+    for k, v in result.extra.items():
+        v = np.asarray(v)
+        if v.dtype != object and v.ndim == 1:
+            las.append_curve(k.upper()[:16], v.astype(float), unit="", descr=k)
+    if result.reference is not None:
+        ref = result.reference
+        las.params.append(_param("BTOT", "uT", ref.total_ut, "reference total field"))
+        las.params.append(_param("DIP", "deg", ref.dip_deg, "reference dip"))
+        las.params.append(_param("DECL", "deg", ref.declination_deg, "declination applied"))
+    _write(las, path)
+
+
+def _param(mn, unit, value, descr):
+    import lasio
+
+    return lasio.HeaderItem(mnemonic=mn, unit=unit, value=value, descr=descr)
+
+
+def write_las_stations(traj: Trajectory, stations: Stations, path, well: str = "", meta: dict | None = None) -> None:
+    """The station log: trajectory positions and rates (index DEPT)."""
+    las = _new_las(well, "DEPT")
+    k = np.degrees(1.0)
+    cl = traj.course_length
+    las.append_curve("DEPT", traj.md, unit="m", descr="measured depth")
+    las.append_curve("INC", traj.inc * k, unit="deg", descr="inclination")
+    las.append_curve("AZI", np.mod(traj.azi * k, 360.0), unit="deg", descr=f"azimuth ({stations.azimuth_reference})")
+    las.append_curve("TVD", traj.tvd, unit="m", descr="true vertical depth")
+    las.append_curve("NS", traj.north, unit="m", descr="north displacement")
+    las.append_curve("EW", traj.east, unit="m", descr="east displacement")
+    las.append_curve("DLS", traj.dls * k, unit=f"deg/{cl:g}m", descr="dogleg severity")
+    las.append_curve("BUR", traj.build * k, unit=f"deg/{cl:g}m", descr="build rate")
+    las.append_curve("TUR", traj.turn * k, unit=f"deg/{cl:g}m", descr="turn rate")
+    las.append_curve("VS", traj.vertical_section, unit="m", descr="vertical section")
+    for name, mn in (("gtf_deg", "GTF"), ("mtf_deg", "MTF")):
+        v = stations.get(name)
+        if v is not None and len(v) == len(traj.md) and np.isfinite(v.astype(float)).any():
+            las.append_curve(mn, v.astype(float), unit="deg", descr=name)
+    las.params.append(_param("VSAZ", "deg", float(np.degrees(traj.section_azimuth)), "vertical section azimuth"))
+    for key, value in (meta or {}).items():
+        if isinstance(value, (int, float)) and np.isfinite(value):
+            las.params.append(_param(key.upper()[:8], "", float(value), key))
+    _write(las, path)
+
+
+def read_las_stations(path) -> Stations:
+    """Stations from a LAS file indexed by depth (DEPT/DEPTH/MD, m or ft) with inclination
+    (INC/INCL/DEVI) and azimuth (AZI/AZIM/HAZI) curves in degrees; TVD/NS/EW of the first
+    row, if present, are the file's tie-in."""
+    import lasio
+
+    path = Path(path)
+    try:
+        las = lasio.read(str(path), ignore_header_errors=False)
+    except Exception as exc:  # lasio raises many kinds; one line for the user
+        raise StreamError(f"{path}: not a readable LAS file: {str(exc).splitlines()[0] if str(exc) else type(exc).__name__}") from None
+    mn = {c.mnemonic.upper(): c for c in las.curves}
+    if not las.curves:
+        raise StreamError(f"{path}: no ~Curve section")
+    index = las.curves[0]
+    if index.mnemonic.upper() not in ("DEPT", "DEPTH", "MD"):
+        raise StreamError(f"{path}: index curve '{index.mnemonic}' is not a depth (DEPT); a TIME-indexed "
+                          f"dynamic log is not a stations file")
+
+    def curve(*names):
+        for n in names:
+            if n in mn:
+                return mn[n]
+        return None
+
+    inc, azi = curve("INC", "INCL", "DEVI"), curve("AZI", "AZIM", "HAZI")
+    if inc is None or azi is None:
+        raise StreamError(f"{path}: ~Curve section: need an inclination (INC) and an azimuth (AZI) curve")
+    unit = (index.unit or "m").strip().lower()
+    scale = {"m": 1.0, "": 1.0, "f": 0.3048, "ft": 0.3048, "feet": 0.3048}.get(unit)
+    if scale is None:
+        raise StreamError(f"{path}: ~Curve section: depth unit '{index.unit}' not understood (m or ft)")
+    for c in (inc, azi):
+        u = (c.unit or "deg").strip().lower()
+        if u not in ("deg", "dega", "degrees", ""):
+            raise StreamError(f"{path}: ~Curve '{c.mnemonic}': unit '{c.unit}', expected degrees")
+    md = np.asarray(index.data, float) * scale
+    tie = None
+    tv, ns, ew = curve("TVD"), curve("NS", "DISPNS"), curve("EW", "DISPEW")
+    if tv is not None and ns is not None and ew is not None:
+        v = [float(np.asarray(c.data, float)[0]) * scale for c in (tv, ns, ew)]
+        if all(np.isfinite(v)):
+            tie = TieIn(float(md[0]), *v)
+    extra = {}
+    for name, c in (("gtf_deg", curve("GTF")), ("mtf_deg", curve("MTF"))):
+        if c is not None:
+            extra[name] = np.asarray(c.data, float)
+    return Stations(md, np.radians(np.asarray(inc.data, float)), np.radians(np.asarray(azi.data, float)),
+                    extra, tie, str(path))

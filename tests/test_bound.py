@@ -176,13 +176,11 @@ def test_hold_bounds_windows_and_sigmas():
     assert np.allclose(b.sigma_acc_ms2, want, rtol=1e-12)
     direct = crlb_steady(40.0, 100.0, np.degrees(truth.gtf[b.rows]), want, 0.05, 50.0, 60.0)
     assert b.bound["inc_deg"] == pytest.approx(direct["inc_deg"], rel=1e-6)
-    assert b.white and _hold_scenario_white_flag()
-
-
-def _hold_scenario_white_flag():
-    sc = _hold_scenario(vibration_band_hz=[5.0, 20.0])
+    assert b.white and b.unmodelled == ()
+    sc = _hold_scenario(vibration_band_hz=[5.0, 20.0], wobble_deg=0.2)
     _, truth = simulate(sc)
-    return not hold_bounds(sc, truth)[1].white
+    coloured = hold_bounds(sc, truth)[1]
+    assert not coloured.white and set(coloured.unmodelled) == {"band-limited vibration", "wobble"}
 
 
 def test_ratio_to_bound():

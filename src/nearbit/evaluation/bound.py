@@ -185,6 +185,10 @@ class HoldBound:
     sigma_mag_ut: float
     bound: dict
     white: bool = True  #: False if any vibration in the window is band-limited or has shocks
+    #: effects present in the scenario over this window that the bound does not model
+    #: (sensor biases, scale, misalignment, radial offset, hard/soft iron, gyro errors, wobble,
+    #: shocks, band-limited vibration, saturation, quantisation, rate of penetration)
+    unmodelled: tuple = ()
     rows: slice = field(default_factory=lambda: slice(0, 0), repr=False)
 
 
@@ -195,6 +199,29 @@ def _truth_arrays(truth):
     return (np.asarray(truth["time_s"], float), np.asarray(truth["inc_deg"], float),
             np.asarray(truth["azi_deg"], float), np.asarray(truth["gtf_deg"], float),
             np.asarray(truth["steady_s"], float), np.asarray(truth["segment"], int))
+
+
+def _unmodelled(sc, segs) -> tuple:
+    a, m, g = sc.accel, sc.mag, sc.gyro
+    out = []
+    checks = [
+        ("accelerometer bias", any(a.bias_ms2)), ("accelerometer scale", any(a.scale)),
+        ("accelerometer misalignment", any(a.misalignment_rad)), ("radial offset", any(a.offset_m)),
+        ("accelerometer range/lsb", a.range_g is not None or a.lsb_ms2 is not None),
+        ("hard iron", any(m.hard_iron_ut) or m.axial_ut != 0.0),
+        ("soft iron", not np.allclose(np.asarray(m.soft_iron, float), np.eye(3))),
+        ("magnetometer range/lsb", m.range_ut is not None or m.lsb_ut is not None),
+        ("gyro errors", g.noise_dps > 0 or any(g.bias_dps) or any(g.scale) or g.earth_rate),
+        ("wobble", any((not s.static) and s.wobble_deg > 0 for s in segs)),
+        ("shocks", any((not s.static) and s.shock_rate_hz > 0 and s.shock_g > 0 for s in segs)),
+        ("band-limited vibration", any((not s.static) and s.vibration_band_hz is not None for s in segs)),
+        ("stick-slip", any((not s.static) and s.stick_slip > 0 for s in segs)),
+        ("rate of penetration", any((not s.static) and s.rop_m_per_h > 0 for s in segs)),
+    ]
+    for name, present in checks:
+        if present:
+            out.append(name)
+    return tuple(out)
 
 
 def hold_bounds(scenario, truth, min_window_s: float = 1.0, dip_sigma_deg: float = 0.0) -> list:
@@ -233,6 +260,7 @@ def hold_bounds(scenario, truth, min_window_s: float = 1.0, dip_sigma_deg: float
         b = crlb_steady(inc_m, azi_m, gtf[win], sa_rows[win], sm, scenario.total_ut, scenario.dip_deg,
                         g, scenario.declination_deg, dip_sigma_deg)
         out.append(HoldBound(
+            unmodelled=_unmodelled(scenario, [segs[i] for i in np.unique(seg[win])]),
             segment=k, label=s.label or f"segment {k + 1}", t_start=float(t[j0]), t_end=float(t[j1]),
             n=j1 + 1 - j0, inc_deg=inc_m, azi_deg=azi_m, static=bool(s.static),
             sigma_acc_ms2=tuple(float(x) for x in np.sqrt(np.mean(sa_rows[win] ** 2, axis=0))),

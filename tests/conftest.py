@@ -41,7 +41,7 @@ def run_cli(*args, cwd=None, timeout=120) -> subprocess.CompletedProcess:
     )
 
 
-@pytest.fixture
+@pytest.fixture(scope="session")
 def cli():
     """The CLI runner (a subprocess per call: real exit codes, real stderr)."""
     return run_cli

@@ -101,7 +101,10 @@ def _first_bad_cell(path: Path, column: str, names: list) -> str:
     with open(path, newline="", encoding="utf-8-sig") as fh:
         reader = csv.reader(fh)
         next(reader)
-        for lineno, row in enumerate(reader, start=2):
+        for row in reader:
+            lineno = reader.line_num
+            if not row:  # a blank line (the parser skips it too)
+                continue
             if col >= len(row):
                 return f"{path}: line {lineno}: missing value in column '{column}' (row too short)"
             cell = row[col].strip()
@@ -122,7 +125,9 @@ def _table_from_csv(path: Path, names: list):
     try:
         table = pacsv.read_csv(
             path,
-            read_options=pacsv.ReadOptions(use_threads=True),
+            # the header as parsed (and stripped) by _read_header, so that "time_s, acc_x"
+            # finds its columns too
+            read_options=pacsv.ReadOptions(use_threads=True, column_names=names, skip_rows=1),
             convert_options=pacsv.ConvertOptions(
                 include_columns=wanted,
                 column_types={c: pa.float64() for c in wanted},
@@ -131,13 +136,31 @@ def _table_from_csv(path: Path, names: list):
         )
     except pa.ArrowInvalid as exc:
         text = str(exc)
+        if "Could not skip initial" in text or "Empty CSV file" in text:
+            # a header row without a line end and nothing after it
+            raise StreamError(f"{path}: header only, no data rows") from None
         for c in wanted:
             if f"'{c}'" in text or f"column #{names.index(c)}" in text:
                 raise StreamError(_first_bad_cell(path, c, names)) from None
         if "Expected" in text and "columns" in text:
-            raise StreamError(f"{path}: {text.splitlines()[0].replace('CSV parse error: ', '')}") from None
+            raise StreamError(_first_bad_row_length(path, len(names))) from None
         raise StreamError(f"{path}: cannot parse as CSV: {text.splitlines()[0]}") from None
+    except pa.ArrowException as exc:  # any other pyarrow failure: still one line, no traceback
+        raise StreamError(f"{path}: cannot parse as CSV: {str(exc).splitlines()[0]}") from None
     return table
+
+
+def _first_bad_row_length(path: Path, n_columns: int) -> str:
+    """Locate the first row whose field count differs from the header's (slow path, only on
+    error)."""
+    with open(path, newline="", encoding="utf-8-sig") as fh:
+        reader = csv.reader(fh)
+        next(reader)
+        for row in reader:
+            if row and len(row) != n_columns:
+                return (f"{path}: line {reader.line_num}: {len(row)} fields, the header has "
+                        f"{n_columns} columns")
+    return f"{path}: rows do not all have the header's {n_columns} columns"
 
 
 def _table_from_parquet(path: Path):
@@ -191,7 +214,23 @@ def read_stream(
     n = len(cols["time_s"])
     if n == 0:
         raise StreamError(f"{path}: header only, no data rows")
-    return _build_stream(path, cols, units, ranges, reference, report, check_units)
+    line_of = None if path.suffix.lower() in (".parquet", ".pq") else (lambda i: _csv_line_of_row(path, i))
+    return _build_stream(path, cols, units, ranges, reference, report, check_units, line_of)
+
+
+def _csv_line_of_row(path: Path, i: int) -> int:
+    """Line number in the file of data row i (0-based), counting blank lines the parser
+    skipped; only called for an error or a warning."""
+    with open(path, newline="", encoding="utf-8-sig") as fh:
+        reader = csv.reader(fh)
+        next(reader)
+        k = -1
+        for row in reader:
+            if row:
+                k += 1
+                if k == i:
+                    return reader.line_num
+    return i + 2
 
 
 def stream_from_columns(cols: dict, source="<memory>", units: Units = Units(),
@@ -213,8 +252,13 @@ def _stuck_at_extreme(x: np.ndarray, min_level: float) -> np.ndarray:
     if not finite.any():
         return np.zeros(x.shape, bool)
     out = np.zeros(x.shape, bool)
+    typical = float(np.median(x[finite]))
     for extreme in (np.nanmax(np.where(finite, x, np.nan)), np.nanmin(np.where(finite, x, np.nan))):
         if abs(extreme) < min_level:
+            continue
+        if extreme == typical:
+            # the channel's usual value (a steady rotation rate, a quantised steady reading):
+            # a steady reading, not a clip; only a given range can flag that
             continue
         at = x == extreme
         if at.sum() < 3:
@@ -226,18 +270,21 @@ def _stuck_at_extreme(x: np.ndarray, min_level: float) -> np.ndarray:
     return out
 
 
-def _build_stream(path, cols, units, ranges, reference, report, check_units):
+def _build_stream(path, cols, units, ranges, reference, report, check_units, line_of=None):
+    """Validate columns and build the stream. line_of(i): the file line of data row i
+    (default i + 2: one header line, no blank lines)."""
+    line = line_of or (lambda i: i + 2)
     n = len(cols["time_s"])
     t = cols["time_s"]
     if not np.isfinite(t).all():
         i = int(np.flatnonzero(~np.isfinite(t))[0])
-        raise StreamError(f"{path}: line {i + 2}, column 'time_s': missing or non-finite time")
+        raise StreamError(f"{path}: line {line(i)}, column 'time_s': missing or non-finite time")
     dt = np.diff(t)
     if (dt <= 0).any():
         i = int(np.flatnonzero(dt <= 0)[0])
         raise StreamError(
-            f"{path}: line {i + 3}, column 'time_s': time not strictly increasing "
-            f"({t[i + 1]!r} after {t[i]!r})"
+            f"{path}: line {line(i + 1)}, column 'time_s': time not strictly increasing "
+            f"({float(t[i + 1])!r} after {float(t[i])!r})"
         )
     acc = np.column_stack([cols[c] for c in SENSOR_COLUMNS[0:3]]) * ACCEL_UNITS[units.accel]
     mag = np.column_stack([cols[c] for c in SENSOR_COLUMNS[3:6]]) * MAG_UNITS[units.mag]
@@ -272,19 +319,19 @@ def _build_stream(path, cols, units, ranges, reference, report, check_units):
     if report.n_nan:
         i = int(np.flatnonzero(bad)[0])
         report.warnings.append(
-            f"{path}: {report.n_nan} row(s) with NaN or inf readings, first at line {i + 2} "
+            f"{path}: {report.n_nan} row(s) with NaN or inf readings, first at line {line(i)} "
             f"(t = {t[i]:.6g} s); kept and flagged 'nan_reading'")
     if report.n_saturated:
         i = int(np.flatnonzero(sat)[0])
         report.warnings.append(
-            f"{path}: {report.n_saturated} row(s) with saturated readings, first at line {i + 2} "
+            f"{path}: {report.n_saturated} row(s) with saturated readings, first at line {line(i)} "
             f"(t = {t[i]:.6g} s); kept and flagged 'saturated'")
     if report.n_gap:
         idx = np.flatnonzero(gap)
         i = int(idx[0])
         longest = float(dt[idx - 1].max())
         report.warnings.append(
-            f"{path}: {report.n_gap} time gap(s), first at line {i + 2} "
+            f"{path}: {report.n_gap} time gap(s), first at line {line(i)} "
             f"({t[i - 1]:.6g} s to {t[i]:.6g} s, {t[i] - t[i - 1]:.6g} s), longest {longest:.6g} s; "
             f"rows flagged 'time_gap'")
     stream = SensorStream(
@@ -312,6 +359,11 @@ def _check_unit_sizes(path, acc, mag, units):
     b = b[np.isfinite(b) & (b > 0)]
     if b.size:
         bm = float(np.median(b))
+        if units.mag != "uT" and not (5.0 <= bm <= 500.0):
+            # the hints below are for canonical input; after a conversion, question the option
+            raise StreamError(
+                f"{path}: columns mag_x, mag_y, mag_z: median |B| = {bm:.4g} µT after --mag-unit {units.mag}, "
+                f"not an Earth field; check --mag-unit")
         if 5_000.0 < bm < 500_000.0:
             raise StreamError(
                 f"{path}: columns mag_x, mag_y, mag_z: median |B| = {bm:.5g} µT, which looks like nT; "

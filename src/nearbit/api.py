@@ -7,8 +7,8 @@ from .streams.results import SurveyResult
 from .streams.stream import ReferenceField, SensorStream
 
 #: method names; ``DEFAULT_METHOD`` is the project's best
-METHODS = ("direct",)
-DEFAULT_METHOD = "direct"
+METHODS = ("direct", "paper")
+DEFAULT_METHOD = "paper"
 
 
 def process(
@@ -29,6 +29,11 @@ def process(
         raise ValueError("a reference field is needed (total field, dip, declination)")
     if method == "direct":
         return process_direct_method(stream, reference)
+    if method == "paper":
+        from .fusion.pipeline import PaperSettings, process_paper
+
+        settings = config if isinstance(config, PaperSettings) else PaperSettings.from_dict((config or {}).get("paper"))
+        return process_paper(stream, reference, accel_offset_m, settings)
     raise ValueError(f"unknown method '{method}' (choose from {', '.join(METHODS)})")
 
 

@@ -1,0 +1,111 @@
+"""M5 / KF2: along-hole motion and measured depth (seed §2.2, eq. 13-17).
+
+State x = (h, v, a): measured depth (m), rate of penetration (m/s) and along-hole
+acceleration (m/s²), with the constant-acceleration model
+
+    F = [[1, t_s, t_s²/2], [0, 1, t_s], [0, 0, 1]]
+
+Deviations from the printed equations (SEED-NOTES.md):
+
+* eq. (16) as printed, [[1, t_s, t_s²], [0, 1, 0], [0, 0, 1]], never lets the acceleration
+  reach the velocity; F above is the constant-acceleration model it intends.
+* eq. (13) Δa_z = a_z − g cos α is restated in our sign convention. The MWD accelerometer
+  reads G_b = C_bnᵀ(g_n − a_n), so its axial channel is g cos I − a_axial and the
+  along-hole (downhole-positive) acceleration is a_axial = g cos I − acc_z.
+* The axial accelerometer alone cannot hold a rate of penetration for long: its bias
+  integrates twice and vibration is orders of magnitude larger than the acceleration of a
+  drill string (mm/s²). So a known depth (an ``md_m`` channel, surface depth at connections)
+  wins whenever present, as a measurement of h with ``md_sigma_m``; between known depths the
+  filter carries the rate of penetration learnt from them; the estimate is kept physical: the
+  rate is clipped to [0, ``max_rop_m_per_h``] (a near-bit tool does not drill backwards) and
+  held at zero while the tool is at rest (not rotating, quiet accelerometers: a survey stop).
+"""
+from __future__ import annotations
+
+from dataclasses import dataclass
+
+import numpy as np
+
+
+@dataclass
+class DepthFilterSettings:
+    """accel_sigma_ms2: 1σ of the along-hole acceleration measurement (vibration dominates;
+    None takes the vibration estimate handed in per sample). jerk_sigma: process noise on the
+    acceleration (m/s³). md_sigma_m: 1σ of a known depth. max_rop_m_per_h: upper bound of the
+    rate. rop_walk_m_per_h_per_sqrt_s: how fast the rate of penetration may change."""
+
+    accel_sigma_ms2: float | None = None
+    jerk_sigma: float = 1e-4
+    md_sigma_m: float = 0.05
+    max_rop_m_per_h: float = 400.0
+    rop_walk_m_per_h_per_sqrt_s: float = 2.0
+    start_md_m: float = 0.0
+
+
+class DepthFilter:
+    """Streaming KF2. ``update(dt, a_axial, accel_var, md_known, at_rest) -> (md, rop)``."""
+
+    def __init__(self, settings: DepthFilterSettings = DepthFilterSettings()):
+        self.s = settings
+        self.x = np.array([settings.start_md_m, 0.0, 0.0])
+        self.P = np.diag([1e4, (50.0 / 3600.0) ** 2, 1e-4])
+        self.have_depth = False
+        self._F = np.eye(3)
+        self._Q = np.zeros((3, 3))
+
+    def update(self, dt, a_axial, accel_var, md_known=np.nan, at_rest=False):
+        s = self.s
+        if dt > 0:
+            F = self._F
+            F[0, 1] = dt
+            F[0, 2] = 0.5 * dt * dt
+            F[1, 2] = dt
+            self.x = F @ self.x
+            q = self._Q
+            q[:] = 0.0
+            j2 = s.jerk_sigma**2
+            # white-jerk process noise plus a random walk of the rate of penetration
+            q[0, 0] = j2 * dt**5 / 20.0
+            q[0, 1] = q[1, 0] = j2 * dt**4 / 8.0
+            q[0, 2] = q[2, 0] = j2 * dt**3 / 6.0
+            q[1, 1] = j2 * dt**3 / 3.0 + (s.rop_walk_m_per_h_per_sqrt_s / 3600.0) ** 2 * dt
+            q[1, 2] = q[2, 1] = j2 * dt**2 / 2.0
+            q[2, 2] = j2 * dt
+            self.P = F @ self.P @ F.T + q
+        if np.isfinite(md_known):
+            self._scalar_update(0, md_known, s.md_sigma_m**2)
+            self.have_depth = True
+        if at_rest:
+            self._scalar_update(1, 0.0, (0.01 / 3600.0) ** 2)
+            self._scalar_update(2, 0.0, 1e-8)
+        elif np.isfinite(a_axial):
+            var = s.accel_sigma_ms2**2 if s.accel_sigma_ms2 is not None else max(float(accel_var), 1e-6)
+            self._scalar_update(2, a_axial, var)
+        # keep it physical
+        vmax = s.max_rop_m_per_h / 3600.0
+        if self.x[1] < 0.0:
+            self.x[1] = 0.0
+        elif self.x[1] > vmax:
+            self.x[1] = vmax
+        return float(self.x[0]), float(self.x[1])
+
+    def _scalar_update(self, i, z, r):
+        P = self.P
+        s = P[i, i] + r
+        k = P[:, i] / s
+        self.x = self.x + k * (z - self.x[i])
+        # Joseph form for a scalar measurement on state i
+        ikh = np.eye(3)
+        ikh[:, i] -= k
+        self.P = ikh @ P @ ikh.T + r * np.outer(k, k)
+
+    def batch(self, time, a_axial, accel_var, md_known=None, at_rest=None):
+        n = len(time)
+        md = np.empty(n)
+        rop = np.empty(n)
+        dts = np.diff(time, prepend=time[0])
+        for k in range(n):
+            md[k], rop[k] = self.update(
+                dts[k], a_axial[k], accel_var[k] if np.ndim(accel_var) else accel_var,
+                np.nan if md_known is None else md_known[k], False if at_rest is None else bool(at_rest[k]))
+        return md, rop

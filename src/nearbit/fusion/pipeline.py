@@ -1,0 +1,333 @@
+"""The seed's data-fusion method as a chain of streaming stages (``--method paper``).
+
+    fluxgates ──M8 interference correction──┐
+    accelerometers ──M3 rotation compensation──M2 fluxgate assist──┤
+    gyros ───────────────────────────────────────────────────────KF1 (attitude EKF)
+                                                   KF1 inclination ─ KF2 (depth)
+                                    KF1 angles + KF2 depth ─ KF3 (trajectory UKF)
+                           KF3 (I, A) + KF1 MTF ─ M7 dynamic GTF = MTF + Δ(I, A, θ)
+
+Each stage is a small object with explicit state, ``update`` per sample and ``batch`` over
+arrays; every stage is causal and feeds only forward, so running the stages' batches one after
+the other equals running the whole chain sample by sample (tested), and the chain runs in
+real time. Settings come from :class:`PaperSettings` (TOML table ``[paper]`` with sub-tables
+``magnetic``, ``rotation``, ``accel_assist``, ``kf1``, ``kf2``, ``kf3``, ``toolface``).
+"""
+from __future__ import annotations
+
+from dataclasses import dataclass, field, fields
+
+import numpy as np
+
+from ..config import ConfigError
+from ..conventions.rotations import angles_from_quat, dcm_from_quat
+from ..streams.results import SurveyResult
+from ..streams.stream import FLAG_GAP, FLAG_NAN, FLAG_SATURATED, ReferenceField, SensorStream, flag_reasons
+from .accel_assist import AccelAssistSettings, FluxgateAssistedAccel
+from .kf1 import AttitudeEKF, AttitudeFilterSettings, angle_sigmas
+from .kf2 import DepthFilter, DepthFilterSettings
+from .kf3 import TrajectoryFilterSettings, TrajectoryUKF, angles_of, axis
+from .magnetic import MagneticCorrectionSettings, MagneticInterferenceCorrector
+from .rotation import RotationCompensationSettings, RotationCompensator
+from .toolface import ToolfaceSettings, dynamic_toolface
+
+TWO_PI = 2.0 * np.pi
+
+
+@dataclass
+class PaperSettings:
+    """All settings of the paper pipeline; defaults work on the shipped scenarios."""
+
+    magnetic: MagneticCorrectionSettings = field(default_factory=MagneticCorrectionSettings)
+    rotation: RotationCompensationSettings = field(default_factory=RotationCompensationSettings)
+    accel_assist: AccelAssistSettings = field(default_factory=AccelAssistSettings)
+    kf1: AttitudeFilterSettings = field(default_factory=AttitudeFilterSettings)
+    kf2: DepthFilterSettings = field(default_factory=DepthFilterSettings)
+    kf3: TrajectoryFilterSettings = field(default_factory=TrajectoryFilterSettings)
+    toolface: ToolfaceSettings = field(default_factory=ToolfaceSettings)
+    #: slower than this (rpm) with vibration below rest_vibration_g the tool is at rest
+    rest_rpm: float = 3.0
+    rest_vibration_g: float = 0.05
+    #: a change of the interference correction worth this much field (µT) reopens KF1
+    reopen_correction_ut: float = 1.0
+
+    @classmethod
+    def from_dict(cls, data: dict | None, where: str = "[paper]") -> "PaperSettings":
+        out = cls()
+        if not data:
+            return out
+        for key, value in data.items():
+            if key in ("rest_rpm", "rest_vibration_g", "reopen_correction_ut"):
+                setattr(out, key, float(value))
+                continue
+            sub = getattr(out, key, None)
+            if sub is None or not isinstance(value, dict):
+                raise ConfigError(f"{where}: unknown setting '{key}'")
+            names = {f.name for f in fields(sub)}
+            for k, v in value.items():
+                if k not in names:
+                    raise ConfigError(f"{where}.{key}: unknown setting '{k}' (known: {', '.join(sorted(names))})")
+                setattr(sub, k, tuple(v) if isinstance(v, list) else v)
+        return out
+
+
+class StationDriver:
+    """Feeds KF3 with stations from KF1's per-sample angles and carries KF3's estimate back
+    to every sample (extrapolated along the arc from the last station)."""
+
+    def __init__(self, settings: TrajectoryFilterSettings):
+        self.s = settings
+        self.ukf_depth = TrajectoryUKF(settings, use_depth=True)
+        self.ukf_time = TrajectoryUKF(settings, use_depth=False)
+        self.ukf = None
+        self._sum = np.zeros(3)
+        self._n = 0
+        self._t_station = np.nan
+        self._md_station = np.nan
+        self._sig = (np.nan, np.nan)
+
+    def update(self, t, md, inc, azi, sig_inc, sig_azi):
+        """One sample: KF1 angles (rad) and 1σ, md (m, NaN when unknown). Returns KF3's
+        (inc, azi) carried to this sample (NaN before any station)."""
+        if np.isfinite(inc) and np.isfinite(azi):
+            self._sum += axis(inc, azi)
+            self._n += 1
+            self._sig = (sig_inc, sig_azi)
+        have_md = np.isfinite(md)
+        if self.ukf is None:
+            if self._n == 0:
+                return np.nan, np.nan
+            self._t_station = t
+            self._md_station = md
+            self.ukf = self.ukf_depth if have_md else self.ukf_time
+        use_depth = self.ukf is self.ukf_depth
+        dt = t - self._t_station
+        dmd = (md - self._md_station) if (use_depth and have_md and np.isfinite(self._md_station)) else 0.0
+        due = dt >= self.s.station_spacing_s or (use_depth and dmd >= self.s.station_spacing_m)
+        if self._n and (due or self.ukf.n_stations == 0):
+            m = self._sum / self._n
+            i, a = angles_of(m / np.linalg.norm(m))
+            ds = max(dmd, 0.0) if use_depth else dt
+            self.ukf.station(ds, dt, i, a, *self._sig)
+            self._sum[:] = 0.0
+            self._n = 0
+            self._t_station = t
+            if have_md:
+                self._md_station = md
+            dt = 0.0
+            dmd = 0.0
+        ds_since = dmd if use_depth else dt
+        return self.ukf.extrapolate(ds_since)
+
+    def batch(self, time, md, inc, azi, sig_inc, sig_azi):
+        n = len(time)
+        out = np.full((n, 2), np.nan)
+        mdv = np.full(n, np.nan) if md is None else md
+        for k in range(n):
+            out[k] = self.update(time[k], mdv[k], inc[k], azi[k], sig_inc[k], sig_azi[k])
+        return out[:, 0], out[:, 1]
+
+
+class PaperPipeline:
+    """The seed's method, M8 → M3 → M2 → KF1 → KF2 → KF3 → M7, on one stream."""
+
+    def __init__(self, reference: ReferenceField, accel_offset_m=(0.0, 0.0),
+                 settings: PaperSettings | None = None):
+        self.ref = reference
+        self.s = settings or PaperSettings()
+        self.s.rotation.offset_m = tuple(accel_offset_m)
+        self.m_n = reference.ned_ut()
+        self.magnetic = MagneticInterferenceCorrector(reference.total_ut, self.s.magnetic)
+        self.rotation = RotationCompensator(self.s.rotation)
+        self.assist = FluxgateAssistedAccel(self.s.accel_assist)
+        self.kf1 = AttitudeEKF(self.m_n, reference.gravity, self.s.kf1)
+        self.kf2 = DepthFilter(self.s.kf2)
+        self.stations = StationDriver(self.s.kf3)
+        self._t_prev = np.nan
+        self._md_known_ever = False
+        self._corr_prev = None
+
+    # per-sample path -----------------------------------------------------------------
+    def update(self, t, acc, mag, gyr, md=np.nan, flags=0):
+        """One sample; returns a dict of the row's outputs (angles in degrees)."""
+        acc, mag, gyr = _usable(np.asarray(acc, float), np.asarray(mag, float), np.asarray(gyr, float), flags)
+        dt = 0.0 if not np.isfinite(self._t_prev) else t - self._t_prev
+        self._t_prev = t
+        mag_c = self.magnetic.update(t, mag, gyr[2], dt if dt > 0 else 0.0).copy()
+        acc_c = self.rotation.update(acc, gyr, dt if dt > 0 else 1e-3).copy() if self.rotation.active else acc
+        acc_a = self.assist.update(acc_c, mag_c).copy()
+        c = self.magnetic.correction
+        corr = np.array([c.offset_x, c.offset_y, c.scale_x, c.scale_y])
+        trusted, reopen = self._mag_state(corr[None], np.array([c.valid]), gyr[None, 2])
+        if reopen[0]:
+            self.kf1.reopen()
+        have = self.kf1.update(t, gyr, acc_a, mag_c, acc_raw=acc_c, gap=bool(flags & FLAG_GAP),
+                               mag_trusted=bool(trusted[0]))
+        q = self.kf1.q.copy() if have else np.full(4, np.nan)
+        p = self.kf1.P[:3, :3].copy() if have else np.full((3, 3), np.nan)
+        vib = self.kf1._vib.copy() if have else np.full(3, np.nan)
+        kf1_status = self.kf1.status
+        rows = _Rows.single(t, md, acc_c, gyr, q, p, vib, kf1_status, flags, corr, c.valid)
+        return self._finish(rows, step=True).row(0)
+
+    # batch path ----------------------------------------------------------------------
+    def batch(self, stream: SensorStream) -> SurveyResult:
+        t = stream.time
+        acc, mag, gyr = _usable(stream.acc, stream.mag, stream.gyr, stream.flags)
+        mag_c, corr, corr_valid = self.magnetic.batch(t, mag, gyr[:, 2])
+        acc_c = self.rotation.batch(acc, gyr, t)
+        acc_a = self.assist.batch(acc_c, mag_c)
+        gap = (stream.flags & FLAG_GAP) != 0
+        trusted, reopen = self._mag_state(corr, corr_valid, gyr[:, 2])
+        q, p, kf1_status, vib = self.kf1.batch(t, gyr, acc_a, mag_c, acc_raw=acc_c, gap=gap,
+                                               mag_trusted=trusted, reopen=reopen)
+        md = stream.md if stream.md is not None else np.full(len(t), np.nan)
+        rows = _Rows(t, md, acc_c, gyr, q, p, vib, kf1_status, stream.flags, corr, corr_valid)
+        out = self._finish(rows, step=False)
+        return out.result(self.ref)
+
+    def _mag_state(self, corr, valid, omega_z):
+        """Per row: may KF1 trust the fluxgates (a correction exists, or the tool is not
+        rotating so none can be had, or M8 is off), and did the correction jump (reopen
+        KF1's covariance)? Stateful across calls so step and batch agree."""
+        n = len(valid)
+        trusted = np.empty(n, bool)
+        reopen = np.zeros(n, bool)
+        off = self.s.magnetic.method == "off"
+        thr = self.s.reopen_correction_ut
+        for k in range(n):
+            rotating = np.isfinite(omega_z[k]) and abs(omega_z[k]) * 60.0 / TWO_PI >= self.s.magnetic.min_rpm
+            trusted[k] = off or bool(valid[k]) or not rotating
+            if valid[k]:
+                prev = self._corr_prev
+                # a first fit, or a change of the correction worth thr µT over the field
+                if prev is None or (abs(corr[k, 0] - prev[0]) + abs(corr[k, 1] - prev[1])
+                                    + self.ref.total_ut * (abs(corr[k, 2] - prev[2]) + abs(corr[k, 3] - prev[3]))) > thr:
+                    reopen[k] = True
+                    self._corr_prev = corr[k].copy()
+        return trusted, reopen
+
+    def _finish(self, rows: "_Rows", step: bool) -> "_Rows":
+        """KF2, KF3 and M7 over rows (vectorised where the stage allows)."""
+        s = self.s
+        inc1, azi1, gtf1 = angles_from_quat(rows.q)
+        hm = np.einsum("nji,j->ni", dcm_from_quat(rows.q), self.m_n)
+        mtf1 = np.mod(np.arctan2(hm[:, 0], hm[:, 1]), TWO_PI)
+        sig = angle_sigmas(rows.q, rows.p, self.m_n)
+        # KF2: along-hole acceleration a = g cos I − acc_z (eq. 13 in our signs)
+        a_ax = self.ref.gravity * np.cos(inc1) - rows.acc_c[:, 2]
+        rest = (np.abs(rows.gyr[:, 2]) * 60.0 / TWO_PI < s.rest_rpm) & (
+            np.sum(np.nan_to_num(rows.vib, nan=np.inf), axis=1) < 3 * (s.rest_vibration_g * self.ref.gravity) ** 2)
+        if step:
+            dt = 0.0 if not np.isfinite(getattr(self, "_t_kf2", np.nan)) else rows.t[0] - self._t_kf2
+            self._t_kf2 = rows.t[0]
+            m, r = self.kf2.update(dt, a_ax[0], rows.vib[0, 2] if np.isfinite(rows.vib[0, 2]) else 1.0,
+                                   rows.md[0], bool(rest[0]))
+            md_est, rop = np.array([m]), np.array([r])
+        else:
+            md_est, rop = self.kf2.batch(rows.t, a_ax, np.where(np.isfinite(rows.vib[:, 2]), rows.vib[:, 2], 1.0),
+                                         rows.md, rest)
+        known = np.isfinite(rows.md)
+        seen = np.logical_or.accumulate(known) | self._md_known_ever
+        if known.any():
+            self._md_known_ever = True
+        md_out = np.where(seen, md_est, np.nan)
+        # KF3 on stations, carried to every sample
+        if step:
+            i3, a3 = self.stations.update(rows.t[0], md_out[0], inc1[0], azi1[0], sig[0, 0], sig[0, 1])
+            inc3, azi3 = np.array([i3]), np.array([a3])
+        else:
+            inc3, azi3 = self.stations.batch(rows.t, md_out, inc1, azi1, sig[:, 0], sig[:, 1])
+        # M7
+        dec = np.radians(self.ref.declination_deg)
+        azi3_mag = np.mod(azi3 - dec, TWO_PI)
+        gtf, vertical, along = dynamic_toolface(inc3, azi3_mag, mtf1, np.radians(self.ref.dip_deg), gtf1, s.toolface)
+        mtf = np.where(along, np.nan, mtf1)
+        azi = np.where(vertical, np.nan, azi3)
+        rows.out = dict(inc=inc3, azi=azi, gtf=gtf, mtf=mtf, md=md_out, rop=rop, sig=sig,
+                        inc1=inc1, azi1=azi1, gtf1=gtf1, vertical=vertical, along=along)
+        return rows
+
+
+def _usable(acc, mag, gyr, flags):
+    """Readings a stage may use: rows flagged NaN or saturated give no accelerometer or
+    fluxgate measurement (the gyro is kept where finite)."""
+    flags = np.asarray(flags)
+    bad = (flags & (FLAG_NAN | FLAG_SATURATED)) != 0
+    if not np.any(bad):
+        return acc, mag, gyr
+    acc = np.where(np.expand_dims(bad, -1), np.nan, acc)
+    mag = np.where(np.expand_dims(bad, -1), np.nan, mag)
+    gyr = np.where(np.isfinite(gyr), gyr, np.nan)
+    return acc, mag, gyr
+
+
+class _Rows:
+    """Per-row intermediate results shared by the step and batch paths."""
+
+    def __init__(self, t, md, acc_c, gyr, q, p, vib, kf1_status, flags, corr, corr_valid):
+        self.t = np.atleast_1d(np.asarray(t, float))
+        self.md = np.atleast_1d(np.asarray(md, float))
+        self.acc_c = np.atleast_2d(acc_c)
+        self.gyr = np.atleast_2d(gyr)
+        self.q = np.atleast_2d(q)
+        self.p = p if np.ndim(p) == 3 else p[None]
+        self.vib = np.atleast_2d(vib)
+        self.kf1_status = np.atleast_1d(np.asarray(kf1_status, dtype=object))
+        self.flags = np.atleast_1d(np.asarray(flags, dtype=np.uint8))
+        self.corr = np.atleast_2d(corr)
+        self.corr_valid = np.atleast_1d(corr_valid)
+        self.out = {}
+
+    @classmethod
+    def single(cls, t, md, acc_c, gyr, q, p, vib, kf1_status, flags, corr, valid):
+        return cls([t], [md], acc_c[None], gyr[None], q[None], p[None], vib[None], [kf1_status], [flags],
+                   np.array(corr)[None], [valid])
+
+    def status(self):
+        st = flag_reasons(self.flags)
+        k1 = self.kf1_status
+        extra = np.where(k1 == "ok", "", k1)
+        extra = np.where(self.out["vertical"] & (k1 == "ok"), "near_vertical", extra)
+        extra = np.where(self.out["along"] & (k1 == "ok"), np.where(extra == "", "along_field", extra + "+along_field"), extra)
+        both = np.where((st != "") & (extra != ""), st + "+" + extra, st + extra)
+        return np.where(both == "", "ok", both)
+
+    def columns_deg(self):
+        o = self.out
+        sig = np.degrees(o["sig"])
+        return {
+            "inc_deg": np.degrees(o["inc"]), "azi_deg": np.degrees(o["azi"]),
+            "gtf_deg": np.degrees(o["gtf"]), "mtf_deg": np.degrees(o["mtf"]),
+            "md_m": o["md"],
+            "inc_sigma_deg": sig[:, 0], "azi_sigma_deg": sig[:, 1], "gtf_sigma_deg": sig[:, 2],
+            "mtf_sigma_deg": sig[:, 3],
+            "inc_kf1_deg": np.degrees(o["inc1"]), "azi_kf1_deg": np.degrees(o["azi1"]),
+            "gtf_kf1_deg": np.degrees(o["gtf1"]),
+            "rop_m_per_h": o["rop"] * 3600.0,
+            "mag_offset_x_ut": self.corr[:, 0], "mag_offset_y_ut": self.corr[:, 1],
+            "mag_scale_x": self.corr[:, 2], "mag_scale_y": self.corr[:, 3],
+            "mag_corrected": self.corr_valid.astype(np.int8),
+        }
+
+    def row(self, i):
+        cols = self.columns_deg()
+        out = {"time_s": float(self.t[i]), "status": str(self.status()[i])}
+        out.update({k: float(v[i]) for k, v in cols.items()})
+        return out
+
+    def result(self, ref):
+        cols = self.columns_deg()
+        extra = {k: v for k, v in cols.items() if k not in ("inc_deg", "azi_deg", "gtf_deg", "mtf_deg", "md_m")}
+        md = cols["md_m"]
+        return SurveyResult(
+            time=self.t, inc=cols["inc_deg"], azi=cols["azi_deg"], gtf=cols["gtf_deg"], mtf=cols["mtf_deg"],
+            status=self.status(), md=None if not np.isfinite(md).any() else md, method="paper",
+            reference=ref, extra=extra,
+        )
+
+
+def process_paper(stream: SensorStream, reference: ReferenceField, accel_offset_m=(0.0, 0.0),
+                  settings: PaperSettings | None = None) -> SurveyResult:
+    """Run the paper pipeline over a whole stream (batch path)."""
+    return PaperPipeline(reference, accel_offset_m, settings).batch(stream)

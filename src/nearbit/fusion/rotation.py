@@ -1,0 +1,81 @@
+"""M3: rotation-speed compensation of the radial accelerometers (seed §2, "转速补偿").
+
+An accelerometer at radial offset r = (rx, ry, 0) from the tool axis of a string turning at
+ω_z reads, besides gravity (CONVENTIONS.md),
+
+    − (ω̇ × r + ω × (ω × r)) = ω_z² (rx, ry, 0) − ω̇_z (−ry, rx, 0)
+
+(the centripetal term outward, the tangential term against the spin-up). This stage adds the
+opposite back. ω_z comes from the z gyro; ω̇_z from a constant-acceleration (α-β) tracker of
+the gyro, which is causal and has two numbers of state. The seed gives no equation for this
+step; this is the physics it names.
+"""
+from __future__ import annotations
+
+from dataclasses import dataclass
+
+import numpy as np
+
+
+@dataclass
+class RotationCompensationSettings:
+    """offset_m: (rx, ry) of the accelerometers from the axis, m.
+    rate_tracker_tc_s: time constant of the ω̇_z tracker, s (shorter follows stick-slip
+    better, longer is less noisy)."""
+
+    offset_m: tuple = (0.0, 0.0)
+    rate_tracker_tc_s: float = 0.25
+
+
+class RotationCompensator:
+    """Per-sample: ``update(acc, gyr, dt) -> acc_compensated``; ``batch`` over arrays gives
+    the same numbers. State: the tracked (ω_z, ω̇_z)."""
+
+    def __init__(self, settings: RotationCompensationSettings = RotationCompensationSettings()):
+        self.s = settings
+        self.rx, self.ry = (float(v) for v in settings.offset_m)
+        self.omega = np.nan
+        self.omega_dot = 0.0
+        self._out = np.zeros(3)
+
+    @property
+    def active(self) -> bool:
+        return self.rx != 0.0 or self.ry != 0.0
+
+    def _gains(self, dt):
+        # critically damped α-β tracker with time constant tc: poles at exp(-dt/tc)
+        p = np.exp(-dt / self.s.rate_tracker_tc_s)
+        alpha = 1.0 - p * p
+        beta = (1.0 - p) ** 2 / dt
+        return alpha, beta
+
+    def update(self, acc, gyr, dt):
+        wz = gyr[2]
+        if not np.isfinite(wz):
+            self._out[:] = acc
+            return self._out
+        if not np.isfinite(self.omega):
+            self.omega, self.omega_dot = wz, 0.0
+        else:
+            alpha, beta = self._gains(dt)
+            pred = self.omega + self.omega_dot * dt
+            resid = wz - pred
+            self.omega = pred + alpha * resid
+            self.omega_dot = self.omega_dot + beta * resid
+        w2 = wz * wz
+        self._out[0] = acc[0] - w2 * self.rx - self.omega_dot * self.ry
+        self._out[1] = acc[1] - w2 * self.ry + self.omega_dot * self.rx
+        self._out[2] = acc[2]
+        return self._out
+
+    def batch(self, acc, gyr, time):
+        """Compensate arrays acc (n, 3), gyr (n, 3) at times time (n,)."""
+        acc = np.asarray(acc, float)
+        out = acc.copy()
+        if not self.active:
+            return out
+        n = len(time)
+        dts = np.diff(time, prepend=time[0] - (time[1] - time[0] if n > 1 else 1.0))
+        for k in range(n):
+            out[k] = self.update(acc[k], gyr[k], dts[k])
+        return out

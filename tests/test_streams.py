@@ -287,6 +287,29 @@ def test_clipping_detected_without_a_range(base, write_csv):
     assert report.n_saturated == 5
 
 
+def test_clipping_heuristic_on_vibration(clean_stream):
+    """Heavy quantised vibration: unclipped, nothing is flagged; clipped at ±2 g (isolated
+    samples at the rails, not in runs), the rail rows are flagged."""
+    _, stream, _ = clean_stream
+    n = 20000
+    rng = np.random.default_rng(8)
+    vib = np.round(rng.normal(0.0, 1.5 * G_STANDARD, (n, 3)) / 0.01) * 0.01
+    vib[:, 2] += G_STANDARD
+    cols = {"time_s": np.arange(n) / 100.0}
+    for i, a in enumerate("xyz"):
+        cols[f"acc_{a}"] = vib[:, i]
+        cols[f"mag_{a}"] = np.full(n, stream.mag[0, i])
+        cols[f"gyr_{a}"] = rng.normal(0.0, 0.01, n)
+    s, report = stream_from_columns(cols)
+    assert report.n_saturated == 0
+    full = 2.0 * G_STANDARD
+    clipped = {k: (np.clip(v, -full, full) if k.startswith("acc") else v) for k, v in cols.items()}
+    s, report = stream_from_columns(clipped)
+    rail = (np.abs(vib) >= full).any(axis=1)
+    assert rail.sum() > 1000
+    assert np.array_equal((s.flags & FLAG_SATURATED) != 0, rail)
+
+
 def test_steady_readings_are_not_clipping(scenario, tmp_path):
     """A steady 120 rpm (12.6 rad/s, above the 10 rad/s plausibility floor) noise-free or
     coarsely quantised gyro stays at its extreme for most rows: that is not saturation."""

@@ -137,14 +137,19 @@ def simulate(sc: Scenario, duration_s: float | None = None) -> tuple[SensorStrea
         rpm_now = rpm * (1.0 + amp * np.sin(w_ss * tt))
         return 2.0 * np.pi / 60.0 * rpm_now, rpm_now
 
+    def string_angle(tt):
+        """ψ on the sample grid tt = arange(m)/fs (Simpson on samples and midpoints)."""
+        om, _ = string_rate(tt)
+        if len(tt) > 1:
+            om_mid, _ = string_rate(tt[:-1] + 0.5 / fs)
+            steps = (om[:-1] + 4.0 * om_mid + om[1:]) / (6.0 * fs)
+            out = np.concatenate([[0.0], np.cumsum(steps)])
+        else:
+            out = np.zeros(len(tt))
+        return out + (np.radians(sc.initial_toolface_deg) - 0.5 * np.pi)
+
     omega_z, rpm_now = string_rate(t)
-    if n > 1:
-        omega_mid, _ = string_rate(t[:-1] + 0.5 / fs)
-        psi_inc = (omega_z[:-1] + 4.0 * omega_mid + omega_z[1:]) / (6.0 * fs)
-        psi = np.concatenate([[0.0], np.cumsum(psi_inc)])
-    else:
-        psi = np.zeros(n)
-    psi += np.radians(sc.initial_toolface_deg) - 0.5 * np.pi
+    psi = string_angle(t)
 
     # wobble: coning of the axis at wobble_hz, amplitude ramped with the segment
     wamp, dwamp = ramped_profile(t, starts, wob_v, rpm_ramps, 0.0)
@@ -158,9 +163,20 @@ def simulate(sc: Scenario, duration_s: float | None = None) -> tuple[SensorStrea
 
     if sc.align_mtf is not None:
         # shift the toolface phase so that the clean MTF at the given time is the given value
+        # (the sample of the whole run, even when only a shorter prefix is simulated, so
+        # that --duration-s gives the first rows of the whole run)
         t_al, mtf_target = float(sc.align_mtf[0]), np.radians(float(sc.align_mtf[1]))
-        j = int(np.clip(round(t_al * fs), 0, n - 1))
-        c_j = _dcm(azi[j:j + 1], inc[j:j + 1], psi[j:j + 1], alpha[j:j + 1], beta[j:j + 1])[0]
+        n_full = int(np.floor(sc.duration_s * fs + 1e-9))
+        j = int(np.clip(round(t_al * fs), 0, max(n_full - 1, 0)))
+        if j < n:
+            c_j = _dcm(azi[j:j + 1], inc[j:j + 1], psi[j:j + 1], alpha[j:j + 1], beta[j:j + 1])[0]
+        else:
+            tj = np.arange(j + 1) / fs
+            t1 = tj[-1:]
+            wamp_j, _ = ramped_profile(t1, starts, wob_v, rpm_ramps, 0.0)
+            c_j = _dcm(ramped_profile(t1, starts, azi_t, ramps, np.radians(sc.initial_azimuth_deg))[0],
+                       ramped_profile(t1, starts, inc_t, ramps, np.radians(sc.initial_inclination_deg))[0],
+                       string_angle(tj)[-1:], wamp_j * np.sin(wf * t1), wamp_j * np.cos(wf * t1))[0]
         b_j = c_j.T @ m_n
         psi += mtf_target - float(magnetic_toolface(b_j[0], b_j[1]))
 

@@ -29,6 +29,9 @@ DEPTH_UNITS = {"m": 1.0, "ft": 0.3048}
 
 #: a step longer than this many nominal periods is a gap
 GAP_FACTOR = 1.5
+#: with a full-scale range given, a reading within this fraction of it is saturated: an ADC's
+#: top code sits up to one LSB below the nominal range (a 12-bit ±FS converter: 5e-4 FS)
+SATURATION_REL_TOL = 1e-3
 
 
 class StreamError(ValueError):
@@ -65,7 +68,8 @@ class Units:
 
 @dataclass(frozen=True)
 class SensorRanges:
-    """Full-scale ranges in canonical units; a reading at or beyond one is saturated. None
+    """Full-scale ranges in canonical units; a reading at or beyond one (within
+    SATURATION_REL_TOL) is saturated. None
     means: detect clipping as a run of readings stuck at the channel's extreme."""
 
     accel: Optional[float] = None
@@ -246,8 +250,10 @@ def stream_from_columns(cols: dict, source="<memory>", units: Units = Units(),
 
 
 def _stuck_at_extreme(x: np.ndarray, min_level: float) -> np.ndarray:
-    """Rows whose reading sits at the channel's extreme value in a run of >= 3 samples:
-    the signature of a clipped (saturated) sensor when its range is not given."""
+    """Rows whose reading sits at the channel's extreme value, the signature of a clipped
+    (saturated) sensor when its range is not given: at least 3 readings at exactly the
+    extreme, either 3 in a row or more of them than readings within 2 % below it (clipped
+    vibration piles up at the rail; an unclipped tail thins out towards its maximum)."""
     finite = np.isfinite(x)
     if not finite.any():
         return np.zeros(x.shape, bool)
@@ -263,9 +269,10 @@ def _stuck_at_extreme(x: np.ndarray, min_level: float) -> np.ndarray:
         at = x == extreme
         if at.sum() < 3:
             continue
-        # a run of three equal extremes in a row
+        # a run of three equal extremes in a row, or a pile-up at the extreme
         run = at[:-2] & at[1:-1] & at[2:]
-        if run.any():
+        near = finite & ~at & (np.abs(x - extreme) <= 0.02 * abs(extreme))
+        if run.any() or at.sum() > near.sum():
             out |= at
     return out
 
@@ -298,12 +305,14 @@ def _build_stream(path, cols, units, ranges, reference, report, check_units, lin
     bad = ~np.isfinite(np.hstack([acc, mag, gyr])).all(axis=1)
     flags[bad] |= FLAG_NAN
     sat = np.zeros(n, bool)
-    for arr, rng, floor in ((acc, ranges.accel, 2.0 * G_STANDARD), (mag, ranges.mag, 200.0),
+    # plausibility floors: a clip is at least this far out (a ±2 g accelerometer quantised
+    # with its top code below 2 g still clips above 1.5 g)
+    for arr, rng, floor in ((acc, ranges.accel, 1.5 * G_STANDARD), (mag, ranges.mag, 200.0),
                             (gyr, ranges.gyro, 10.0)):
         for k in range(3):
             x = arr[:, k]
             if rng is not None:
-                sat |= np.abs(x) >= rng
+                sat |= np.abs(x) >= rng * (1.0 - SATURATION_REL_TOL)
             else:
                 sat |= _stuck_at_extreme(x, floor)
     flags[sat] |= FLAG_SATURATED

@@ -70,7 +70,7 @@ def _misfit(a, p, q, h, c):
 
 
 def short_collar(g, b, reference: ReferenceField, limit: float = GEOMETRY_LIMIT,
-                 iterations: int = 30) -> ShortCollar:
+                 iterations: int = 60) -> ShortCollar:
     """Short-collar azimuth from readings g (n, 3) (any unit) and b (n, 3) µT, and the
     reference field (F µT, dip, declination). See the module docstring for the method."""
     g = np.atleast_2d(np.asarray(g, float))
@@ -108,6 +108,8 @@ def short_collar(g, b, reference: ReferenceField, limit: float = GEOMETRY_LIMIT,
             f_half = _misfit(a_half, p, q, h, c)
             a = np.where(worse, np.where(f_half < f, a_half, a), a_new)
             f = np.where(worse, np.minimum(f_half, f), f_new)
+            if np.nanmax(np.abs(step), initial=0.0) < 1e-12:
+                break
         sols.append(wrap_2pi(a))
         fits.append(f)
     sols = np.array(sols)

@@ -103,8 +103,8 @@ def _check_site(lat, lon, alt_m):
         raise GeomagError(f"latitude {lat!r}: must be within ±90°")
     if not np.isfinite(lon) or not -180.0 <= lon <= 360.0:
         raise GeomagError(f"longitude {lon!r}: must be within -180..360°")
-    if not np.isfinite(alt_m) or not -12_000.0 <= alt_m <= 100_000.0:
-        raise GeomagError(f"altitude {alt_m!r} m: outside -12 km..100 km")
+    if not np.isfinite(alt_m) or not -12_000.0 <= alt_m <= 2_000_000.0:
+        raise GeomagError(f"altitude {alt_m!r} m: outside -12 km..2000 km")
 
 
 def field_at(lat, lon, date, alt_m: float = 0.0, model: str = "igrf") -> GeomagneticField:

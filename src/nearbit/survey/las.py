@@ -19,6 +19,7 @@ from .stations import Stations
 from .trajectory import TieIn, Trajectory
 
 LAS_NULL = -999.25
+LENGTH_SCALE = {"m": 1.0, "": 1.0, "f": 0.3048, "ft": 0.3048, "feet": 0.3048}
 
 
 def _new_las(well: str, index_mnemonic: str):
@@ -128,7 +129,7 @@ def read_las_stations(path) -> Stations:
     if inc is None or azi is None:
         raise StreamError(f"{path}: ~Curve section: need an inclination (INC) and an azimuth (AZI) curve")
     unit = (index.unit or "m").strip().lower()
-    scale = {"m": 1.0, "": 1.0, "f": 0.3048, "ft": 0.3048, "feet": 0.3048}.get(unit)
+    scale = LENGTH_SCALE.get(unit)
     if scale is None:
         raise StreamError(f"{path}: ~Curve section: depth unit '{index.unit}' not understood (m or ft)")
     for c in (inc, azi):
@@ -137,9 +138,12 @@ def read_las_stations(path) -> Stations:
             raise StreamError(f"{path}: ~Curve '{c.mnemonic}': unit '{c.unit}', expected degrees")
     md = np.asarray(index.data, float) * scale
     tie = None
-    tv, ns, ew = curve("TVD"), curve("NS", "DISPNS"), curve("EW", "DISPEW")
+    tv = curve("TVD")
+    ns = curve("NS", "DISPNS", "+N/-S", "N/S", "NORTH")
+    ew = curve("EW", "DISPEW", "+E/-W", "E/W", "EAST")
     if tv is not None and ns is not None and ew is not None:
-        v = [float(np.asarray(c.data, float)[0]) * scale for c in (tv, ns, ew)]
+        v = [float(np.asarray(c.data, float)[0]) * LENGTH_SCALE.get((c.unit or unit).strip().lower(), scale)
+             for c in (tv, ns, ew)]
         if all(np.isfinite(v)):
             tie = TieIn(float(md[0]), *v)
     extra = {}

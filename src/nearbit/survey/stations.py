@@ -85,12 +85,42 @@ def _check_angles(path, cols, line_of):
             raise StreamError(f"{path}: line {line_of(i)}, column '{c}': {x[i]:g}° is outside 0..{hi:g}")
 
 
+def read_numeric_table(path, required=()) -> dict:
+    """:func:`nearbit.streams.io.read_table`, with a parse error located to file, line and
+    column (the reader's own message names only the column number)."""
+    import csv
+    import re
+
+    try:
+        return read_table(path, required=required)
+    except StreamError as exc:
+        m = re.search(r"column #(\d+)", str(exc))
+        if not m or str(path).lower().endswith((".parquet", ".pq")):
+            raise
+        k = int(m.group(1))
+        with open(path, newline="", encoding="utf-8-sig") as fh:
+            rows = csv.reader(fh)
+            header = [c.strip() for c in next(rows)]
+            name = header[k] if k < len(header) else f"#{k + 1}"
+            for lineno, row in enumerate(rows, start=2):
+                if k >= len(row):
+                    raise StreamError(f"{path}: line {lineno}: row too short, no value for column '{name}'") from None
+                cell = row[k].strip()
+                if cell == "":
+                    continue
+                try:
+                    float(cell)
+                except ValueError:
+                    raise StreamError(f"{path}: line {lineno}, column '{name}': non-numeric value '{cell[:40]}'") from None
+        raise
+
+
 def read_stations_csv(path) -> Stations:
     """A stations CSV (md_m, inc_deg, azi_deg [, gtf_deg, mtf_deg, tvd_m, north_m, east_m,
     raw / QC columns]). Empty angle cells are allowed (dropped later); a missing column, a
     non-numeric cell or an out-of-range angle is a one-line StreamError naming file, line
     and column."""
-    cols = read_table(path, required=("md_m", "inc_deg", "azi_deg"))
+    cols = read_numeric_table(path, required=("md_m", "inc_deg", "azi_deg"))
     _check_angles(path, cols, lambda i: i + 2)
     md = cols["md_m"]
     if not np.isfinite(md).all():
@@ -278,7 +308,7 @@ def read_stations(path, md_step: float | None = None, at_stops: bool = False,
 
         st = read_las_stations(path)
     else:
-        cols = read_table(path)
+        cols = read_numeric_table(path)
         if is_result_table(cols) and "inc_deg" in cols and "azi_deg" in cols:
             from ..streams.results import read_result  # full validation of the contract's columns
 

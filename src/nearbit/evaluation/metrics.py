@@ -110,5 +110,12 @@ def format_table(stats: dict, title: str = "") -> str:
     return "\n".join(lines)
 
 
+def _finite_or_none(v):
+    return None if isinstance(v, float) and not np.isfinite(v) else v
+
+
 def to_json(stats: dict, **meta) -> str:
-    return json.dumps({**meta, **{a: s.as_dict() for a, s in stats.items()}}, indent=2)
+    """JSON of evaluate()'s output; a statistic with no scored rows (NaN) is null, so the text
+    is strict JSON."""
+    body = {a: {k: _finite_or_none(v) for k, v in s.as_dict().items()} for a, s in stats.items()}
+    return json.dumps({**meta, **body}, indent=2, allow_nan=False)

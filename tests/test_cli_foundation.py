@@ -1,0 +1,129 @@
+"""The foundation end to end through the CLI: simulate → process --method direct → evaluate,
+on every shipped scenario (shortened with --duration-s, except interference, run whole)."""
+from __future__ import annotations
+
+import json
+from concurrent.futures import ThreadPoolExecutor
+
+import numpy as np
+import pytest
+
+from nearbit.sim import load_scenario, shipped_scenarios
+from nearbit.streams.io import read_table
+
+SENSOR_COLUMNS = ["time_s", "acc_x", "acc_y", "acc_z", "mag_x", "mag_y", "mag_z", "gyr_x", "gyr_y", "gyr_z"]
+#: seconds simulated per scenario (None: the whole run)
+DURATIONS = {"lab": 30.0, "interference": None, "field": 60.0, "field-full": 20.0}
+
+
+def pipeline(cli, name, root):
+    out = root / name
+    args = ["simulate", name, "--out", out]
+    if DURATIONS[name] is not None:
+        args += ["--duration-s", DURATIONS[name]]
+    steps = {"simulate": cli(*args)}
+    if steps["simulate"].returncode:
+        return out, steps
+    run = json.loads((out / "run.json").read_text())
+    ref = run["reference"]
+    steps["process"] = cli("process", out / "sensors.csv", "-o", out / "RESULT.csv", "--method", "direct",
+                           "--field-ut", ref["total_ut"], "--dip-deg", ref["dip_deg"],
+                           "--declination-deg", ref["declination_deg"],
+                           "--accel-offset-m", ",".join(str(x) for x in run["accel_offset_m"]))
+    steps["evaluate"] = cli("evaluate", out / "RESULT.csv", out / "truth.csv", "--json")
+    return out, steps
+
+
+@pytest.fixture(scope="module")
+def runs(cli, tmp_path_factory):
+    root = tmp_path_factory.mktemp("e2e")
+    with ThreadPoolExecutor(max_workers=4) as pool:
+        futures = {n: pool.submit(pipeline, cli, n, root) for n in DURATIONS}
+        return {n: f.result() for n, f in futures.items()}
+
+
+def test_every_shipped_scenario_is_covered():
+    assert set(shipped_scenarios()) == set(DURATIONS)
+
+
+@pytest.mark.parametrize("name", sorted(DURATIONS))
+def test_end_to_end(runs, name):
+    out, steps = runs[name]
+    for step, p in steps.items():
+        assert p.returncode == 0, (step, p.stderr)
+        assert "Traceback" not in p.stderr
+    assert set(steps) == {"simulate", "process", "evaluate"}
+    sc = load_scenario(name)
+    n = int(round((DURATIONS[name] or sc.duration_s) * sc.sample_rate_hz))
+    sensors = read_table(out / "sensors.csv")
+    truth = read_table(out / "truth.csv")
+    result = read_table(out / "RESULT.csv")
+    assert list(sensors)[:10] == SENSOR_COLUMNS
+    assert {"time_s", "inc_deg", "azi_deg", "gtf_deg", "mtf_deg", "md_m"} <= set(truth)
+    assert list(result)[:7] == ["time_s", "inc_deg", "azi_deg", "gtf_deg", "mtf_deg", "md_m", "status"]
+    assert len(sensors["time_s"]) == len(truth["time_s"]) == len(result["time_s"]) == n
+    assert np.array_equal(result["time_s"], sensors["time_s"])
+    assert np.array_equal(truth["time_s"], sensors["time_s"])
+    assert np.all(np.diff(sensors["time_s"]) > 0)
+    run = json.loads((out / "run.json").read_text())
+    assert run["samples"] == n and run["seed"] == sc.seed and run["reference"]["dip_deg"] == sc.dip_deg
+    # angles in range, every row has an estimate and status 'ok' (no bad samples simulated)
+    assert (result["inc_deg"] >= 0).all() and (result["inc_deg"] <= 180).all()
+    for c in ("azi_deg", "gtf_deg", "mtf_deg"):
+        assert (result[c] >= 0).all() and (result[c] < 360).all()
+    assert set(result["status"]) == {"ok"}
+    stats = json.loads(steps["evaluate"].stdout)
+    for a in ("inc", "azi", "gtf", "mtf"):
+        assert stats[a]["n_scored"] + stats[a]["n_missing"] <= n
+    assert stats["inc"]["n_scored"] == n and stats["mtf"]["n_scored"] == n
+    if sc.md_channel == "stops":  # depth known at the connections only
+        assert np.isnan(sensors["md_m"]).any()
+
+
+def test_interference_whole_run(runs):
+    """Inclination 0.5°: azimuth and gravity toolface are not scored (null, strict JSON); the
+    fluxgate interference is what the direct MTF gets wrong, by degrees, at rest."""
+    out, steps = runs["interference"]
+    stats = json.loads(steps["evaluate"].stdout)
+    assert stats["azi"]["n_scored"] == 0 and stats["azi"]["max"] is None
+    assert stats["gtf"]["n_scored"] == 0
+    res = read_table(out / "RESULT.csv")
+    tru = read_table(out / "truth.csv")
+    rest = (tru["time_s"] >= 70.0) & (tru["time_s"] <= 80.0)
+    err = (res["mtf_deg"] - tru["mtf_deg"] + 180.0) % 360.0 - 180.0
+    assert np.abs(tru["mtf_deg"][tru["time_s"] == 75.0] - 30.0).max() < 1e-9
+    assert 3.0 < np.abs(np.median(err[rest])) < 15.0
+    # at rest (no vibration, 0.5 mg noise) the direct inclination is good to a few 0.01°,
+    # while the rotating, vibrating part (1 g) spoils it by tens of degrees on average
+    assert np.abs(res["inc_deg"] - tru["inc_deg"])[rest].max() < 0.2
+    assert stats["inc"]["mean"] > 5.0
+
+
+def test_lab_direct_suffers_from_vibration(runs):
+    """The seed's point: with 1-3 g vibration the direct inclination is off by degrees."""
+    stats = json.loads(runs["lab"][1]["evaluate"].stdout)
+    assert stats["inc"]["mean"] > 2.0 and stats["gtf"]["max"] > 40.0
+
+
+def test_simulate_parquet_and_process_it(cli, tmp_path):
+    p = cli("simulate", "lab", "--out", tmp_path, "--duration-s", "1", "--format", "parquet")
+    assert p.returncode == 0, p.stderr
+    p = cli("process", tmp_path / "sensors.parquet", "-o", tmp_path / "R.parquet", "--method", "direct",
+            "--field-ut", "53.74", "--dip-deg", "55.8")
+    assert p.returncode == 0, p.stderr
+    res = read_table(tmp_path / "R.parquet")
+    assert len(res["time_s"]) == 100
+
+
+def test_usage_errors_are_one_line(cli, tmp_path, clean_stream):
+    cases = [
+        (["simulate", "no-such-scenario", "--out", tmp_path / "x"], "no such scenario"),
+        (["process", tmp_path / "missing.csv", "-o", tmp_path / "R.csv", "--field-ut", "50", "--dip-deg", "60",
+          "--method", "direct"], "no such file"),
+        (["evaluate", tmp_path / "missing.csv", tmp_path / "t.csv"], "no such file"),
+    ]
+    for args, text in cases:
+        p = cli(*args)
+        assert p.returncode == 2, args
+        assert len(p.stderr.splitlines()) == 1 and text in p.stderr and "Traceback" not in p.stderr
+    assert not (tmp_path / "R.csv").exists()

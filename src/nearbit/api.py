@@ -7,8 +7,8 @@ from .streams.results import SurveyResult
 from .streams.stream import ReferenceField, SensorStream
 
 #: method names; ``DEFAULT_METHOD`` is the project's best
-METHODS = ("direct", "paper")
-DEFAULT_METHOD = "paper"
+METHODS = ("direct", "paper", "nearbit")
+DEFAULT_METHOD = "nearbit"
 
 
 def process(
@@ -34,6 +34,16 @@ def process(
 
         settings = config if isinstance(config, PaperSettings) else PaperSettings.from_dict((config or {}).get("paper"))
         return process_paper(stream, reference, accel_offset_m, settings)
+    if method == "nearbit":
+        from .fusion.pipeline import PaperSettings, process_paper
+
+        if isinstance(config, PaperSettings):
+            settings = config
+        else:
+            settings = PaperSettings.from_dict((config or {}).get("nearbit"), "[nearbit]", PaperSettings.nearbit())
+        result = process_paper(stream, reference, accel_offset_m, settings)
+        result.method = "nearbit"
+        return result
     raise ValueError(f"unknown method '{method}' (choose from {', '.join(METHODS)})")
 
 

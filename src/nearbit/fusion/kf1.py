@@ -53,7 +53,10 @@ class AttitudeFilterSettings:
     interference correction's first fit) before aligning on what it has. gate_sigma:
     innovations beyond this many σ on any accelerometer axis are shocks. reopen_deg: 1σ the
     attitude covariance is reopened to when the fluxgate model changes under the filter
-    (a new interference correction).
+    (a new interference correction). axial_mag_bias_ut: 1σ prior of an axial (drill-string)
+    fluxgate bias estimated as a seventh state (0 = not estimated, the paper's model). The
+    radial fluxgates' offsets are M8's job; the axial one no revolution can show, but the
+    known field (F, dip) and gravity make it observable.
     """
 
     gyro_noise_dps: float = 0.05
@@ -66,6 +69,34 @@ class AttitudeFilterSettings:
     align_wait_s: float = 20.0
     gate_sigma: float = 4.0
     reopen_deg: float = 10.0
+    axial_mag_bias_ut: float = 0.0
+
+
+def _qmul(p, q):
+    """Hamilton product of two 4-sequences (scalar code: this is the per-sample path)."""
+    p0, p1, p2, p3 = p
+    q0, q1, q2, q3 = q
+    return np.array([
+        p0 * q0 - p1 * q1 - p2 * q2 - p3 * q3,
+        p0 * q1 + p1 * q0 + p2 * q3 - p3 * q2,
+        p0 * q2 - p1 * q3 + p2 * q0 + p3 * q1,
+        p0 * q3 + p1 * q2 - p2 * q1 + p3 * q0,
+    ])
+
+
+def _qnorm(q):
+    n = np.sqrt(q[0] * q[0] + q[1] * q[1] + q[2] * q[2] + q[3] * q[3])
+    return q / n if q[0] >= 0.0 else -q / n
+
+
+def _dcm(q):
+    """C_bn(q), eq. (1), scalar code."""
+    q0, q1, q2, q3 = q
+    return np.array([
+        [q0 * q0 + q1 * q1 - q2 * q2 - q3 * q3, 2.0 * (q1 * q2 - q0 * q3), 2.0 * (q1 * q3 + q0 * q2)],
+        [2.0 * (q1 * q2 + q0 * q3), q0 * q0 - q1 * q1 + q2 * q2 - q3 * q3, 2.0 * (q2 * q3 - q0 * q1)],
+        [2.0 * (q1 * q3 - q0 * q2), 2.0 * (q2 * q3 + q0 * q1), q0 * q0 - q1 * q1 - q2 * q2 + q3 * q3],
+    ])
 
 
 def _exp_quat(vx, vy, vz):
@@ -122,7 +153,8 @@ class AttitudeEKF:
         self.g = float(gravity)
         self.q = np.array([1.0, 0.0, 0.0, 0.0])
         self.bias = np.zeros(3)
-        self.P = np.zeros((6, 6))
+        self.mag_bias_z = 0.0
+        self.P = np.zeros((7, 7))
         self.aligned = False
         self.status = "warm_up"
         # alignment accumulators
@@ -136,11 +168,10 @@ class AttitudeEKF:
         self._w_prev = np.full(3, np.nan)
         self._vib = np.full(3, np.nan)
         # work arrays (no allocation in the update's linear algebra beyond numpy temporaries)
-        self._H = np.zeros((6, 6))
+        self._H = np.zeros((6, 7))
         self._R = np.zeros((6, 6))
-        self._Q = np.zeros((6, 6))
-        self._phi = np.eye(6)
-        self._eye6 = np.eye(6)
+        self._phi = np.eye(7)
+        self._eye = np.eye(7)
         self.n_gated = 0
 
     # ------------------------------------------------------------------ propagation
@@ -159,10 +190,10 @@ class AttitudeEKF:
     def _propagate(self, w, dt, gyro_ok, gap):
         wb = w - self.bias
         vx, vy, vz = wb * dt
-        self.q = quat_normalize(quat_multiply(self.q, _exp_quat(vx, vy, vz)))
+        self.q = _qnorm(_qmul(self.q, _exp_quat(vx, vy, vz)))
         phi = self._phi
         phi[:3, :3] = _rot_from_vec(-vx, -vy, -vz)
-        phi[:3, 3:] = -dt * np.eye(3)
+        phi[:3, 3:6] = -dt * np.eye(3)
         q_th = (self.s.gyro_noise_dps * DEG * dt) ** 2
         q_b = (self.s.gyro_bias_walk_dps_per_sqrt_s * DEG) ** 2 * dt
         self.P = phi @ self.P @ phi.T
@@ -182,9 +213,9 @@ class AttitudeEKF:
     def _accumulate_alignment(self, w, dt, acc, mag):
         if self._n_align > 0:
             vx, vy, vz = w * dt
-            self._q_rel = quat_normalize(quat_multiply(self._q_rel, _exp_quat(vx, vy, vz)))
+            self._q_rel = _qnorm(_qmul(self._q_rel, _exp_quat(vx, vy, vz)))
         if np.isfinite(acc).all() and np.isfinite(mag).all():
-            c = dcm_from_quat(self._q_rel)  # current tool frame -> first sample's frame
+            c = _dcm(self._q_rel)  # current tool frame -> first sample's frame
             self._sum_g += c @ acc
             self._sum_b += c @ mag
             self._sum_gg += float(acc @ acc)
@@ -198,7 +229,7 @@ class AttitudeEKF:
         b0 = self._sum_b / n
         c0 = triad(b0, g0, self.m_n, self.g_n)
         q0 = quat_from_dcm(c0)
-        self.q = quat_normalize(quat_multiply(q0, self._q_rel))
+        self.q = _qnorm(_qmul(q0, self._q_rel))
         # per-axis vibration variance from the spread of |acc|² about g²
         var_total = max(self._sum_gg / n - float(g0 @ g0), 3 * self.s.accel_noise_ms2**2)
         self._vib[:] = var_total / 3.0
@@ -208,17 +239,21 @@ class AttitudeEKF:
         self.P[0, 0] = self.P[1, 1] = self.P[2, 2] = s_att**2
         sb = (self.s.gyro_bias_dps * DEG) ** 2
         self.P[3, 3] = self.P[4, 4] = self.P[5, 5] = sb
+        self.P[6, 6] = self.s.axial_mag_bias_ut**2
         self.aligned = True
 
     # ------------------------------------------------------------------ update
     def _measure(self, acc, mag, acc_raw, use_acc, use_mag):
-        c = dcm_from_quat(self.q)
+        c = _dcm(self.q)
         hm = c.T @ self.m_n
-        hg = c.T @ self.g_n
+        hm_field = hm.copy()
+        hm[2] += self.mag_bias_z
+        hg = c[2] * self.g
         H = self._H
         H[:] = 0.0
-        _skew_into(H[0:3, 0:3], hm)
+        _skew_into(H[0:3, 0:3], hm_field)
         _skew_into(H[3:6, 0:3], hg)
+        H[2, 6] = 1.0
         R = self._R
         R[:] = 0.0
         rm = self.s.mag_noise_ut**2
@@ -248,20 +283,24 @@ class AttitudeEKF:
         if not rows:
             return False
         z = np.concatenate([mag - hm, acc - hg])
-        idx = np.array(rows)
-        Hs = H[idx]
-        Rs = R[np.ix_(idx, idx)]
-        zs = z[idx]
+        if len(rows) == 6:
+            Hs, Rs, zs = H, R, z
+        else:
+            idx = np.array(rows)
+            Hs = H[idx]
+            Rs = R[np.ix_(idx, idx)]
+            zs = z[idx]
         P = self.P
         PHt = P @ Hs.T
         S = Hs @ PHt + Rs
         K = np.linalg.solve(S, PHt.T).T
         dx = K @ zs
-        ikh = self._eye6 - K @ Hs
+        ikh = self._eye - K @ Hs
         self.P = ikh @ P @ ikh.T + K @ Rs @ K.T
         self.P = 0.5 * (self.P + self.P.T)
-        self.q = quat_normalize(quat_multiply(self.q, _exp_quat(dx[0], dx[1], dx[2])))
+        self.q = _qnorm(_qmul(self.q, _exp_quat(dx[0], dx[1], dx[2])))
         self.bias += dx[3:6]
+        self.mag_bias_z += dx[6]
         return True
 
     def reopen(self):

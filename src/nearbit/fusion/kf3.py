@@ -176,9 +176,27 @@ class TrajectoryUKF:
         """(inc, azi) carried ds_since beyond the last station along the arc."""
         if self.n_stations == 0:
             return np.nan, np.nan
-        if self.n_stations == 1 or ds_since <= 0 or not self.last_ds > 0:
-            return float(self.x[0]), float(self.x[1])
-        t = constant_curvature_step(axis(self.x[2], self.x[3]), axis(self.x[0], self.x[1]),
-                                    min(ds_since / self.last_ds, 10.0))
-        i, a = angles_of(t)
-        return float(i), float(a)
+        x = np.array(self.x) if self.n_stations > 1 else np.array([self.x[0], self.x[1], self.x[0], self.x[1]])
+        i, a = extrapolate_arc(x[None], np.array([self.last_ds]), np.array([ds_since]))
+        return float(i[0]), float(a[0])
+
+
+def extrapolate_arc(x, last_ds, ds_since):
+    """Vectorised carry of KF3 states x (n, 4) = (I_k, A_k, I_{k−1}, A_{k−1}) by ds_since
+    beyond station k along the constant-curvature arc (Δs(k) = last_ds). Returns (inc, azi)."""
+    x = np.asarray(x, float)
+    t_cur = np.stack([np.sin(x[:, 0]) * np.cos(x[:, 1]), np.sin(x[:, 0]) * np.sin(x[:, 1]), np.cos(x[:, 0])], -1)
+    t_prev = np.stack([np.sin(x[:, 2]) * np.cos(x[:, 3]), np.sin(x[:, 2]) * np.sin(x[:, 3]), np.cos(x[:, 2])], -1)
+    with np.errstate(invalid="ignore", divide="ignore"):
+        ratio = np.where((last_ds > 0) & (ds_since > 0), np.minimum(ds_since / np.where(last_ds > 0, last_ds, 1.0), 10.0), 0.0)
+    g = np.arctan2(np.linalg.norm(np.cross(t_prev, t_cur), axis=-1), np.sum(t_prev * t_cur, axis=-1))
+    big = g > 1e-9
+    gs = np.where(big, g, 1.0)
+    dg = g * ratio
+    a = np.where(big, np.sin(g + dg) / np.sin(gs), 1.0 + ratio)
+    b = np.where(big, np.sin(dg) / np.sin(gs), ratio)
+    t = a[:, None] * t_cur - b[:, None] * t_prev
+    t /= np.linalg.norm(t, axis=-1, keepdims=True)
+    inc = np.arctan2(np.hypot(t[:, 0], t[:, 1]), t[:, 2])
+    azi = np.mod(np.arctan2(t[:, 1], t[:, 0]), TWO_PI)
+    return inc, azi

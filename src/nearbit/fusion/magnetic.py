@@ -33,7 +33,11 @@ TWO_PI = 2.0 * np.pi
 
 @dataclass
 class MagneticCorrectionSettings:
-    """method: 'lsq' or 'minmax' (the paper's), or 'off'. revs_per_fit: turns per window.
+    """method: 'lsq' or 'minmax' (the paper's), or 'off'. radius: the common radius r₀ the
+    corrected circle is scaled to: 'field' = √(F² − B̄z²) as eq. (27) has it, or 'mean' = the
+    geometric mean of the fitted semi-axes (equalises x and y only). 'field' turns any axial
+    (z) interference into a radial scale error as well, since B̄z then carries it; 'mean'
+    does not. revs_per_fit: turns per window.
     min_rpm: slower than this the tool counts as not rotating. window_max: buffer size in
     samples (fixed, so the stage allocates nothing per sample). radius_tolerance: a fit whose
     mean radius differs from r₀ by more than this fraction is rejected. max_residual_ut: a fit
@@ -43,6 +47,7 @@ class MagneticCorrectionSettings:
     the running mean of the last accepted fits (up to this many; 1 uses each fit alone)."""
 
     method: str = "lsq"
+    radius: str = "field"
     revs_per_fit: float = 1.0
     min_rpm: float = 5.0
     window_max: int = 8192
@@ -107,6 +112,8 @@ class MagneticInterferenceCorrector:
     def __init__(self, total_field_ut: float, settings: MagneticCorrectionSettings = MagneticCorrectionSettings()):
         if settings.method not in ("lsq", "minmax", "off"):
             raise ValueError(f"magnetic correction method must be lsq, minmax or off, not {settings.method!r}")
+        if settings.radius not in ("field", "mean"):
+            raise ValueError(f"magnetic correction radius must be field or mean, not {settings.radius!r}")
         self.s = settings
         self.total = float(total_field_ut)
         n = int(settings.window_max)
@@ -160,10 +167,16 @@ class MagneticInterferenceCorrector:
             self.n_rejected += 1
             return
         cx, cy, sx, sy, radius = fit
+        r0_field = r0
+        if self.s.radius == "mean":
+            # r0 / r = scale, so the semi-axes are r0/sx, r0/sy; rescale to their geometric mean
+            rx, ry = r0 / sx, r0 / sy
+            r0 = np.sqrt(rx * ry)
+            sx, sy = r0 / rx, r0 / ry
         xs = (b[:, 0] - cx) * sx
         ys = (b[:, 1] - cy) * sy
         resid = np.sqrt(np.mean((np.hypot(xs, ys) - r0) ** 2))
-        if abs(radius / r0 - 1.0) > self.s.radius_tolerance or resid > self.s.max_residual_ut:
+        if abs(radius / r0_field - 1.0) > self.s.radius_tolerance or resid > self.s.max_residual_ut:
             self.n_rejected += 1
             return
         # running mean of the recent fits: each revolution's fit carries noise of its own

@@ -26,7 +26,7 @@ from ..streams.stream import FLAG_GAP, FLAG_NAN, FLAG_SATURATED, ReferenceField,
 from .accel_assist import AccelAssistSettings, FluxgateAssistedAccel
 from .kf1 import AttitudeEKF, AttitudeFilterSettings, angle_sigmas
 from .kf2 import DepthFilter, DepthFilterSettings
-from .kf3 import TrajectoryFilterSettings, TrajectoryUKF, angles_of, axis
+from .kf3 import TrajectoryFilterSettings, TrajectoryUKF, angles_of, axis, extrapolate_arc
 from .magnetic import MagneticCorrectionSettings, MagneticInterferenceCorrector
 from .rotation import RotationCompensationSettings, RotationCompensator
 from .toolface import ToolfaceSettings, dynamic_toolface
@@ -52,8 +52,21 @@ class PaperSettings:
     reopen_correction_ut: float = 1.0
 
     @classmethod
-    def from_dict(cls, data: dict | None, where: str = "[paper]") -> "PaperSettings":
+    def nearbit(cls) -> "PaperSettings":
+        """The project's best settings of the same chain (``--method nearbit``), each change
+        measured on the shipped scenarios (README): M8 rescales to the fitted circle's own
+        radius, not √(F² − Bz²), which any axial interference corrupts; KF1 estimates the axial
+        fluxgate bias; the M2 pre-filter is off (it averages what KF1 averages anyway and its
+        correlated output only costs KF1 accuracy)."""
         out = cls()
+        out.magnetic.radius = "mean"
+        out.kf1.axial_mag_bias_ut = 2.0
+        out.accel_assist.form = "off"
+        return out
+
+    @classmethod
+    def from_dict(cls, data: dict | None, where: str = "[paper]", base: "PaperSettings | None" = None) -> "PaperSettings":
+        out = base or cls()
         if not data:
             return out
         for key, value in data.items():
@@ -86,9 +99,9 @@ class StationDriver:
         self._md_station = np.nan
         self._sig = (np.nan, np.nan)
 
-    def update(self, t, md, inc, azi, sig_inc, sig_azi):
-        """One sample: KF1 angles (rad) and 1σ, md (m, NaN when unknown). Returns KF3's
-        (inc, azi) carried to this sample (NaN before any station)."""
+    def _advance(self, t, md, inc, azi, sig_inc, sig_azi):
+        """Station bookkeeping for one sample; returns the active UKF and the arc length
+        since its last station (None before any station)."""
         if np.isfinite(inc) and np.isfinite(azi):
             self._sum += axis(inc, azi)
             self._n += 1
@@ -96,7 +109,7 @@ class StationDriver:
         have_md = np.isfinite(md)
         if self.ukf is None:
             if self._n == 0:
-                return np.nan, np.nan
+                return None, 0.0
             self._t_station = t
             self._md_station = md
             self.ukf = self.ukf_depth if have_md else self.ukf_time
@@ -116,16 +129,39 @@ class StationDriver:
                 self._md_station = md
             dt = 0.0
             dmd = 0.0
-        ds_since = dmd if use_depth else dt
-        return self.ukf.extrapolate(ds_since)
+        return self.ukf, (dmd if use_depth else dt)
+
+    def update(self, t, md, inc, azi, sig_inc, sig_azi):
+        """One sample: KF1 angles (rad) and 1σ, md (m, NaN when unknown). Returns KF3's
+        (inc, azi) carried to this sample (NaN before any station)."""
+        ukf, ds_since = self._advance(t, md, inc, azi, sig_inc, sig_azi)
+        if ukf is None:
+            return np.nan, np.nan
+        return ukf.extrapolate(ds_since)
 
     def batch(self, time, md, inc, azi, sig_inc, sig_azi):
         n = len(time)
-        out = np.full((n, 2), np.nan)
+        x = np.full((n, 4), np.nan)
+        last = np.zeros(n)
+        since = np.zeros(n)
         mdv = np.full(n, np.nan) if md is None else md
         for k in range(n):
-            out[k] = self.update(time[k], mdv[k], inc[k], azi[k], sig_inc[k], sig_azi[k])
-        return out[:, 0], out[:, 1]
+            ukf, ds_since = self._advance(time[k], mdv[k], inc[k], azi[k], sig_inc[k], sig_azi[k])
+            if ukf is None or ukf.n_stations == 0:
+                continue
+            xs = ukf.x
+            if ukf.n_stations > 1:
+                x[k] = xs
+            else:
+                x[k] = (xs[0], xs[1], xs[0], xs[1])
+            last[k] = ukf.last_ds
+            since[k] = ds_since
+        out_i = np.full(n, np.nan)
+        out_a = np.full(n, np.nan)
+        ok = np.isfinite(x).all(axis=1)
+        if ok.any():
+            out_i[ok], out_a[ok] = extrapolate_arc(x[ok], last[ok], since[ok])
+        return out_i, out_a
 
 
 class PaperPipeline:

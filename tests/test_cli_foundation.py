@@ -127,3 +127,23 @@ def test_usage_errors_are_one_line(cli, tmp_path, clean_stream):
         assert p.returncode == 2, args
         assert len(p.stderr.splitlines()) == 1 and text in p.stderr and "Traceback" not in p.stderr
     assert not (tmp_path / "R.csv").exists()
+
+
+def test_simulate_into_a_folder_named_like_the_scenario(cli, tmp_path):
+    """`nearbit simulate lab --out lab`, twice: the second run must still find the shipped
+    scenario, not try to read the folder ./lab as a scenario file."""
+    for _ in range(2):
+        p = cli("simulate", "lab", "--out", "lab", "--duration-s", "0.5", cwd=tmp_path)
+        assert p.returncode == 0, p.stderr
+    assert len((tmp_path / "lab" / "sensors.csv").read_text().splitlines()) == 51
+    p = cli("simulate", "lab/", "--out", "x", cwd=tmp_path)
+    assert p.returncode == 2 and p.stderr.strip() == "nearbit: lab/: is a directory, not a scenario file"
+
+
+def test_unwritable_result_is_one_line(cli, tmp_path, clean_stream):
+    blocker = tmp_path / "file"
+    blocker.write_text("")
+    out = blocker / "R.csv"  # a folder that cannot be made: a file is in the way
+    p = cli("process", clean_stream[0], "-o", out, "--field-ut", "48.3", "--dip-deg", "63.5", "--method", "direct")
+    assert p.returncode == 2 and "Traceback" not in p.stderr
+    assert len(p.stderr.splitlines()) == 1 and f"{out}: cannot write" in p.stderr

@@ -175,16 +175,22 @@ def load_scenario(path_or_name) -> Scenario:
     """Load a scenario file, or a shipped scenario by name (``lab``, ``interference``,
     ``field``, ``field-full``)."""
     p = Path(path_or_name)
-    if not p.exists():
+    if not p.is_file():
+        # a shipped name wins over a folder of that name (e.g. the output of an earlier
+        # `nearbit simulate lab --out lab`)
         shipped = Path(__file__).resolve().parent.parent / "scenarios" / f"{path_or_name}.toml"
-        if shipped.exists():
+        if shipped.is_file():
             p = shipped
+        elif p.exists():
+            raise ScenarioError(f"{path_or_name}: is a directory, not a scenario file")
         else:
             raise ScenarioError(f"{path_or_name}: no such scenario file (shipped: {', '.join(shipped_scenarios())})")
     try:
         data = tomllib.loads(p.read_text(encoding="utf-8"))
     except tomllib.TOMLDecodeError as exc:
         raise ScenarioError(f"{p}: not valid TOML: {exc}") from None
+    except (OSError, UnicodeDecodeError) as exc:
+        raise ScenarioError(f"{p}: cannot read: {exc}") from None
     return scenario_from_dict(data, str(p))
 
 

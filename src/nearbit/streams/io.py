@@ -405,14 +405,16 @@ def _write_table(columns: dict, path: Path, null_masks: Optional[dict] = None) -
             arrays[name] = pa.array(values)
     table = pa.table(arrays)
     path = Path(path)
-    path.parent.mkdir(parents=True, exist_ok=True)
     tmp = path.with_name(f".{path.name}.partial")
     try:
+        path.parent.mkdir(parents=True, exist_ok=True)
         if path.suffix.lower() in (".parquet", ".pq"):
             pq.write_table(table, tmp)
         else:
             pacsv.write_csv(table, tmp, write_options=pacsv.WriteOptions(quoting_style="none"))
         os.replace(tmp, path)
+    except OSError as exc:  # unwritable folder, a directory in the way, disk full: one line
+        raise StreamError(f"{path}: cannot write: {exc.strerror or exc}") from None
     finally:
         if tmp.exists():
             tmp.unlink()

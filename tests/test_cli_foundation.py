@@ -147,3 +147,11 @@ def test_unwritable_result_is_one_line(cli, tmp_path, clean_stream):
     p = cli("process", clean_stream[0], "-o", out, "--field-ut", "48.3", "--dip-deg", "63.5", "--method", "direct")
     assert p.returncode == 2 and "Traceback" not in p.stderr
     assert len(p.stderr.splitlines()) == 1 and f"{out}: cannot write" in p.stderr
+
+
+def test_simulate_refuses_a_non_positive_duration(cli, tmp_path):
+    for d in ("0", "-3"):
+        p = cli("simulate", "lab", "--out", tmp_path / d, "--duration-s", d)
+        assert p.returncode == 2 and "Traceback" not in p.stderr
+        assert p.stderr.strip() == f"nearbit: lab: duration {d} s: must be > 0"
+        assert not (tmp_path / d / "sensors.csv").exists()

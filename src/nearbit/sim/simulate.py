@@ -26,7 +26,7 @@ import numpy as np
 from ..conventions.formulas import magnetic_toolface, wrap_2pi
 from ..conventions.rotations import angles_from_dcm, earth_field_ned, quat_from_dcm, rot_x, rot_y, rot_z
 from ..streams.stream import ReferenceField, SensorStream
-from .scenario import Scenario
+from .scenario import Scenario, ScenarioError
 
 EARTH_RATE = 7.2921159e-5  # rad/s
 
@@ -110,6 +110,8 @@ def _segment_arrays(sc: Scenario):
 
 def simulate(sc: Scenario, duration_s: float | None = None) -> tuple[SensorStream, Truth]:
     """Simulate a scenario; returns the sensor stream and its truth (see module docstring)."""
+    if duration_s is not None and not duration_s > 0:
+        raise ScenarioError(f"{sc.name}: duration {duration_s:g} s: must be > 0")
     rng = np.random.default_rng(sc.seed)
     fs = float(sc.sample_rate_hz)
     total = sc.duration_s if duration_s is None else min(duration_s, sc.duration_s)

@@ -16,6 +16,7 @@ import numpy as np
 from ..config import ConfigError
 from ..sim.scenario import ScenarioError
 from ..streams.io import StreamError
+from .options import reference_from_options, reference_options
 
 EXIT_USAGE = 2
 
@@ -112,12 +113,17 @@ def simulate(scenario, out_dir, duration_s, seed, fmt):
     from ..sim.simulate import simulate as run_sim
     from ..streams.io import write_stream, write_table
 
+    if duration_s is not None and not duration_s > 0:
+        raise UserError(f"--duration-s {duration_s:g}: must be > 0")
     sc = load_scenario(scenario)
     if seed is not None:
         sc.seed = seed
     stream, truth = run_sim(sc, duration_s)
     out = Path(out_dir)
-    out.mkdir(parents=True, exist_ok=True)
+    try:
+        out.mkdir(parents=True, exist_ok=True)
+    except OSError as exc:
+        raise UserError(f"{out}: cannot write: {exc.strerror}") from None
     ext = "csv" if fmt == "csv" else "parquet"
     write_stream(stream, out / f"sensors.{ext}")
     write_table(truth.columns(), out / f"truth.{ext}")
@@ -133,39 +139,47 @@ def simulate(scenario, out_dir, duration_s, seed, fmt):
 @cli.command()
 @click.argument("sensors", type=click.Path(dir_okay=False))
 @click.option("-o", "--output", required=True, type=click.Path(dir_okay=False), help="RESULT.csv (or .parquet)")
-@click.option("--field-ut", type=float, default=None, help="reference total field F, µT")
-@click.option("--dip-deg", type=float, default=None, help="reference dip, degrees, down positive")
-@click.option("--declination-deg", type=float, default=0.0, show_default=True,
-              help="declination, degrees east positive (0: azimuths are magnetic)")
+@reference_options
 @click.option("--accel-offset-m", default="0,0", show_default=True, help="radial offset RX,RY of the accelerometers, m")
-@click.option("--method", default=None, help="direct | paper | ... (default: the project's best)")
-@click.option("--config", "config_path", type=click.Path(dir_okay=False), default=None, help="method settings, TOML")
+@click.option("--method", default=None, help="nearbit (default, the project's best) | paper | direct")
+@click.option("--config", "config_path", type=click.Path(dir_okay=False), default=None,
+              help="method settings, TOML with a [paper] or [nearbit] table")
 @with_unit_options
 @report_user_errors
-def process(sensors, output, field_ut, dip_deg, declination_deg, accel_offset_m, method, config_path, **units):
-    """Survey angles for every sample of SENSORS (IO-CONTRACT.md)."""
+def process(sensors, output, field_ut, dip_deg, declination_deg, lat, lon, date_text, alt_m, model, gravity_ms2,
+            accel_offset_m, method, config_path, **units):
+    """Survey angles for every sample of SENSORS (IO-CONTRACT.md).
+
+    The reference field is --field-ut/--dip-deg [--declination-deg], or a site and date
+    (--lat/--lon/--date, IGRF-14 or WMM). RESULT has one row per input sample; the run's
+    reference, method and settings are written beside it as RESULT.json.
+    """
     from .. import api
-    from ..streams.stream import ReferenceField
 
     method = method or api.DEFAULT_METHOD
     if method not in api.METHODS:
         raise UserError(f"--method: unknown method '{method}' (choose from {', '.join(api.METHODS)})")
-    if field_ut is None or dip_deg is None:
-        raise UserError("the reference field is needed: give --field-ut and --dip-deg")
-    if not (1.0 <= field_ut <= 100.0):
-        raise UserError(f"--field-ut {field_ut:g}: an Earth field is 20-70 µT (is it in nT?)")
-    if not (-90.0 <= dip_deg <= 90.0):
-        raise UserError(f"--dip-deg {dip_deg:g}: dip must be within ±90°")
+    reference = reference_from_options(field_ut, dip_deg, declination_deg, lat, lon, date_text, alt_m, model,
+                                       gravity_ms2)
     offset = parse_pair(accel_offset_m, "--accel-offset-m")
-    reference = ReferenceField(field_ut, dip_deg, declination_deg)
     config = None
     if config_path:
         from ..config import load_config
 
         config = load_config(config_path)
     stream = load_stream(sensors, reference=reference, **units)
-    result = api.process(stream, method=method, reference=reference, accel_offset_m=offset, config=config)
+    try:
+        result = api.process(stream, method=method, reference=reference, accel_offset_m=offset, config=config)
+    except ConfigError as exc:
+        raise UserError(f"{config_path}: {exc}") from None
     result.write(output)
+    meta = {
+        "method": method, "input": str(sensors), "rows": len(result),
+        "reference": reference.as_dict(), "accel_offset_m": list(offset),
+        "site": None if lat is None else {"lat": lat, "lon": lon, "date": date_text, "alt_m": alt_m, "model": model},
+        "status_counts": {str(k): int(v) for k, v in zip(*np.unique(result.status.astype(str), return_counts=True))},
+    }
+    Path(output).with_suffix(".json").write_text(json.dumps(meta, indent=2) + "\n")
     n_no = int(np.sum(~np.isfinite(result.inc)))
     click.echo(f"{method}: {len(result)} rows -> {output}" + (f" ({n_no} without an estimate, see status)" if n_no else ""))
 

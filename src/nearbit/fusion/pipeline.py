@@ -56,12 +56,10 @@ class PaperSettings:
         """The project's best settings of the same chain (``--method nearbit``), each change
         measured on the shipped scenarios (README): M8 rescales to the fitted circle's own
         radius, not √(F² − Bz²), which any axial interference corrupts; KF1 estimates the axial
-        fluxgate bias; the M2 pre-filter is off (it averages what KF1 averages anyway and its
-        correlated output only costs KF1 accuracy)."""
+        fluxgate bias (observable from the known field and gravity)."""
         out = cls()
         out.magnetic.radius = "mean"
         out.kf1.axial_mag_bias_ut = 2.0
-        out.accel_assist.form = "off"
         return out
 
     @classmethod

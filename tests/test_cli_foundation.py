@@ -112,7 +112,10 @@ def test_simulate_parquet_and_process_it(cli, tmp_path):
             "--field-ut", "53.74", "--dip-deg", "55.8")
     assert p.returncode == 0, p.stderr
     res = read_table(tmp_path / "R.parquet")
-    assert len(res["time_s"]) == 100
+    from nearbit.sim import load_scenario
+
+    # one second of the lab scenario: as many rows as its sample rate
+    assert len(res["time_s"]) == round(load_scenario("lab").sample_rate_hz)
 
 
 def test_usage_errors_are_one_line(cli, tmp_path, clean_stream):
@@ -135,7 +138,10 @@ def test_simulate_into_a_folder_named_like_the_scenario(cli, tmp_path):
     for _ in range(2):
         p = cli("simulate", "lab", "--out", "lab", "--duration-s", "0.5", cwd=tmp_path)
         assert p.returncode == 0, p.stderr
-    assert len((tmp_path / "lab" / "sensors.csv").read_text().splitlines()) == 51
+    from nearbit.sim import load_scenario
+
+    # header plus half a second of the lab scenario's samples
+    assert len((tmp_path / "lab" / "sensors.csv").read_text().splitlines()) == 1 + round(0.5 * load_scenario("lab").sample_rate_hz)
     p = cli("simulate", "lab/", "--out", "x", cwd=tmp_path)
     assert p.returncode == 2 and p.stderr.strip() == "nearbit: lab/: is a directory, not a scenario file"
 

@@ -268,7 +268,7 @@ def test_same_seed_same_bytes_via_cli(cli, tmp_path):
     assert outs["a"] == outs["b"]
     assert outs["a"]["sensors.csv"] != outs["c"]["sensors.csv"]
     assert outs["a"]["truth.csv"] == outs["c"]["truth.csv"]
-    assert len(outs["a"]["sensors.csv"].splitlines()) == 201
+    assert len(outs["a"]["sensors.csv"].splitlines()) == 1 + round(2 * load_scenario("lab").sample_rate_hz)
 
 
 def test_shorter_run_is_a_prefix_of_the_whole_run():
@@ -279,7 +279,7 @@ def test_shorter_run_is_a_prefix_of_the_whole_run():
         _, whole = simulate(sc)
         _, short = simulate(sc, 10.0)
         n = len(short.time)
-        assert n == 1000
+        assert n == round(10.0 * sc.sample_rate_hz)
         assert np.array_equal(short.quaternion, whole.quaternion[:n]), name
     sc = load_scenario("interference")
     _, whole = simulate(sc)

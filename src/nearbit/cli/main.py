@@ -113,8 +113,6 @@ def simulate(scenario, out_dir, duration_s, seed, fmt):
     from ..sim.simulate import simulate as run_sim
     from ..streams.io import write_stream, write_table
 
-    if duration_s is not None and not duration_s > 0:
-        raise UserError(f"--duration-s {duration_s:g}: must be > 0")
     sc = load_scenario(scenario)
     if seed is not None:
         sc.seed = seed
@@ -214,12 +212,14 @@ def evaluate(result, truth, settle_s, as_json):
               help="folder for the simulated data, results and plots")
 @click.option("--full", is_flag=True, help="use the full-length field scenario (slow)")
 @click.option("--no-plots", is_flag=True, help="skip the PNG plots")
+@click.option("--peers", is_flag=True, help="also run the general attitude filters (needs nearbit[peers])")
 @report_user_errors
-def demo(out_dir, full, no_plots):
-    """Simulate the shipped scenarios, run every method and print the evaluation tables."""
+def demo(out_dir, full, no_plots, peers):
+    """Reproduce the seed's experiments E1-E3 on the shipped scenarios: every method, the
+    paper's figures beside ours, PNG plots in OUT."""
     from ..demo import run_demo
 
-    run_demo(Path(out_dir), full=full, plots=not no_plots, echo=click.echo)
+    run_demo(Path(out_dir), full=full, plots=not no_plots, echo=click.echo, peers=peers)
 
 
 from . import survey_cmds  # noqa: E402

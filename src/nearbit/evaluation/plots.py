@@ -39,6 +39,10 @@ METHOD_COLOURS = {
     "vqf-tuned": "tab:green", "vqf-offline": "tab:cyan", "fusion": "tab:purple",
     "madgwick": "tab:brown", "mahony": "tab:pink",
 }
+#: markers and line styles of the sweep's lines, so methods that agree still show apart
+METHOD_MARKERS = {"direct": ("o", "-"), "paper": ("s", "--"), "nearbit": ("o", "-"), "vqf": ("^", "-"),
+                  "vqf-tuned": ("v", "-"), "vqf-offline": ("^", ":"), "fusion": ("D", "-"),
+                  "madgwick": ("<", "-"), "mahony": (">", "-")}
 _OTHER_COLOURS = ("tab:orange", "tab:gray", "gold", "navy", "teal", "maroon")
 #: most points drawn per line; longer series are reduced to the min and max of each bin, so
 #: spikes stay visible
@@ -411,7 +415,9 @@ def plot_sweep(table, path, angles=("inc", "azi", "gtf"), ratio=True, title="", 
             for i, m in enumerate(methods):
                 s = series(rate, m, key)
                 if len(s):
-                    (h,) = ax.plot(s[:, 0], s[:, 1], "o-", ms=3.5, lw=1.2, color=_colour(m, i), label=m)
+                    mk, ls = METHOD_MARKERS.get(m, ("o", "-"))
+                    (h,) = ax.plot(s[:, 0], s[:, 1], marker=mk, ls=ls, ms=4.5 if mk == "s" else 3.5,
+                                   mfc="none" if mk == "s" else None, lw=1.2, color=_colour(m, i), label=m)
                     lines.setdefault(m, h)
             if panel in ("inc", "azi"):
                 b = series(rate, methods[0], f"{panel}_bound") if methods else np.zeros((0, 2))
@@ -430,7 +436,7 @@ def plot_sweep(table, path, angles=("inc", "azi", "gtf"), ratio=True, title="", 
             if p == 0:
                 ax.set_title(f"{rate:g} Hz" if np.isfinite(rate) else "", fontsize=10)
             if c == 0:
-                ax.set_ylabel("RMS / bound" if panel == "ratio"
+                ax.set_ylabel("RMS at hold end ÷ bound\n(mean of inc, azi)" if panel == "ratio"
                               else f"{ANGLE_LABELS.get(panel, panel)}\nRMS error (deg)")
             if p == len(panels) - 1:
                 ax.set_xlabel("vibration σ (g per axis)")

@@ -106,34 +106,41 @@ def run_demo(out_dir: Path, full: bool = False, plots: bool = True, echo=print, 
 
 
 def _e1(run, report):
-    from .evaluation.bound import hold_bounds, hold_ratios
+    from .evaluation.bound import crlb_whole_run, hold_bounds, hold_ratios
 
     sc, stream, truth, results = run
     tru = truth.columns()
     holds = hold_bounds(sc, truth)
+    whole = crlb_whole_run(sc, truth, [h.t_end for h in holds])
     lines = [f"\n== E1 lab test ({sc.name}): {conditions(sc)}",
              "   errors against truth, degrees; all rows with an estimate (azimuth where inc >= 5°, GTF where inc >= 3°)",
              f"{'method':<11}{'inc max':>8}{'min':>7}{'mean':>7}{'var':>8} |{'azi max':>8}{'min':>7}{'mean':>7}{'var':>8}"
-             f" |{'gtf mean':>9}{'p95':>7}{'max':>7} |{'bound ratio inc/azi':>20}{'samples/s':>11}"]
+             f" |{'gtf mean':>9}{'p95':>7}{'max':>7} |{'hold-bound':>11}{'run-bound':>11}{'samples/s':>11}"]
     p = PAPER_E1
     lines.append(f"{'seed paper':<11}{p['inc']['max']:>8.2f}{p['inc']['min']:>7.2f}{p['inc']['mean']:>7.2f}{p['inc']['variance']:>8.2f} |"
                  f"{p['azi']['max']:>8.2f}{p['azi']['min']:>7.2f}{p['azi']['mean']:>7.2f}{p['azi']['variance']:>8.2f} |"
-                 f"{'-':>9}{'-':>7}{'<10':>7} |{'-':>20}{'-':>11}")
+                 f"{'-':>9}{'-':>7}{'<10':>7} |{'-':>11}{'-':>11}{'-':>11}")
     report["E1"] = {}
     for m, r in results.items():
         s = evaluate(r.columns(), tru)
         hr = hold_ratios(r, truth, holds)
         ri = np.nanmean([h["inc_ratio"] for h in hr])
         ra = np.nanmean([h["azi_ratio"] for h in hr])
-        report["E1"][m] = {"stats": {a: v.as_dict() for a, v in s.items()}, "bound_ratio_inc": ri, "bound_ratio_azi": ra}
+        wi = np.nanmean([h["inc_rms"] / b for h, b in zip(hr, whole["inc_deg"])])
+        wa = np.nanmean([h["azi_rms"] / b for h, b in zip(hr, whole["azi_deg"])])
+        report["E1"][m] = {"stats": {a: v.as_dict() for a, v in s.items()}, "hold_ratio_inc": ri, "hold_ratio_azi": ra,
+                           "run_ratio_inc": wi, "run_ratio_azi": wa}
         i, a, g = s["inc"], s["azi"], s["gtf"]
         lines.append(f"{m:<11}{_fmt(i.max)}{_fmt(i.min, 7)}{_fmt(i.mean, 7)}{_fmt(i.variance)} |"
                      f"{_fmt(a.max)}{_fmt(a.min, 7)}{_fmt(a.mean, 7)}{_fmt(a.variance)} |"
-                     f"{_fmt(g.mean, 9)}{_fmt(g.p95, 7)}{_fmt(g.max, 7)} |{f'{ri:.2f}/{ra:.2f}':>20}{r.extra_rate:>11.0f}")
-    lines.append("   bound ratio: RMS error over the last second of each steady hold / Cramér-Rao bound of that hold alone,"
-                 " mean over holds; below 1 means the filter carried information across holds through the gyro")
+                     f"{_fmt(g.mean, 9)}{_fmt(g.p95, 7)}{_fmt(g.max, 7)} |{f'{ri:.2f}/{ra:.2f}':>11}{f'{wi:.2f}/{wa:.2f}':>11}"
+                     f"{r.extra_rate:>11.0f}")
+    lines.append("   bound ratios inc/azi: RMS error over the last second of each steady hold divided by the Cramér-Rao"
+                 " bound, mean over holds (1.0 = the limit); hold-bound: from that hold's samples alone;"
+                 " run-bound: from every sample so far, the gyro linking them (perfect gyro)")
     bounds = " ".join(f"{h['inc_bound']:.2f}/{h['azi_bound']:.2f}" for h in hold_ratios(results["direct"], truth, holds))
-    lines.append(f"   per-hold bounds inc/azi (deg): {bounds}")
+    lines.append(f"   hold-bounds inc/azi (deg): {bounds}")
+    lines.append("   run-bounds  inc/azi (deg): " + " ".join(f"{i:.2f}/{a:.2f}" for i, a in zip(whole["inc_deg"], whole["azi_deg"])))
     return "\n".join(lines)
 
 

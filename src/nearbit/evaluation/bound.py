@@ -318,3 +318,53 @@ def hold_ratios(result, truth, holds, end_s: float = 1.0) -> list:
             row[f"{name}_ratio"] = float(ratio_to_bound(e, b)) if e.size else float("nan")
         out.append(row)
     return out
+
+
+def crlb_whole_run(scenario, truth, times_s, sigma_mag_ut=None) -> dict:
+    """Bound on inclination and azimuth at given times from *all* samples up to each time,
+    the gyro taken as perfect (1σ, degrees).
+
+    With a perfect gyro the attitude history is known up to one constant rotation ε of the
+    navigation frame, C_est(t) = Exp([ε×])·C(t), so every sample since the start informs the
+    same three numbers: a reading of the navigation-frame vector v (gravity or the field) is
+    h_k = C_kᵀ v − C_kᵀ [v×] ε, and the Fisher information up to sample n is
+    J = Σ_k [v×]ᵀ C_k R_k⁻¹ C_kᵀ [v×] over both sensors. The tool axis then moves by ε × t,
+    which maps to (dI, dA). This is the limit of a causal filter that carries what it learnt in
+    earlier holds across ramps and rotations, which the per-hold bound of :func:`hold_bounds`
+    does not count; it lies below it. Same assumptions otherwise: white, independent samples,
+    the scenario's vibration σ per axis and noise, the field and gravity known exactly.
+    """
+    from ..conventions.rotations import dcm_from_quat, earth_field_ned, skew
+
+    tr = truth.columns() if hasattr(truth, "columns") else truth
+    t = np.asarray(tr["time_s"], float)
+    q = np.column_stack([tr["q0"], tr["q1"], tr["q2"], tr["q3"]])
+    seg = np.asarray(tr["segment"], int)
+    g = scenario.gravity
+    vib = np.array([(0.0, 0.0, 0.0) if s.static else tuple(s.vibration_g) for s in scenario.segments], float)
+    inv_a = 1.0 / ((vib[seg] * g) ** 2 + scenario.accel.noise_ms2 ** 2)  # (n, 3) per tool axis
+    sm = float(scenario.mag.noise_ut if sigma_mag_ut is None else sigma_mag_ut)
+    c = dcm_from_quat(q)
+    # C R⁻¹ Cᵀ per sample for the accelerometer (diagonal R in the tool frame)
+    w_acc = np.einsum("nij,nj,nkj->nik", c, inv_a, c)
+    sg = skew(np.array([0.0, 0.0, g]))
+    sb = skew(earth_field_ned(scenario.total_ut, np.radians(scenario.dip_deg), np.radians(scenario.declination_deg)))
+    j_acc = np.einsum("ji,njk,kl->nil", sg, w_acc, sg)
+    j_mag = (sb.T @ sb) / sm**2 if sm > 0 else np.zeros((3, 3))
+    cum = np.cumsum(j_acc, axis=0)
+    out = {"time_s": [], "inc_deg": [], "azi_deg": []}
+    for tt in np.atleast_1d(times_s):
+        k = int(np.clip(np.searchsorted(t, tt - 1e-9), 0, len(t) - 1))
+        J = cum[k] + (k + 1) * j_mag
+        cov = np.linalg.pinv(J, rcond=1e-15)
+        ax = c[k][:, 2]
+        inc = np.arctan2(np.hypot(ax[0], ax[1]), ax[2])
+        h = np.hypot(ax[0], ax[1])
+        # d(axis) = ε × axis = −[axis×] ε; dI = −d(axis_z)/sin I; dA = (x dy − y dx)/h²
+        d_axis = -skew(ax)
+        g_inc = -d_axis[2] / max(np.sin(inc), 1e-12)
+        g_azi = (ax[0] * d_axis[1] - ax[1] * d_axis[0]) / max(h * h, 1e-24)
+        out["time_s"].append(float(t[k]))
+        out["inc_deg"].append(float(np.degrees(np.sqrt(max(g_inc @ cov @ g_inc, 0.0)))))
+        out["azi_deg"].append(float(np.degrees(np.sqrt(max(g_azi @ cov @ g_azi, 0.0)))))
+    return {k: np.asarray(v) for k, v in out.items()}

@@ -17,7 +17,8 @@ Deviations from the printed equations (SEED-NOTES.md):
   drill string (mm/s²). So a known depth (an ``md_m`` channel, surface depth at connections)
   wins whenever present, as a measurement of h with ``md_sigma_m``; between known depths the
   filter carries the rate of penetration learnt from them; the estimate is kept physical: the
-  rate is clipped to [0, ``max_rop_m_per_h``] (a near-bit tool does not drill backwards) and
+  rate is clipped to [0, ``max_rop_m_per_h``] (a near-bit tool does not drill backwards), the
+  depth between known depths advances by at most that rate and never goes back, and the rate is
   held at zero while the tool is at rest (not rotating, quiet accelerometers: a survey stop).
 """
 from __future__ import annotations
@@ -52,9 +53,11 @@ class DepthFilter:
         self.have_depth = False
         self._F = np.eye(3)
         self._Q = np.zeros((3, 3))
+        self._t_last = np.nan  # time of the last sample of the previous batch
 
     def update(self, dt, a_axial, accel_var, md_known=np.nan, at_rest=False):
         s = self.s
+        h_prev = self.x[0]
         if dt > 0:
             F = self._F
             F[0, 1] = dt
@@ -87,6 +90,12 @@ class DepthFilter:
             self.x[1] = 0.0
         elif self.x[1] > vmax:
             self.x[1] = vmax
+        if not np.isfinite(md_known):
+            # the depth too: without a known depth it only advances, at most vmax·dt per step
+            # (the accelerometer's innovations otherwise move it through the depth-acceleration
+            # cross-covariance by cm a sample, backwards as often as forwards)
+            step = self.x[0] - h_prev
+            self.x[0] = h_prev + min(max(step, 0.0), vmax * max(dt, 0.0))
         return float(self.x[0]), float(self.x[1])
 
     def _scalar_update(self, i, z, r):
@@ -103,7 +112,12 @@ class DepthFilter:
         n = len(time)
         md = np.empty(n)
         rop = np.empty(n)
-        dts = np.diff(time, prepend=time[0])
+        if n == 0:
+            return md, rop
+        # a later chunk continues from the previous chunk's last time, so chunks equal one batch
+        prev = self._t_last if np.isfinite(self._t_last) else time[0]
+        dts = np.diff(time, prepend=prev)
+        self._t_last = float(time[-1])
         for k in range(n):
             md[k], rop[k] = self.update(
                 dts[k], a_axial[k], accel_var[k] if np.ndim(accel_var) else accel_var,

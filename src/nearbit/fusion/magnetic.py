@@ -130,6 +130,7 @@ class MagneticInterferenceCorrector:
         self._n_avg = 0
         self._avg = np.zeros(4)
         self._out = np.zeros(3)
+        self._t_last = np.nan  # time of the last sample seen (batch continues from it)
 
     def _window(self):
         n = self._buf.shape[0]
@@ -189,6 +190,7 @@ class MagneticInterferenceCorrector:
         self.n_fits += 1
 
     def update(self, t, mag, omega_z, dt):
+        self._t_last = t
         if np.isfinite(mag).all():
             rotating = np.isfinite(omega_z) and abs(omega_z) * 60.0 / TWO_PI >= self.s.min_rpm
             if rotating:
@@ -219,7 +221,11 @@ class MagneticInterferenceCorrector:
         out = np.empty((n, 3))
         corr = np.empty((n, 4))
         valid = np.zeros(n, bool)
-        dts = np.diff(time, prepend=time[0])
+        if n == 0:
+            return out, corr, valid
+        # a later chunk continues from the last sample seen, so chunks equal one batch
+        prev = self._t_last if np.isfinite(self._t_last) else time[0]
+        dts = np.diff(time, prepend=prev)
         for k in range(n):
             out[k] = self.update(time[k], mag[k], omega_z[k], dts[k])
             c = self.correction

@@ -37,6 +37,7 @@ class RotationCompensator:
         self.omega = np.nan
         self.omega_dot = 0.0
         self._out = np.zeros(3)
+        self._t_last = np.nan  # time of the last sample of the previous batch
 
     @property
     def active(self) -> bool:
@@ -75,7 +76,15 @@ class RotationCompensator:
         if not self.active:
             return out
         n = len(time)
-        dts = np.diff(time, prepend=time[0] - (time[1] - time[0] if n > 1 else 1.0))
+        if n == 0:
+            return out
+        # a later chunk continues from the previous chunk's last time, so chunks equal one batch
+        if np.isfinite(self._t_last):
+            prev = self._t_last
+        else:
+            prev = time[0] - (time[1] - time[0] if n > 1 else 1.0)
+        dts = np.diff(time, prepend=prev)
+        self._t_last = float(time[-1])
         for k in range(n):
             out[k] = self.update(acc[k], gyr[k], dts[k])
         return out

@@ -183,6 +183,16 @@ def process(sensors, output, field_ut, dip_deg, declination_deg, lat, lon, date_
 
 
 @cli.command()
+@click.option("--method", type=click.Choice(["paper", "nearbit"]), default="nearbit", show_default=True)
+def settings(method):
+    """Print a method's default settings as a TOML file for --config."""
+    from ..fusion.pipeline import PaperSettings
+
+    s = PaperSettings.nearbit() if method == "nearbit" else PaperSettings()
+    click.echo(s.to_toml(method), nl=False)
+
+
+@cli.command()
 @click.argument("result", type=click.Path(dir_okay=False))
 @click.argument("truth", type=click.Path(dir_okay=False))
 @click.option("--settle-s", type=float, default=0.0, show_default=True,

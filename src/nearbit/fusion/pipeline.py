@@ -51,6 +51,33 @@ class PaperSettings:
     #: a change of the interference correction worth this much field (µT) reopens KF1
     reopen_correction_ut: float = 1.0
 
+    def to_toml(self, table: str = "paper") -> str:
+        """The settings as a TOML file that ``--config`` reads back (documents the defaults)."""
+        def val(v):
+            if isinstance(v, bool):
+                return "true" if v else "false"
+            if isinstance(v, str):
+                return f'"{v}"'
+            if isinstance(v, (tuple, list)):
+                return "[" + ", ".join(val(x) for x in v) + "]"
+            return repr(float(v)) if isinstance(v, float) else repr(v)
+
+        lines = [f"[{table}]"]
+        for key in ("rest_rpm", "rest_vibration_g", "reopen_correction_ut"):
+            lines.append(f"{key} = {val(getattr(self, key))}")
+        for f in fields(self):
+            sub = getattr(self, f.name)
+            if not hasattr(sub, "__dataclass_fields__"):
+                continue
+            lines.append(f"\n[{table}.{f.name}]")
+            lines.append(f"# each key is documented in {type(sub).__module__}.{type(sub).__name__}")
+            if f.name == "rotation":
+                lines.append("# (offset_m is taken from --accel-offset-m)")
+            for g in fields(sub):
+                v = getattr(sub, g.name)
+                lines.append(f"{g.name} = {val(v)}" if v is not None else f"# {g.name} = (unset)")
+        return "\n".join(lines) + "\n"
+
     @classmethod
     def nearbit(cls) -> "PaperSettings":
         """The project's best settings of the same chain (``--method nearbit``), each change

@@ -7,7 +7,7 @@ from .streams.results import SurveyResult
 from .streams.stream import ReferenceField, SensorStream
 
 #: method names; ``DEFAULT_METHOD`` is the project's best
-METHODS = ("direct", "paper", "nearbit")
+METHODS = ("direct", "paper", "nearbit", "nearbit-offline")
 DEFAULT_METHOD = "nearbit"
 
 
@@ -44,6 +44,15 @@ def process(
         result = process_paper(stream, reference, accel_offset_m, settings)
         result.method = "nearbit"
         return result
+    if method == "nearbit-offline":
+        from .fusion.pipeline import PaperSettings
+        from .fusion.smoother import process_offline
+
+        if isinstance(config, PaperSettings):
+            settings = config
+        else:
+            settings = PaperSettings.from_dict((config or {}).get("nearbit"), "[nearbit]", PaperSettings.nearbit())
+        return process_offline(stream, reference, accel_offset_m, settings)
     raise ValueError(f"unknown method '{method}' (choose from {', '.join(METHODS)})")
 
 

@@ -32,7 +32,7 @@ PAPER_E2 = {"truth": 30.0, "before": 23.56, "after": 29.82}
 PAPER_E3 = {"inc": dict(mean_abs=0.19, variance=0.9342), "azi": dict(mean_abs=1.19, variance=1.943642),
             "gtf_max": 5.0}
 
-FUSION_METHODS = ("paper", "nearbit")
+FUSION_METHODS = ("paper", "nearbit", "nearbit-offline")
 
 
 def conditions(sc) -> str:

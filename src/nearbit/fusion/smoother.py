@@ -1,0 +1,133 @@
+"""Memory-data processing: the attitude filter run forward and backward, fused per sample.
+
+A real-time filter knows at time t only the samples up to t, so just after a start, a gap or
+a change of attitude its error is as large as the few samples it has seen allow. Recorded
+(memory) data have the future too. This stage runs KF1 (:mod:`.kf1`) twice, forward over the
+stream and backward over the time-reversed stream (gyro negated), and fuses the two
+estimates at every sample as independent measurements of the attitude (two-filter smoother):
+
+    δ = Log(q_f⁻¹ ⊗ q_b),   δ_s = P_f (P_f + P_b)⁻¹ δ,   q_s = q_f ⊗ Exp(δ_s),
+    P_s = P_f − P_f (P_f + P_b)⁻¹ P_f
+
+with P the body-frame attitude-error covariances. Every sample then draws on all samples the
+gyro links it to, which is what the whole-run bound of :mod:`nearbit.evaluation.bound`
+assumes, and no row is left in warm-up. Beyond the seed (which is real time only).
+
+The fluxgates are corrected by M8 in the forward pass; rows before its first fit take that
+first fit (in memory data it is known). M2 is not used (the smoother averages over both
+directions already; a causal pre-filter would lag in one of them); KF3 is not needed (the
+smoothed attitude already uses every sample; the constant-curvature model adds nothing
+between stations in time); GTF and MTF come from the smoothed attitude.
+"""
+from __future__ import annotations
+
+import numpy as np
+
+from ..conventions.rotations import angles_from_quat, dcm_from_quat, quat_from_rotvec, quat_multiply, \
+    quat_conjugate, rotvec_from_quat, quat_normalize
+from ..streams.results import SurveyResult
+from ..streams.stream import FLAG_GAP, ReferenceField, SensorStream, flag_reasons
+from .kf1 import AttitudeEKF, angle_sigmas
+from .pipeline import PaperPipeline, PaperSettings, _usable
+
+TWO_PI = 2.0 * np.pi
+
+
+def fuse_two_filters(q_f, p_f, q_b, p_b):
+    """Per-sample fusion of forward and backward attitude estimates (see module docstring).
+    Rows where one side is missing (NaN) take the other."""
+    n = len(q_f)
+    q = np.full((n, 4), np.nan)
+    p = np.full((n, 3, 3), np.nan)
+    have_f = np.isfinite(q_f).all(axis=1) & np.isfinite(p_f).all(axis=(1, 2))
+    have_b = np.isfinite(q_b).all(axis=1) & np.isfinite(p_b).all(axis=(1, 2))
+    both = have_f & have_b
+    only_f = have_f & ~have_b
+    only_b = have_b & ~have_f
+    q[only_f], p[only_f] = q_f[only_f], p_f[only_f]
+    q[only_b], p[only_b] = q_b[only_b], p_b[only_b]
+    if both.any():
+        qf, pf, qb, pb = q_f[both], p_f[both], q_b[both], p_b[both]
+        delta = rotvec_from_quat(quat_multiply(quat_conjugate(qf), qb))
+        s = pf + pb
+        gain = np.linalg.solve(s, np.swapaxes(pf, 1, 2))  # (P_f + P_b)⁻¹ P_fᵀ
+        gain = np.swapaxes(gain, 1, 2)  # P_f (P_f + P_b)⁻¹
+        ds = np.einsum("nij,nj->ni", gain, delta)
+        q[both] = quat_normalize(quat_multiply(qf, quat_from_rotvec(ds)))
+        ps = pf - np.einsum("nij,njk->nik", gain, pf)
+        p[both] = 0.5 * (ps + np.swapaxes(ps, 1, 2))
+    return q, p
+
+
+def process_offline(stream: SensorStream, reference: ReferenceField, accel_offset_m=(0.0, 0.0),
+                    settings: PaperSettings | None = None) -> SurveyResult:
+    """Survey angles of recorded data with the forward-backward attitude smoother."""
+    s = settings or PaperSettings.nearbit()
+    pipe = PaperPipeline(reference, accel_offset_m, s)
+    t = stream.time
+    acc, mag, gyr = _usable(stream.acc, stream.mag, stream.gyr, stream.flags)
+    mag_c, corr, valid = pipe.magnetic.batch(t, mag, gyr[:, 2])
+    if valid.any() and not valid[0]:
+        # rows before the first fit: apply that fit (memory data know it)
+        k = int(np.argmax(valid))
+        ox, oy, sx, sy = corr[k]
+        early = np.arange(len(t)) < k
+        mag_c[early, 0] = (mag[early, 0] - ox) * sx
+        mag_c[early, 1] = (mag[early, 1] - oy) * sy
+        corr[early] = corr[k]
+        valid[early] = True
+    acc_c = pipe.rotation.batch(acc, gyr, t)
+    gap = (stream.flags & FLAG_GAP) != 0
+
+    fwd = AttitudeEKF(pipe.m_n, reference.gravity, s.kf1)
+    q_f, p_f, st_f, _ = fwd.batch(t, gyr, acc_c, mag_c, acc_raw=acc_c, gap=gap)
+    # backward: reversed time, negated gyro; a gap flagged on row k (step k−1 → k) belongs to
+    # row k−1 in reverse order
+    r = slice(None, None, -1)
+    gap_b = np.zeros_like(gap)
+    gap_b[:-1] = gap[1:]
+    bwd = AttitudeEKF(pipe.m_n, reference.gravity, s.kf1)
+    q_b, p_b, st_b, _ = bwd.batch(-t[r], -gyr[r], acc_c[r], mag_c[r], acc_raw=acc_c[r], gap=gap_b[r])
+    q_b, p_b, st_b = q_b[r], p_b[r], st_b[r]
+
+    q, p = fuse_two_filters(q_f, p_f, q_b, p_b)
+    inc, azi, gtf = angles_from_quat(q)
+    hm = np.einsum("nji,j->ni", dcm_from_quat(q), pipe.m_n)
+    mtf = np.mod(np.arctan2(hm[:, 0], hm[:, 1]), TWO_PI)
+    sig = angle_sigmas(q, p, pipe.m_n)
+    vertical = inc < np.radians(s.toolface.vertical_inc_deg)
+    tool_axis_field = np.sin(inc) * np.cos(azi - np.radians(reference.declination_deg)) * np.cos(np.radians(reference.dip_deg)) \
+        + np.cos(inc) * np.sin(np.radians(reference.dip_deg))
+    along = np.abs(tool_axis_field) > np.cos(np.radians(s.toolface.along_field_deg))
+    have = np.isfinite(q).all(axis=1)
+
+    status = flag_reasons(stream.flags)
+    extra = np.where(~have, "no_estimate", np.where(vertical, "near_vertical", np.where(along, "along_field", "")))
+    status = np.where((status != "") & (extra != ""), status + "+" + extra, status + extra)
+    status = np.where(status == "", "ok", status)
+    deg = np.degrees
+    res = SurveyResult(
+        time=t, inc=deg(inc), azi=np.where(vertical, np.nan, deg(azi)), gtf=np.where(vertical, np.nan, deg(gtf)),
+        mtf=np.where(along, np.nan, deg(mtf)), status=status, md=_depth(pipe, stream, inc), method="nearbit-offline",
+        reference=reference,
+        extra={
+            "inc_sigma_deg": deg(sig[:, 0]), "azi_sigma_deg": deg(sig[:, 1]), "gtf_sigma_deg": deg(sig[:, 2]),
+            "mtf_sigma_deg": deg(sig[:, 3]),
+            "mag_offset_x_ut": corr[:, 0], "mag_offset_y_ut": corr[:, 1], "mag_scale_x": corr[:, 2],
+            "mag_scale_y": corr[:, 3], "mag_corrected": valid.astype(np.int8),
+        },
+    )
+    return res
+
+
+def _depth(pipe, stream, inc):
+    """Measured depth for memory data: a known md channel interpolated linearly in time
+    between its samples (the depth tally is what the rig knows); NaN without one."""
+    if stream.md is None or not np.isfinite(stream.md).any():
+        return None
+    md = stream.md
+    ok = np.isfinite(md)
+    out = np.interp(stream.time, stream.time[ok], md[ok])
+    out[stream.time < stream.time[ok][0]] = np.nan
+    out[stream.time > stream.time[ok][-1]] = np.nan
+    return out

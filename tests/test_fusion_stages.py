@@ -295,6 +295,11 @@ def test_m8_reports_a_dead_axis(scenario, axis_index, name):
     assert m8.dead_axes == {name}
     assert not valid.any() and m8.n_fits == 0 and m8.n_rejected >= 2
     np.testing.assert_array_equal(out, mag)  # no correction applied from a dead axis
+    # per row: dead from the first full revolution (2 s at 30 rpm after a 1 s spin-up) on
+    dead = m8.dead_rows
+    assert dead.shape == (len(stream),) and dead[-1] and not dead[0]
+    first = stream.time[np.argmax(dead)]
+    assert 1.5 < first < 3.5 and dead[np.argmax(dead):].all()
 
 
 def test_m8_not_rotating_never_fits(scenario):

@@ -131,6 +131,7 @@ class MagneticInterferenceCorrector:
         self._avg = np.zeros(4)
         self._out = np.zeros(3)
         self._t_last = np.nan  # time of the last sample seen (batch continues from it)
+        self.dead_rows = np.zeros(0, bool)  # per row of the last batch: a radial axis was dead
 
     def _window(self):
         n = self._buf.shape[0]
@@ -216,19 +217,24 @@ class MagneticInterferenceCorrector:
 
     def batch(self, time, mag, omega_z):
         """Correct arrays; returns (mag_corrected (n, 3), corrections (n, 4) of
-        offset_x, offset_y, scale_x, scale_y in use at each sample, valid (n,))."""
+        offset_x, offset_y, scale_x, scale_y in use at each sample, valid (n,)).
+        ``dead_rows`` (n,) then tells the rows at which a radial axis was known dead."""
         n = len(time)
         out = np.empty((n, 3))
         corr = np.empty((n, 4))
         valid = np.zeros(n, bool)
         if n == 0:
+            self.dead_rows = np.zeros(0, bool)
             return out, corr, valid
         # a later chunk continues from the last sample seen, so chunks equal one batch
         prev = self._t_last if np.isfinite(self._t_last) else time[0]
         dts = np.diff(time, prepend=prev)
+        dead = np.zeros(n, bool)
         for k in range(n):
             out[k] = self.update(time[k], mag[k], omega_z[k], dts[k])
             c = self.correction
             corr[k] = (c.offset_x, c.offset_y, c.scale_x, c.scale_y)
             valid[k] = c.valid
+            dead[k] = bool(self.dead_axes)
+        self.dead_rows = dead
         return out, corr, valid

@@ -19,9 +19,12 @@ Per method, σ and rate it prints and writes (``sweep.csv``):
   least ``--settle-s`` seconds (azimuth where inc >= 5°, toolface where >= 3°, all holds);
 * ``inc_bound``, ``azi_bound``: the Cramér-Rao 1σ of each hold's whole steady window (mean over
   holds; nearbit.evaluation.bound.hold_bounds) and ``inc_ratio``, ``azi_ratio``: the RMS error
-  over the last second of each hold divided by that hold's bound, mean over holds (1 = at the
-  physical limit; the bound does not model the lab's biases, offset and gyro errors, so at low
-  σ those, not the vibration, set the floor and the ratio grows);
+  over the last second of each hold divided by that hold's bound, RMS over holds and seeds
+  (1 = an estimator at the limit). The bound does not model the lab's biases, offset and gyro
+  errors, so at low σ those, not the vibration, set a floor and the ratio grows. It also counts
+  only the hold's own window, while a filter with a good gyro carries what it learnt in the
+  earlier holds through the 5 s moves, so holds 2-4 can sit below 1; ``inc_ratio_h1``,
+  ``azi_ratio_h1`` are the first hold's ratios, with no earlier data (RMS over seeds);
 * ``missing_pct`` (rows of the scored set with no inclination estimate) and ``samples_per_s``.
 
 With ``--seeds N`` every figure is the mean over N simulated runs. ``sweep.png`` draws the RMS
@@ -56,7 +59,7 @@ MOVE_S = 5.0
 SEED = 21
 QUICK = dict(rates=(100.0, 500.0), sigmas=(0.3, 2.0), seconds=10.0)
 COLUMNS = ("method", "sigma_g", "rate_hz", "inc_rms", "azi_rms", "gtf_rms", "inc_bound", "azi_bound",
-           "inc_ratio", "azi_ratio", "missing_pct", "samples", "samples_per_s", "seeds")
+           "inc_ratio", "azi_ratio", "inc_ratio_h1", "azi_ratio_h1", "missing_pct", "samples", "samples_per_s", "seeds")
 
 
 def sweep_scenario(sigma_g: float, rate_hz: float, seconds: float, seed: int = SEED):
@@ -86,6 +89,12 @@ def sweep_scenario(sigma_g: float, rate_hz: float, seconds: float, seed: int = S
         "segment": segments,
     }
     return scenario_from_dict(data, "<sweep>")
+
+
+def _rms(values) -> float:
+    v = np.asarray(values, float)
+    v = v[np.isfinite(v)]
+    return float(np.sqrt(np.mean(v**2))) if v.size else float("nan")
 
 
 def _run(method, stream):
@@ -123,8 +132,11 @@ def run_condition(sigma_g, rate_hz, methods, seconds, settle_s, seeds):
             acc[m].append({
                 "inc_rms": st["inc"].rms, "azi_rms": st["azi"].rms, "gtf_rms": st["gtf"].rms,
                 "inc_bound": np.mean([h["inc_bound"] for h in hr]), "azi_bound": np.mean([h["azi_bound"] for h in hr]),
-                "inc_ratio": np.nanmean([h["inc_ratio"] for h in hr]),
-                "azi_ratio": np.nanmean([h["azi_ratio"] for h in hr]),
+                # RMS over holds: 1.0 for an estimator at the bound (a mean of |ratio| would be ~0.8)
+                "inc_ratio": _rms([h["inc_ratio"] for h in hr]),
+                "azi_ratio": _rms([h["azi_ratio"] for h in hr]),
+                "inc_ratio_h1": hr[0]["inc_ratio"] if hr else float("nan"),
+                "azi_ratio_h1": hr[0]["azi_ratio"] if hr else float("nan"),
                 "missing_pct": 100.0 * st["inc"].n_missing / scored if scored else float("nan"),
                 "samples_per_s": len(stream) / dt if dt > 0 else float("inf"),
             })
@@ -135,8 +147,9 @@ def run_condition(sigma_g, rate_hz, methods, seconds, settle_s, seeds):
         row = {"method": m, "sigma_g": float(sigma_g), "rate_hz": float(rate_hz)}
         for key in acc[m][0]:
             vals = np.array([a[key] for a in acc[m]], float)
-            # RMS over seeds for errors, mean for the rest
-            row[key] = float(np.sqrt(np.nanmean(vals**2))) if key.endswith("_rms") else float(np.nanmean(vals))
+            # RMS over seeds for errors and ratios, mean for the rest
+            rms = key.endswith("_rms") or "_ratio" in key
+            row[key] = _rms(vals) if rms else float(np.nanmean(vals))
         row["samples"] = n_samples
         row["seeds"] = seeds
         rows.append(row)
@@ -145,12 +158,13 @@ def run_condition(sigma_g, rate_hz, methods, seconds, settle_s, seeds):
 
 def format_row(r):
     return (f"{r['method']:<11}{r['sigma_g']:>6g}{r['rate_hz']:>7g}{r['inc_rms']:>9.3f}{r['azi_rms']:>9.3f}"
-            f"{r['gtf_rms']:>9.3f}{r['inc_bound']:>9.3f}{r['azi_bound']:>9.3f}{r['inc_ratio']:>8.1f}"
-            f"{r['azi_ratio']:>8.1f}{r['missing_pct']:>7.1f}{r['samples_per_s']:>10.0f}")
+            f"{r['gtf_rms']:>9.3f}{r['inc_bound']:>9.3f}{r['azi_bound']:>9.3f}{r['inc_ratio']:>8.2f}"
+            f"{r['azi_ratio']:>8.2f}{r['inc_ratio_h1']:>7.2f}{r['azi_ratio_h1']:>7.2f}"
+            f"{r['missing_pct']:>6.1f}{r['samples_per_s']:>10.0f}")
 
 
 HEADER = (f"{'method':<11}{'σ g':>6}{'Hz':>7}{'inc rms':>9}{'azi rms':>9}{'gtf rms':>9}{'inc CRB':>9}"
-          f"{'azi CRB':>9}{'inc/CRB':>8}{'azi/CRB':>8}{'miss%':>7}{'samples/s':>10}")
+          f"{'azi CRB':>9}{'inc/CRB':>8}{'azi/CRB':>8}{'h1 inc':>7}{'h1 azi':>7}{'miss%':>6}{'samples/s':>10}")
 
 
 def main(argv=None):
@@ -214,7 +228,7 @@ def main(argv=None):
 
     rows.sort(key=lambda r: (args.methods.index(r["method"]), r["sigma_g"], r["rate_hz"]))
     print("\nsorted by method, σ, rate (degrees; CRB = Cramér-Rao 1σ of a hold, mean over holds;"
-          " ratio = RMS over each hold's last second ÷ its CRB, mean over holds)")
+          " ratio = RMS over each hold's last second ÷ its CRB, RMS over holds and seeds; h1 = first hold only)")
     print(HEADER)
     last = None
     for r in rows:

@@ -32,13 +32,25 @@ Deviations from the printed equations, each for a reason given in SEED-NOTES.md:
 """
 from __future__ import annotations
 
+import os
 from dataclasses import dataclass
 
 import numpy as np
 
+from .._core import HAVE_KF1 as HAVE_CORE
+from .._core import kf1_batch as _core_batch
+from .._core import kf1_update as _core_update
 from ..conventions.rotations import angles_from_quat, dcm_from_quat, quat_from_dcm, quat_multiply, quat_normalize
 
 DEG = np.pi / 180.0
+
+
+def _use_core():
+    """The compiled core (nearbit/_core/nb_kf1.c) runs ``update`` and ``batch`` when it was built
+    (HAVE_CORE) and NEARBIT_PURE_PYTHON is not set to a non-empty value; else the Python code
+    below, the reference, does. Either way the state lives in this object's attributes (the
+    core reads them and writes them back), so the two paths, and update and batch, mix freely."""
+    return HAVE_CORE and not os.environ.get("NEARBIT_PURE_PYTHON")
 
 
 @dataclass
@@ -319,6 +331,8 @@ class AttitudeEKF:
         """Process one sample at time t (s): gyr rad/s, acc m/s² (the update's input), mag µT,
         acc_raw: accelerometer before any pre-filter (for the vibration estimate);
         mag_trusted: False while the fluxgates still await their interference correction."""
+        if _use_core():
+            return _core_update(self, t, gyr, acc, mag, acc_raw, gap, mag_trusted)
         dt = 0.0 if not np.isfinite(self._t_prev) else t - self._t_prev
         self._t_prev = t
         self._dt = dt if dt > 0 else 1e-3
@@ -361,6 +375,8 @@ class AttitudeEKF:
     def batch(self, time, gyr, acc, mag, acc_raw=None, gap=None, mag_trusted=None, reopen=None):
         """Run over arrays. Returns (q (n, 4) NaN before alignment, P_att (n, 3, 3),
         status (n,) object, vibration variance per axis (n, 3) in (m/s²)²)."""
+        if _use_core():
+            return _core_batch(self, time, gyr, acc, mag, acc_raw, gap, mag_trusted, reopen)
         n = len(time)
         qs = np.full((n, 4), np.nan)
         ps = np.full((n, 3, 3), np.nan)

@@ -1,0 +1,579 @@
+/*
+ * nb_kf1.c: KF1, the quaternion attitude EKF, in plain C99 (see nb_kf1.h).
+ *
+ * Each function below mirrors the method of nearbit.fusion.kf1.AttitudeEKF named in its
+ * comment, in the same order of operations, so the two agree to rounding. Matrix products
+ * are written out dense (no structure exploited) so that NaN and Inf travel as in numpy.
+ * Python's max(a, b)/min(a, b) (first argument unless the second is strictly larger/smaller)
+ * and numpy's np.maximum/np.minimum (NaN-propagating) are kept apart on purpose.
+ */
+#include "nb_kf1.h"
+
+#include <math.h>
+#include <stddef.h>
+
+#define NX NB_KF1_NX
+#define NB_PI 3.141592653589793238462643383279502884
+#define NB_DEG (NB_PI / 180.0)
+
+/* ------------------------------------------------------------------ scalar helpers */
+static double py_max(double a, double b) { return (b > a) ? b : a; }
+static double py_min(double a, double b) { return (b < a) ? b : a; }
+static double np_maximum(double a, double b) {
+    if (isnan(a)) return a;
+    if (isnan(b)) return b;
+    return (a >= b) ? a : b;
+}
+static double np_minimum(double a, double b) {
+    if (isnan(a)) return a;
+    if (isnan(b)) return b;
+    return (a <= b) ? a : b;
+}
+static int finite3(const double v[3]) { return isfinite(v[0]) && isfinite(v[1]) && isfinite(v[2]); }
+
+/* ------------------------------------------------------------------ quaternions */
+/* _qmul: Hamilton product r = p (x) q (r may not alias p or q) */
+static void qmul(const double p[4], const double q[4], double r[4]) {
+    r[0] = p[0] * q[0] - p[1] * q[1] - p[2] * q[2] - p[3] * q[3];
+    r[1] = p[0] * q[1] + p[1] * q[0] + p[2] * q[3] - p[3] * q[2];
+    r[2] = p[0] * q[2] - p[1] * q[3] + p[2] * q[0] + p[3] * q[1];
+    r[3] = p[0] * q[3] + p[1] * q[2] - p[2] * q[1] + p[3] * q[0];
+}
+
+/* _qnorm: unit quaternion with q0 >= 0, into out */
+static void qnorm(const double q[4], double out[4]) {
+    double n = sqrt(q[0] * q[0] + q[1] * q[1] + q[2] * q[2] + q[3] * q[3]);
+    int i;
+    if (q[0] >= 0.0) {
+        for (i = 0; i < 4; ++i) out[i] = q[i] / n;
+    } else {
+        for (i = 0; i < 4; ++i) out[i] = -q[i] / n;
+    }
+}
+
+/* _dcm: C_bn(q), eq. (1) */
+static void dcm(const double q[4], double c[3][3]) {
+    double q0 = q[0], q1 = q[1], q2 = q[2], q3 = q[3];
+    c[0][0] = q0 * q0 + q1 * q1 - q2 * q2 - q3 * q3;
+    c[0][1] = 2.0 * (q1 * q2 - q0 * q3);
+    c[0][2] = 2.0 * (q1 * q3 + q0 * q2);
+    c[1][0] = 2.0 * (q1 * q2 + q0 * q3);
+    c[1][1] = q0 * q0 - q1 * q1 + q2 * q2 - q3 * q3;
+    c[1][2] = 2.0 * (q2 * q3 - q0 * q1);
+    c[2][0] = 2.0 * (q1 * q3 - q0 * q2);
+    c[2][1] = 2.0 * (q2 * q3 + q0 * q1);
+    c[2][2] = q0 * q0 - q1 * q1 - q2 * q2 + q3 * q3;
+}
+
+/* _exp_quat: Exp of a rotation vector */
+static void exp_quat(double vx, double vy, double vz, double e[4]) {
+    double a = sqrt(vx * vx + vy * vy + vz * vz);
+    double s;
+    if (a < 1e-8) {
+        e[0] = 1.0 - a * a / 8.0;
+        e[1] = 0.5 * vx;
+        e[2] = 0.5 * vy;
+        e[3] = 0.5 * vz;
+        return;
+    }
+    s = sin(0.5 * a) / a;
+    e[0] = cos(0.5 * a);
+    e[1] = s * vx;
+    e[2] = s * vy;
+    e[3] = s * vz;
+}
+
+/* q <- qnorm(q (x) Exp(v)) */
+static void rotate_by(double q[4], double vx, double vy, double vz) {
+    double e[4], r[4];
+    exp_quat(vx, vy, vz, e);
+    qmul(q, e, r);
+    qnorm(r, q);
+}
+
+/* _rot_from_vec: Exp([v x]) (Rodrigues) */
+static void rot_from_vec(double vx, double vy, double vz, double r[3][3]) {
+    double a = sqrt(vx * vx + vy * vy + vz * vz);
+    double k[3][3], kk[3][3], c1, c2;
+    int i, j, l;
+    k[0][0] = 0.0; k[0][1] = -vz; k[0][2] = vy;
+    k[1][0] = vz; k[1][1] = 0.0; k[1][2] = -vx;
+    k[2][0] = -vy; k[2][1] = vx; k[2][2] = 0.0;
+    for (i = 0; i < 3; ++i)
+        for (j = 0; j < 3; ++j) {
+            double acc = 0.0;
+            for (l = 0; l < 3; ++l) acc += k[i][l] * k[l][j];
+            kk[i][j] = acc;
+        }
+    if (a < 1e-8) {
+        for (i = 0; i < 3; ++i)
+            for (j = 0; j < 3; ++j) r[i][j] = ((i == j) ? 1.0 : 0.0) + k[i][j] + 0.5 * kk[i][j];
+        return;
+    }
+    c1 = sin(a) / a;
+    c2 = (1.0 - cos(a)) / (a * a);
+    for (i = 0; i < 3; ++i)
+        for (j = 0; j < 3; ++j) r[i][j] = ((i == j) ? 1.0 : 0.0) + c1 * k[i][j] + c2 * kk[i][j];
+}
+
+static void skew_into(double out[][NX], int row0, const double v[3]) {
+    out[row0 + 0][0] = 0.0;  out[row0 + 0][1] = -v[2]; out[row0 + 0][2] = v[1];
+    out[row0 + 1][0] = v[2]; out[row0 + 1][1] = 0.0;   out[row0 + 1][2] = -v[0];
+    out[row0 + 2][0] = -v[1]; out[row0 + 2][1] = v[0]; out[row0 + 2][2] = 0.0;
+}
+
+static double norm3(const double v[3]) { return sqrt(v[0] * v[0] + v[1] * v[1] + v[2] * v[2]); }
+
+static void cross3(const double a[3], const double b[3], double c[3]) {
+    c[0] = a[1] * b[2] - a[2] * b[1];
+    c[1] = a[2] * b[0] - a[0] * b[2];
+    c[2] = a[0] * b[1] - a[1] * b[0];
+}
+
+/* triad's frame(a, b): columns t1, t2, t1 x t2 */
+static void triad_frame(const double a[3], const double b[3], double f[3][3]) {
+    double t1[3], t2[3], t3[3], na = norm3(a), n2;
+    int i;
+    for (i = 0; i < 3; ++i) t1[i] = a[i] / na;
+    cross3(a, b, t2);
+    n2 = norm3(t2);
+    for (i = 0; i < 3; ++i) t2[i] /= n2;
+    cross3(t1, t2, t3);
+    for (i = 0; i < 3; ++i) {
+        f[i][0] = t1[i];
+        f[i][1] = t2[i];
+        f[i][2] = t3[i];
+    }
+}
+
+/* triad: C_bn from (field, gravity) in body and navigation frames, field exact */
+static void triad(const double fb[3], const double gb[3], const double fn[3], const double gn[3],
+                  double c[3][3]) {
+    double an[3][3], ab[3][3];
+    int i, j, k;
+    triad_frame(fn, gn, an);
+    triad_frame(fb, gb, ab);
+    for (i = 0; i < 3; ++i)
+        for (j = 0; j < 3; ++j) {
+            double acc = 0.0;
+            for (k = 0; k < 3; ++k) acc += an[i][k] * ab[j][k];
+            c[i][j] = acc;
+        }
+}
+
+/* conventions.rotations.quat_from_dcm: Shepperd's method, then quat_normalize */
+static void quat_from_dcm(double c[3][3], double q[4]) {
+    double tr = c[0][0] + c[1][1] + c[2][2];
+    double diag[4], s, n;
+    int k = 0, i;
+    diag[0] = tr;
+    diag[1] = c[0][0];
+    diag[2] = c[1][1];
+    diag[3] = c[2][2];
+    /* np.argmax: the first maximum, a NaN counting as the maximum */
+    if (!isnan(diag[0]))
+        for (i = 1; i < 4; ++i) {
+            if (isnan(diag[i])) { k = i; break; }
+            if (diag[i] > diag[k]) k = i;
+        }
+    switch (k) {
+    case 0:
+        s = sqrt(np_maximum(1.0 + tr, 0.0)) * 2.0;
+        q[0] = 0.25 * s;
+        q[1] = (c[2][1] - c[1][2]) / s;
+        q[2] = (c[0][2] - c[2][0]) / s;
+        q[3] = (c[1][0] - c[0][1]) / s;
+        break;
+    case 1:
+        s = sqrt(np_maximum(1.0 + c[0][0] - c[1][1] - c[2][2], 0.0)) * 2.0;
+        q[0] = (c[2][1] - c[1][2]) / s;
+        q[1] = 0.25 * s;
+        q[2] = (c[0][1] + c[1][0]) / s;
+        q[3] = (c[0][2] + c[2][0]) / s;
+        break;
+    case 2:
+        s = sqrt(np_maximum(1.0 - c[0][0] + c[1][1] - c[2][2], 0.0)) * 2.0;
+        q[0] = (c[0][2] - c[2][0]) / s;
+        q[1] = (c[0][1] + c[1][0]) / s;
+        q[2] = 0.25 * s;
+        q[3] = (c[1][2] + c[2][1]) / s;
+        break;
+    default:
+        s = sqrt(np_maximum(1.0 - c[0][0] - c[1][1] + c[2][2], 0.0)) * 2.0;
+        q[0] = (c[1][0] - c[0][1]) / s;
+        q[1] = (c[0][2] + c[2][0]) / s;
+        q[2] = (c[1][2] + c[2][1]) / s;
+        q[3] = 0.25 * s;
+        break;
+    }
+    n = sqrt(q[0] * q[0] + q[1] * q[1] + q[2] * q[2] + q[3] * q[3]);
+    for (i = 0; i < 4; ++i) q[i] /= n;
+    if (q[0] < 0.0)
+        for (i = 0; i < 4; ++i) q[i] = -q[i];
+}
+
+/* ------------------------------------------------------------------ setup */
+void nb_kf1_init(nb_kf1_state *st, const nb_kf1_settings *settings, const double field_ned_ut[3],
+                 double gravity) {
+    static const nb_kf1_settings defaults = NB_KF1_SETTINGS_DEFAULT;
+    int i, j;
+    st->s = settings ? *settings : defaults;
+    for (i = 0; i < 3; ++i) st->m_n[i] = field_ned_ut[i];
+    st->g = gravity;
+    st->q[0] = 1.0; st->q[1] = 0.0; st->q[2] = 0.0; st->q[3] = 0.0;
+    for (i = 0; i < 3; ++i) st->bias[i] = 0.0;
+    st->mag_bias_z = 0.0;
+    for (i = 0; i < NX; ++i)
+        for (j = 0; j < NX; ++j) st->P[i][j] = 0.0;
+    st->aligned = 0;
+    st->status = NB_KF1_WARM_UP;
+    st->n_gated = 0;
+    st->q_rel[0] = 1.0; st->q_rel[1] = 0.0; st->q_rel[2] = 0.0; st->q_rel[3] = 0.0;
+    for (i = 0; i < 3; ++i) {
+        st->sum_g[i] = 0.0;
+        st->sum_b[i] = 0.0;
+        st->w_prev[i] = NAN;
+        st->vib[i] = NAN;
+    }
+    st->sum_gg = 0.0;
+    st->n_align = 0;
+    st->t0 = NAN;
+    st->t_first = NAN;
+    st->t_prev = NAN;
+    st->dt = 1e-3;
+}
+
+/* ------------------------------------------------------------------ propagation */
+/* _mean_rate: the mean of the two gyro samples bounding the step */
+static int mean_rate(nb_kf1_state *st, const double gyr[3], double w[3]) {
+    int ok = finite3(gyr), i;
+    if (ok && finite3(st->w_prev)) {
+        for (i = 0; i < 3; ++i) w[i] = 0.5 * (gyr[i] + st->w_prev[i]);
+    } else if (ok) {
+        for (i = 0; i < 3; ++i) w[i] = gyr[i];
+    } else if (finite3(st->w_prev)) {
+        for (i = 0; i < 3; ++i) w[i] = st->w_prev[i];
+    } else {
+        for (i = 0; i < 3; ++i) w[i] = 0.0;
+    }
+    if (ok)
+        for (i = 0; i < 3; ++i) st->w_prev[i] = gyr[i];
+    return ok;
+}
+
+/* _propagate: exact rotation of q and of the attitude error */
+static void propagate(nb_kf1_state *st, const double w[3], double dt, int gyro_ok, int gap) {
+    double phi[NX][NX], tmp[NX][NX], r[3][3];
+    double vx = (w[0] - st->bias[0]) * dt, vy = (w[1] - st->bias[1]) * dt, vz = (w[2] - st->bias[2]) * dt;
+    double q_th, q_b, a;
+    int i, j, k;
+    rotate_by(st->q, vx, vy, vz);
+    for (i = 0; i < NX; ++i)
+        for (j = 0; j < NX; ++j) phi[i][j] = (i == j) ? 1.0 : 0.0;
+    rot_from_vec(-vx, -vy, -vz, r);
+    for (i = 0; i < 3; ++i)
+        for (j = 0; j < 3; ++j) {
+            phi[i][j] = r[i][j];
+            phi[i][3 + j] = (i == j) ? -dt * 1.0 : -dt * 0.0;
+        }
+    a = st->s.gyro_noise_dps * NB_DEG * dt;
+    q_th = a * a;
+    a = st->s.gyro_bias_walk_dps_per_sqrt_s * NB_DEG;
+    q_b = a * a * dt;
+    /* P <- phi P phi^T */
+    for (i = 0; i < NX; ++i)
+        for (j = 0; j < NX; ++j) {
+            double acc = 0.0;
+            for (k = 0; k < NX; ++k) acc += phi[i][k] * st->P[k][j];
+            tmp[i][j] = acc;
+        }
+    for (i = 0; i < NX; ++i)
+        for (j = 0; j < NX; ++j) {
+            double acc = 0.0;
+            for (k = 0; k < NX; ++k) acc += tmp[i][k] * phi[j][k];
+            st->P[i][j] = acc;
+        }
+    st->P[0][0] += q_th;
+    st->P[1][1] += q_th;
+    st->P[2][2] += q_th;
+    st->P[3][3] += q_b;
+    st->P[4][4] += q_b;
+    st->P[5][5] += q_b;
+    if (!gyro_ok || gap) {
+        /* the rotation over this step is not known: open the attitude, mostly about z */
+        a = NB_PI * dt;
+        st->P[2][2] += a * a + 0.01;
+        a = 0.05 * dt;
+        st->P[0][0] += a * a;
+        st->P[1][1] += a * a;
+    }
+}
+
+/* ------------------------------------------------------------------ alignment */
+static void reset_alignment(nb_kf1_state *st) {
+    int i;
+    st->n_align = 0;
+    for (i = 0; i < 3; ++i) {
+        st->sum_g[i] = 0.0;
+        st->sum_b[i] = 0.0;
+    }
+    st->sum_gg = 0.0;
+    st->q_rel[0] = 1.0; st->q_rel[1] = 0.0; st->q_rel[2] = 0.0; st->q_rel[3] = 0.0;
+}
+
+/* _accumulate_alignment: de-rotate into the first sample's frame and sum */
+static void accumulate_alignment(nb_kf1_state *st, const double w[3], double dt, const double acc[3],
+                                 const double mag[3]) {
+    double c[3][3];
+    int i;
+    if (st->n_align > 0) rotate_by(st->q_rel, w[0] * dt, w[1] * dt, w[2] * dt);
+    if (finite3(acc) && finite3(mag)) {
+        dcm(st->q_rel, c);
+        for (i = 0; i < 3; ++i) {
+            st->sum_g[i] += c[i][0] * acc[0] + c[i][1] * acc[1] + c[i][2] * acc[2];
+            st->sum_b[i] += c[i][0] * mag[0] + c[i][1] * mag[1] + c[i][2] * mag[2];
+        }
+        st->sum_gg += acc[0] * acc[0] + acc[1] * acc[1] + acc[2] * acc[2];
+        st->n_align += 1;
+    }
+}
+
+/* _finish_alignment: TRIAD on the means, an honest initial covariance */
+static void finish_alignment(nb_kf1_state *st) {
+    double n = (double)st->n_align;
+    double g0[3], b0[3], gn[3], c0[3][3], q0[4], r[4];
+    double var_total, sig, s_att, sb, a;
+    int i, j;
+    for (i = 0; i < 3; ++i) {
+        g0[i] = st->sum_g[i] / n;
+        b0[i] = st->sum_b[i] / n;
+    }
+    gn[0] = 0.0; gn[1] = 0.0; gn[2] = st->g;
+    triad(b0, g0, st->m_n, gn, c0);
+    quat_from_dcm(c0, q0);
+    qmul(q0, st->q_rel, r);
+    qnorm(r, st->q);
+    /* per-axis vibration variance from the spread of |acc|^2 about g^2 */
+    a = st->s.accel_noise_ms2;
+    var_total = py_max(st->sum_gg / n - (g0[0] * g0[0] + g0[1] * g0[1] + g0[2] * g0[2]), 3.0 * (a * a));
+    for (i = 0; i < 3; ++i) st->vib[i] = var_total / 3.0;
+    sig = sqrt(st->vib[0] / n) / st->g;
+    s_att = py_min(py_max(3.0 * sig, 2.0 * NB_DEG), 30.0 * NB_DEG);
+    for (i = 0; i < NX; ++i)
+        for (j = 0; j < NX; ++j) st->P[i][j] = 0.0;
+    st->P[0][0] = st->P[1][1] = st->P[2][2] = s_att * s_att;
+    a = st->s.gyro_bias_dps * NB_DEG;
+    sb = a * a;
+    st->P[3][3] = st->P[4][4] = st->P[5][5] = sb;
+    st->P[6][6] = st->s.axial_mag_bias_ut * st->s.axial_mag_bias_ut;
+    st->aligned = 1;
+}
+
+/* ------------------------------------------------------------------ update */
+/* Solve S X = B for X (m x m, m x NX) by Gaussian elimination with partial pivoting (as
+ * LAPACK's dgesv). S and B are overwritten. */
+static void solve(int m, double S[6][6], double B[6][NX]) {
+    int col, row, i, j, p;
+    for (col = 0; col < m; ++col) {
+        double best = fabs(S[col][col]);
+        p = col;
+        for (row = col + 1; row < m; ++row)
+            if (fabs(S[row][col]) > best) {
+                best = fabs(S[row][col]);
+                p = row;
+            }
+        if (p != col) {
+            for (j = 0; j < m; ++j) { double t = S[col][j]; S[col][j] = S[p][j]; S[p][j] = t; }
+            for (j = 0; j < NX; ++j) { double t = B[col][j]; B[col][j] = B[p][j]; B[p][j] = t; }
+        }
+        for (row = col + 1; row < m; ++row) {
+            double f = S[row][col] / S[col][col];
+            for (j = col + 1; j < m; ++j) S[row][j] -= f * S[col][j];
+            for (j = 0; j < NX; ++j) B[row][j] -= f * B[col][j];
+        }
+    }
+    for (i = m - 1; i >= 0; --i)
+        for (j = 0; j < NX; ++j) {
+            double acc = B[i][j];
+            for (p = i + 1; p < m; ++p) acc -= S[i][p] * B[p][j];
+            B[i][j] = acc / S[i][i];
+        }
+}
+
+/* _measure: fluxgate and accelerometer update (Joseph form); 0 when no row was usable */
+static int measure(nb_kf1_state *st, const double acc[3], const double mag[3], const double acc_raw[3],
+                   int use_acc, int use_mag) {
+    double c[3][3], hm[3], hm_field[3], hg[3], H[6][NX], Rd[6], z[6];
+    double Hs[6][NX], Rs[6], zs[6], PHt[NX][6], S[6][6], X[6][NX], K[NX][6], dx[NX];
+    double ikh[NX][NX], tmp[NX][NX], Pn[NX][NX];
+    int rows[6], m = 0, i, j, k;
+    dcm(st->q, c);
+    for (i = 0; i < 3; ++i) {
+        hm_field[i] = c[0][i] * st->m_n[0] + c[1][i] * st->m_n[1] + c[2][i] * st->m_n[2];
+        hm[i] = hm_field[i];
+        hg[i] = c[2][i] * st->g;
+    }
+    hm[2] += st->mag_bias_z;
+    for (i = 0; i < 6; ++i) {
+        for (j = 0; j < NX; ++j) H[i][j] = 0.0;
+        Rd[i] = 0.0;
+    }
+    skew_into(H, 0, hm_field);
+    skew_into(H, 3, hg);
+    H[2][6] = 1.0;
+    if (use_mag) {
+        double rm = st->s.mag_noise_ut * st->s.mag_noise_ut;
+        Rd[0] = Rd[1] = Rd[2] = rm;
+        rows[m++] = 0;
+        rows[m++] = 1;
+        rows[m++] = 2;
+    }
+    if (use_acc) {
+        /* vibration from the raw accelerometer innovation (before any pre-filter) */
+        const double *araw = acc_raw ? acc_raw : acc;
+        double lam = py_min(1.0, st->dt / st->s.vibration_tc_s);
+        double floor_ = st->s.accel_noise_ms2 * st->s.accel_noise_ms2;
+        double gate = st->s.gate_sigma * st->s.gate_sigma;
+        double e2[3], r_acc[3], lim[3];
+        int shock = 0;
+        for (i = 0; i < 3; ++i) {
+            double e = araw[i] - hg[i];
+            r_acc[i] = np_maximum(st->vib[i], floor_);
+            e2[i] = e * e;
+            lim[i] = gate * r_acc[i];
+            if (e2[i] > lim[i]) shock = 1;
+        }
+        /* the vibration estimate always learns (clipped) */
+        for (i = 0; i < 3; ++i) st->vib[i] += lam * (np_minimum(e2[i], lim[i]) - st->vib[i]);
+        if (shock) {
+            st->n_gated += 1;
+        } else {
+            for (i = 0; i < 3; ++i) Rd[3 + i] = np_maximum(st->vib[i], floor_);
+            rows[m++] = 3;
+            rows[m++] = 4;
+            rows[m++] = 5;
+        }
+    }
+    if (m == 0) return 0;
+    for (i = 0; i < 3; ++i) {
+        z[i] = mag[i] - hm[i];
+        z[3 + i] = acc[i] - hg[i];
+    }
+    for (i = 0; i < m; ++i) {
+        for (j = 0; j < NX; ++j) Hs[i][j] = H[rows[i]][j];
+        Rs[i] = Rd[rows[i]];
+        zs[i] = z[rows[i]];
+    }
+    /* PHt = P Hs^T; S = Hs PHt + Rs; K = (S^-1 PHt^T)^T */
+    for (i = 0; i < NX; ++i)
+        for (j = 0; j < m; ++j) {
+            double acc_ = 0.0;
+            for (k = 0; k < NX; ++k) acc_ += st->P[i][k] * Hs[j][k];
+            PHt[i][j] = acc_;
+        }
+    for (i = 0; i < m; ++i)
+        for (j = 0; j < m; ++j) {
+            double acc_ = 0.0;
+            for (k = 0; k < NX; ++k) acc_ += Hs[i][k] * PHt[k][j];
+            S[i][j] = acc_ + ((i == j) ? Rs[i] : 0.0);
+        }
+    for (i = 0; i < m; ++i)
+        for (j = 0; j < NX; ++j) X[i][j] = PHt[j][i];
+    solve(m, S, X);
+    for (i = 0; i < NX; ++i)
+        for (j = 0; j < m; ++j) K[i][j] = X[j][i];
+    for (i = 0; i < NX; ++i) {
+        double acc_ = 0.0;
+        for (j = 0; j < m; ++j) acc_ += K[i][j] * zs[j];
+        dx[i] = acc_;
+    }
+    /* Joseph: P = (I - K H) P (I - K H)^T + K R K^T, then symmetrised */
+    for (i = 0; i < NX; ++i)
+        for (j = 0; j < NX; ++j) {
+            double acc_ = 0.0;
+            for (k = 0; k < m; ++k) acc_ += K[i][k] * Hs[k][j];
+            ikh[i][j] = ((i == j) ? 1.0 : 0.0) - acc_;
+        }
+    for (i = 0; i < NX; ++i)
+        for (j = 0; j < NX; ++j) {
+            double acc_ = 0.0;
+            for (k = 0; k < NX; ++k) acc_ += ikh[i][k] * st->P[k][j];
+            tmp[i][j] = acc_;
+        }
+    for (i = 0; i < NX; ++i)
+        for (j = 0; j < NX; ++j) {
+            double acc_ = 0.0, krk = 0.0;
+            for (k = 0; k < NX; ++k) acc_ += tmp[i][k] * ikh[j][k];
+            for (k = 0; k < m; ++k) krk += K[i][k] * Rs[k] * K[j][k];
+            Pn[i][j] = acc_ + krk;
+        }
+    for (i = 0; i < NX; ++i)
+        for (j = 0; j < NX; ++j) st->P[i][j] = 0.5 * (Pn[i][j] + Pn[j][i]);
+    rotate_by(st->q, dx[0], dx[1], dx[2]);
+    for (i = 0; i < 3; ++i) st->bias[i] += dx[3 + i];
+    st->mag_bias_z += dx[6];
+    return 1;
+}
+
+void nb_kf1_reopen(nb_kf1_state *st) {
+    double a, s2, sb;
+    int i;
+    if (!st->aligned) return;
+    a = st->s.reopen_deg * NB_DEG;
+    s2 = a * a;
+    for (i = 0; i < 3; ++i) st->P[i][i] = py_max(st->P[i][i], s2);
+    a = st->s.gyro_bias_dps * NB_DEG;
+    sb = a * a;
+    for (i = 3; i < 6; ++i) st->P[i][i] = py_max(st->P[i][i], sb);
+}
+
+int nb_kf1_update(nb_kf1_state *st, double t, const double gyr[3], const double acc[3],
+                  const double mag[3], const double acc_raw[3], int gap, int mag_trusted) {
+    double dt = isfinite(st->t_prev) ? t - st->t_prev : 0.0;
+    double w[3];
+    int gyro_ok;
+    st->t_prev = t;
+    st->dt = (dt > 0) ? dt : 1e-3;
+    gyro_ok = mean_rate(st, gyr, w);
+    if (!st->aligned) {
+        if (!isfinite(st->t0)) {
+            st->t0 = t;
+            st->t_first = t;
+        }
+        if (!mag_trusted && t - st->t_first < st->s.align_wait_s) {
+            /* restart the window: align on corrected fluxgates only */
+            st->t0 = t;
+            reset_alignment(st);
+            st->status = NB_KF1_WARM_UP;
+            return 0;
+        }
+        accumulate_alignment(st, w, dt, acc, mag);
+        if (t - st->t0 >= st->s.align_s && st->n_align >= 3) {
+            finish_alignment(st);
+            st->status = NB_KF1_OK;
+            return 1;
+        }
+        st->status = NB_KF1_WARM_UP;
+        return 0;
+    }
+    propagate(st, w, dt, gyro_ok, gap);
+    st->status = measure(st, acc, mag, acc_raw, finite3(acc), finite3(mag)) ? NB_KF1_OK : NB_KF1_PREDICTED;
+    return 1;
+}
+
+/* ------------------------------------------------------------------ readers */
+int nb_kf1_aligned(const nb_kf1_state *st) { return st->aligned != 0; }
+int nb_kf1_status(const nb_kf1_state *st) { return st->status; }
+void nb_kf1_get_q(const nb_kf1_state *st, double q[4]) {
+    int i;
+    for (i = 0; i < 4; ++i) q[i] = st->q[i];
+}
+void nb_kf1_get_P(const nb_kf1_state *st, double P[NB_KF1_NX * NB_KF1_NX]) {
+    int i, j;
+    for (i = 0; i < NX; ++i)
+        for (j = 0; j < NX; ++j) P[i * NX + j] = st->P[i][j];
+}
+void nb_kf1_get_vib(const nb_kf1_state *st, double vib[3]) {
+    int i;
+    for (i = 0; i < 3; ++i) vib[i] = st->vib[i];
+}

@@ -1,0 +1,104 @@
+/*
+ * nb_kf1: the compiled core of nearbit's KF1 attitude filter (nearbit.fusion.kf1.AttitudeEKF).
+ *
+ * A multiplicative quaternion EKF with 7 error states (attitude 3, gyro bias 3, axial fluxgate
+ * bias 1): alignment by de-rotated averaging and TRIAD, exact exponential propagation, Joseph
+ * update, on-the-fly vibration estimate with shock gating, reopen, mag_trusted and gaps.
+ * The Python class is the reference; this core follows it operation by operation and the
+ * cross-check tests (tests/test_core_kf1.py) hold the two together.
+ *
+ * Plain C99, double precision, no heap, no static mutable data: every quantity lives in the
+ * caller's nb_kf1_state, so any number of filters can run side by side and the state can be
+ * copied, saved and restored with memcpy. Only <math.h> (sqrt, sin, cos) is needed.
+ *
+ * Units: gyro rad/s, accelerometer m/s^2, fluxgate uT, time s (see CONVENTIONS.md: tool
+ * frame z downhole, NED navigation frame, Hamilton quaternion scalar first, tool to NED).
+ */
+#ifndef NB_KF1_H
+#define NB_KF1_H
+
+#include <stdint.h>
+
+#ifdef __cplusplus
+extern "C" {
+#endif
+
+#define NB_KF1_NX 7 /* error states: attitude 3, gyro bias 3, axial fluxgate bias 1 */
+
+/* Status of a sample, the same three as the Python class's strings. */
+#define NB_KF1_WARM_UP 0   /* 'warm_up': aligning, no estimate yet */
+#define NB_KF1_OK 1        /* 'ok': propagated and updated by at least one sensor triad */
+#define NB_KF1_PREDICTED 2 /* 'predicted': propagated only (no usable reading, or a shock) */
+
+/* Sensor specification and tuning: the fields and defaults of AttitudeFilterSettings. */
+typedef struct {
+    double gyro_noise_dps;                /* white noise sigma of one gyro sample */
+    double gyro_bias_dps;                 /* 1 sigma of the initial gyro bias */
+    double gyro_bias_walk_dps_per_sqrt_s; /* gyro bias random walk */
+    double accel_noise_ms2;               /* accelerometer noise floor */
+    double mag_noise_ut;                  /* fluxgate noise + what the interference correction leaves */
+    double vibration_tc_s;                /* time constant of the vibration estimate */
+    double align_s;                       /* alignment window */
+    double align_wait_s;                  /* how long the alignment waits for trusted fluxgates */
+    double gate_sigma;                    /* accelerometer innovations beyond this are shocks */
+    double reopen_deg;                    /* 1 sigma the attitude is reopened to */
+    double axial_mag_bias_ut;             /* prior 1 sigma of the axial fluxgate bias (0: off) */
+} nb_kf1_settings;
+
+#define NB_KF1_SETTINGS_DEFAULT {0.05, 0.2, 1e-4, 0.01, 0.3, 5.0, 2.0, 20.0, 4.0, 10.0, 0.0}
+
+/* The filter's whole state. Members mirror the Python attributes of the same names; treat
+ * them as private and use the readers below (they are public so the state can be set, e.g.
+ * by the Python binding, and saved/restored as a block). */
+typedef struct {
+    nb_kf1_settings s;
+    double m_n[3];            /* reference field, NED, uT */
+    double g;                 /* gravity, m/s^2 */
+    double q[4];              /* attitude, tool to NED */
+    double bias[3];           /* gyro bias, rad/s */
+    double mag_bias_z;        /* axial fluxgate bias, uT */
+    double P[NB_KF1_NX][NB_KF1_NX]; /* error covariance */
+    int32_t aligned;          /* an estimate exists */
+    int32_t status;           /* NB_KF1_WARM_UP / NB_KF1_OK / NB_KF1_PREDICTED */
+    int64_t n_gated;          /* accelerometer updates skipped as shocks */
+    /* alignment accumulators */
+    double q_rel[4];          /* current tool frame -> first sample's frame */
+    double sum_g[3];
+    double sum_b[3];
+    double sum_gg;
+    int64_t n_align;
+    double t0;                /* start of the alignment window (NaN: none yet) */
+    double t_first;           /* first sample's time */
+    double t_prev;            /* previous sample's time (NaN: none yet) */
+    double w_prev[3];         /* previous finite gyro reading (NaN: none yet) */
+    double vib[3];            /* vibration variance per axis, (m/s^2)^2 (NaN before alignment) */
+    double dt;                /* last step used by the vibration estimate */
+} nb_kf1_state;
+
+/* Start a filter: settings (NULL: the defaults), reference field NED (uT), gravity (m/s^2). */
+void nb_kf1_init(nb_kf1_state *st, const nb_kf1_settings *settings, const double field_ned_ut[3],
+                 double gravity);
+
+/* One sample at time t (s). acc_raw: accelerometer before any pre-filter, for the vibration
+ * estimate (NULL: use acc). gap: samples were lost before this one. mag_trusted: 0 while the
+ * fluxgates await their interference correction. NaN readings are skipped (NaN gyro:
+ * the previous rate, and the attitude is opened). Returns 1 when an estimate exists. */
+int nb_kf1_update(nb_kf1_state *st, double t, const double gyr[3], const double acc[3],
+                  const double mag[3], const double acc_raw[3], int gap, int mag_trusted);
+
+/* The fluxgate model changed under the filter: reopen the attitude and gyro bias covariance
+ * (no effect before the alignment). */
+void nb_kf1_reopen(nb_kf1_state *st);
+
+/* Readers. */
+int nb_kf1_aligned(const nb_kf1_state *st);
+int nb_kf1_status(const nb_kf1_state *st);
+void nb_kf1_get_q(const nb_kf1_state *st, double q[4]);
+void nb_kf1_get_P(const nb_kf1_state *st, double P[NB_KF1_NX * NB_KF1_NX]); /* row-major */
+void nb_kf1_get_vib(const nb_kf1_state *st, double vib[3]);
+
+#ifdef __cplusplus
+}
+#endif
+
+#endif /* NB_KF1_H */

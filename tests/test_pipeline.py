@@ -169,8 +169,6 @@ def test_update_per_sample_equals_batch(settings, md_channel):
     assert (step["status"] == "ok").sum() > 0.5 * len(stream)  # the comparison is not of warm-up rows
 
 
-@pytest.mark.xfail(strict=True, reason="pipeline.py: batch() does not leave the per-sample path's clocks "
-                   "(_t_prev, _t_kf2, the stages' last times) where update() needs them (fix proposed)")
 def test_batch_then_update_continues():
     stream = _short_stream("stops")
     whole = PaperPipeline(stream.reference, OFFSET).batch(stream).columns()
@@ -218,7 +216,7 @@ def bad(**seg):
     return d
 
 
-METHODS = ("direct", "paper", "nearbit")
+METHODS = ("direct", "paper", "nearbit", "nearbit-offline")
 
 
 @pytest.mark.parametrize("method", METHODS)
@@ -244,9 +242,7 @@ def test_dead_magnetometer_axis(method):
     assert_rows_accounted(res, stream)
 
 
-@pytest.mark.xfail(strict=True, reason="pipeline.py: M8's dead axis is not reported per row; after "
-                   "kf1.align_wait_s KF1 aligns on it and rows read 'ok' with GTF ~100° off (fix proposed)")
-@pytest.mark.parametrize("method", ["paper", "nearbit"])
+@pytest.mark.parametrize("method", ["paper", "nearbit", "nearbit-offline"])
 def test_dead_magnetometer_axis_is_reported(method):
     stream, _ = sim(bad(duration_s=30.0))
     stream.mag[:, 0] = 0.0
@@ -270,9 +266,8 @@ def test_saturated_accelerometers(method):
 
 
 @pytest.mark.parametrize("method, flagged", [
-    ("direct", True), ("paper", True), ("nearbit", True), ("paper", False), ("nearbit", False),
-    pytest.param("direct", False, marks=pytest.mark.xfail(
-        strict=True, reason="api.py/direct.py: unflagged NaN readings give NaN angles with status 'ok' (fix proposed)")),
+    ("direct", True), ("paper", True), ("nearbit", True), ("nearbit-offline", True), ("paper", False),
+    ("nearbit", False), ("direct", False), ("nearbit-offline", False),
 ])
 def test_nan_rows(method, flagged):
     # NaN and inf readings: via a validated stream (flags set) and via a SensorStream built
@@ -411,8 +406,6 @@ def test_from_dict_sets_known_keys_and_keeps_the_rest():
     assert PaperSettings.from_dict(None) == PaperSettings()
 
 
-@pytest.mark.xfail(strict=True, reason="pipeline.py: from_dict does not check values, a bad one is a "
-                   "ValueError/numpy error from a stage (traceback in the CLI), not a ConfigError (fix proposed)")
 @pytest.mark.parametrize("table", [{"magnetic": {"method": "bogus"}}, {"kf1": {"align_s": "abc"}}])
 def test_from_dict_rejects_bad_values(table):
     stream, _ = sim(bad(duration_s=3.0))

@@ -27,6 +27,7 @@ def process(
     reference = reference or stream.reference
     if reference is None:
         raise ValueError("a reference field is needed (total field, dip, declination)")
+    stream = _flag_nonfinite(stream)
     if method == "direct":
         return process_direct_method(stream, reference)
     if method == "paper":
@@ -60,3 +61,18 @@ def process_direct_method(stream, reference):
     from .fusion.direct import process_direct
 
     return process_direct(stream, reference)
+
+
+def _flag_nonfinite(stream: SensorStream) -> SensorStream:
+    """A stream built in memory carries no flags: mark its NaN/inf rows as a reader would, so
+    every method reports them ('nan_reading') instead of returning NaN angles marked 'ok'."""
+    import dataclasses
+
+    import numpy as np
+
+    from .streams.stream import FLAG_NAN
+
+    bad = ~np.isfinite(np.hstack([stream.acc, stream.mag, stream.gyr])).all(axis=1)
+    if not (bad & ((stream.flags & FLAG_NAN) == 0)).any():
+        return stream
+    return dataclasses.replace(stream, flags=(stream.flags | np.where(bad, FLAG_NAN, 0)).astype(np.uint8))

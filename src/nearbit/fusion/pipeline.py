@@ -105,8 +105,37 @@ class PaperSettings:
             for k, v in value.items():
                 if k not in names:
                     raise ConfigError(f"{where}.{key}: unknown setting '{k}' (known: {', '.join(sorted(names))})")
-                setattr(sub, k, tuple(v) if isinstance(v, list) else v)
+                v = tuple(v) if isinstance(v, list) else v
+                if not _same_kind(getattr(sub, k), v):
+                    raise ConfigError(f"{where}.{key}.{k}: {v!r} is not a valid value "
+                                      f"(the default is {getattr(sub, k)!r})")
+                setattr(sub, k, v)
+        # the stages check their choices and ranges; say so as a settings error
+        try:
+            MagneticInterferenceCorrector(50.0, out.magnetic)
+            FluxgateAssistedAccel(out.accel_assist)
+        except ValueError as exc:
+            raise ConfigError(f"{where}: {exc}") from None
         return out
+
+
+def _same_kind(default, value) -> bool:
+    """Whether a settings value may replace the default: numbers for numbers (not booleans),
+    strings for strings, booleans for booleans, tuples of numbers of the same length."""
+    def number(x):
+        return isinstance(x, (int, float)) and not isinstance(x, bool)
+
+    if default is None:
+        return value is None or number(value)
+    if isinstance(default, bool):
+        return isinstance(value, bool)
+    if number(default):
+        return number(value)
+    if isinstance(default, str):
+        return isinstance(value, str)
+    if isinstance(default, tuple):
+        return isinstance(value, tuple) and len(value) == len(default) and all(number(x) for x in value)
+    return True
 
 
 class StationDriver:
@@ -216,19 +245,22 @@ class PaperPipeline:
         self._t_prev = t
         mag_c = self.magnetic.update(t, mag, gyr[2], dt if dt > 0 else 0.0).copy()
         acc_c = self.rotation.update(acc, gyr, dt if dt > 0 else 1e-3).copy() if self.rotation.active else acc
-        acc_a = self.assist.update(acc_c, mag_c).copy()
+        self.rotation._t_last = t  # a later batch continues from here
+        dead = bool(self.magnetic.dead_axes)
+        mag_k1 = np.full(3, np.nan) if dead else mag_c
+        acc_a = self.assist.update(acc_c, mag_k1).copy()
         c = self.magnetic.correction
         corr = np.array([c.offset_x, c.offset_y, c.scale_x, c.scale_y])
         trusted, reopen = self._mag_state(corr[None], np.array([c.valid]), gyr[None, 2])
         if reopen[0]:
             self.kf1.reopen()
-        have = self.kf1.update(t, gyr, acc_a, mag_c, acc_raw=acc_c, gap=bool(flags & FLAG_GAP),
+        have = self.kf1.update(t, gyr, acc_a, mag_k1, acc_raw=acc_c, gap=bool(flags & FLAG_GAP),
                                mag_trusted=bool(trusted[0]))
         q = self.kf1.q.copy() if have else np.full(4, np.nan)
         p = self.kf1.P[:3, :3].copy() if have else np.full((3, 3), np.nan)
         vib = self.kf1._vib.copy() if have else np.full(3, np.nan)
         kf1_status = self.kf1.status
-        rows = _Rows.single(t, md, acc_c, gyr, q, p, vib, kf1_status, flags, corr, c.valid)
+        rows = _Rows.single(t, md, acc_c, gyr, q, p, vib, kf1_status, flags, corr, c.valid, dead)
         return self._finish(rows, step=True).row(0)
 
     # batch path ----------------------------------------------------------------------
@@ -236,15 +268,21 @@ class PaperPipeline:
         t = stream.time
         acc, mag, gyr = _usable(stream.acc, stream.mag, stream.gyr, stream.flags)
         mag_c, corr, corr_valid = self.magnetic.batch(t, mag, gyr[:, 2])
+        dead = self.magnetic.dead_rows
+        # a dead radial fluxgate axis: no fluxgate measurement for M2 and KF1 (reported per row)
+        mag_k1 = np.where(dead[:, None], np.nan, mag_c) if dead.any() else mag_c
         acc_c = self.rotation.batch(acc, gyr, t)
-        acc_a = self.assist.batch(acc_c, mag_c)
+        acc_a = self.assist.batch(acc_c, mag_k1)
         gap = (stream.flags & FLAG_GAP) != 0
         trusted, reopen = self._mag_state(corr, corr_valid, gyr[:, 2])
-        q, p, kf1_status, vib = self.kf1.batch(t, gyr, acc_a, mag_c, acc_raw=acc_c, gap=gap,
+        q, p, kf1_status, vib = self.kf1.batch(t, gyr, acc_a, mag_k1, acc_raw=acc_c, gap=gap,
                                                mag_trusted=trusted, reopen=reopen)
         md = stream.md if stream.md is not None else np.full(len(t), np.nan)
-        rows = _Rows(t, md, acc_c, gyr, q, p, vib, kf1_status, stream.flags, corr, corr_valid)
+        rows = _Rows(t, md, acc_c, gyr, q, p, vib, kf1_status, stream.flags, corr, corr_valid, dead)
         out = self._finish(rows, step=False)
+        if len(t):
+            # the per-sample path continues from here
+            self._t_prev = self._t_kf2 = float(t[-1])
         return out.result(self.ref)
 
     def _mag_state(self, corr, valid, omega_z):
@@ -282,6 +320,7 @@ class PaperPipeline:
         if step:
             dt = 0.0 if not np.isfinite(getattr(self, "_t_kf2", np.nan)) else rows.t[0] - self._t_kf2
             self._t_kf2 = rows.t[0]
+            self.kf2._t_last = rows.t[0]  # a later batch continues from here
             m, r = self.kf2.update(dt, a_ax[0], rows.vib[0, 2] if np.isfinite(rows.vib[0, 2]) else 1.0,
                                    rows.md[0], bool(rest[0]))
             md_est, rop = np.array([m]), np.array([r])
@@ -326,7 +365,7 @@ def _usable(acc, mag, gyr, flags):
 class _Rows:
     """Per-row intermediate results shared by the step and batch paths."""
 
-    def __init__(self, t, md, acc_c, gyr, q, p, vib, kf1_status, flags, corr, corr_valid):
+    def __init__(self, t, md, acc_c, gyr, q, p, vib, kf1_status, flags, corr, corr_valid, mag_dead=None):
         self.t = np.atleast_1d(np.asarray(t, float))
         self.md = np.atleast_1d(np.asarray(md, float))
         self.acc_c = np.atleast_2d(acc_c)
@@ -338,12 +377,13 @@ class _Rows:
         self.flags = np.atleast_1d(np.asarray(flags, dtype=np.uint8))
         self.corr = np.atleast_2d(corr)
         self.corr_valid = np.atleast_1d(corr_valid)
+        self.mag_dead = np.zeros(len(self.t), bool) if mag_dead is None else np.atleast_1d(np.asarray(mag_dead, bool))
         self.out = {}
 
     @classmethod
-    def single(cls, t, md, acc_c, gyr, q, p, vib, kf1_status, flags, corr, valid):
+    def single(cls, t, md, acc_c, gyr, q, p, vib, kf1_status, flags, corr, valid, mag_dead=False):
         return cls([t], [md], acc_c[None], gyr[None], q[None], p[None], vib[None], [kf1_status], [flags],
-                   np.array(corr)[None], [valid])
+                   np.array(corr)[None], [valid], [mag_dead])
 
     def status(self):
         st = flag_reasons(self.flags)
@@ -351,6 +391,7 @@ class _Rows:
         extra = np.where(k1 == "ok", "", k1)
         extra = np.where(self.out["vertical"] & (k1 == "ok"), "near_vertical", extra)
         extra = np.where(self.out["along"] & (k1 == "ok"), np.where(extra == "", "along_field", extra + "+along_field"), extra)
+        extra = np.where(self.mag_dead, np.where(extra == "", "mag_dead_axis", extra + "+mag_dead_axis"), extra)
         both = np.where((st != "") & (extra != ""), st + "+" + extra, st + extra)
         return np.where(both == "", "ok", both)
 

@@ -76,6 +76,10 @@ def process_offline(stream: SensorStream, reference: ReferenceField, accel_offse
         mag_c[early, 1] = (mag[early, 1] - oy) * sy
         corr[early] = corr[k]
         valid[early] = True
+    # a radial fluxgate found dead: KF1 must not use the fluxgates on those rows (as online)
+    dead = pipe.magnetic.dead_rows
+    if dead.any():
+        mag_c = np.where(dead[:, None], np.nan, mag_c)
     acc_c = pipe.rotation.batch(acc, gyr, t)
     gap = (stream.flags & FLAG_GAP) != 0
 
@@ -103,6 +107,7 @@ def process_offline(stream: SensorStream, reference: ReferenceField, accel_offse
 
     status = flag_reasons(stream.flags)
     extra = np.where(~have, "no_estimate", np.where(vertical, "near_vertical", np.where(along, "along_field", "")))
+    extra = np.where(dead, np.where(extra == "", "mag_dead_axis", extra + "+mag_dead_axis"), extra)
     status = np.where((status != "") & (extra != ""), status + "+" + extra, status + extra)
     status = np.where(status == "", "ok", status)
     deg = np.degrees

@@ -24,7 +24,7 @@ class RotationCompensationSettings:
     better, longer is less noisy)."""
 
     offset_m: tuple = (0.0, 0.0)
-    rate_tracker_tc_s: float = 0.25
+    rate_tracker_tc_s: float = 0.05
 
 
 class RotationCompensator:

@@ -114,12 +114,12 @@ def _e1(run, report):
     whole = crlb_whole_run(sc, truth, [h.t_end for h in holds])
     lines = [f"\n== E1 lab test ({sc.name}): {conditions(sc)}",
              "   errors against truth, degrees; all rows with an estimate (azimuth where inc >= 5°, GTF where inc >= 3°)",
-             f"{'method':<11}{'inc max':>8}{'min':>7}{'mean':>7}{'var':>8} |{'azi max':>8}{'min':>7}{'mean':>7}{'var':>8}"
-             f" |{'gtf mean':>9}{'p95':>7}{'max':>7} |{'hold-bound':>11}{'run-bound':>11}{'samples/s':>11}"]
+             f"{'method':<16}{'inc max':>8}{'min':>7}{'mean':>7}{'var':>8} |{'azi max':>8}{'min':>7}{'mean':>7}{'var':>8}"
+             f" |{'gtf mean':>9}{'p95':>7}{'max':>7} |{'hold-bound':>14}{'run-bound':>14}{'samples/s':>11}"]
     p = PAPER_E1
-    lines.append(f"{'seed paper':<11}{p['inc']['max']:>8.2f}{p['inc']['min']:>7.2f}{p['inc']['mean']:>7.2f}{p['inc']['variance']:>8.2f} |"
+    lines.append(f"{'seed paper':<16}{p['inc']['max']:>8.2f}{p['inc']['min']:>7.2f}{p['inc']['mean']:>7.2f}{p['inc']['variance']:>8.2f} |"
                  f"{p['azi']['max']:>8.2f}{p['azi']['min']:>7.2f}{p['azi']['mean']:>7.2f}{p['azi']['variance']:>8.2f} |"
-                 f"{'-':>9}{'-':>7}{'<10':>7} |{'-':>11}{'-':>11}{'-':>11}")
+                 f"{'-':>9}{'-':>7}{'<10':>7} |{'-':>14}{'-':>14}{'-':>11}")
     report["E1"] = {}
     for m, r in results.items():
         s = evaluate(r.columns(), tru)
@@ -131,9 +131,9 @@ def _e1(run, report):
         report["E1"][m] = {"stats": {a: v.as_dict() for a, v in s.items()}, "hold_ratio_inc": ri, "hold_ratio_azi": ra,
                            "run_ratio_inc": wi, "run_ratio_azi": wa}
         i, a, g = s["inc"], s["azi"], s["gtf"]
-        lines.append(f"{m:<11}{_fmt(i.max)}{_fmt(i.min, 7)}{_fmt(i.mean, 7)}{_fmt(i.variance)} |"
+        lines.append(f"{m:<16}{_fmt(i.max)}{_fmt(i.min, 7)}{_fmt(i.mean, 7)}{_fmt(i.variance)} |"
                      f"{_fmt(a.max)}{_fmt(a.min, 7)}{_fmt(a.mean, 7)}{_fmt(a.variance)} |"
-                     f"{_fmt(g.mean, 9)}{_fmt(g.p95, 7)}{_fmt(g.max, 7)} |{f'{ri:.2f}/{ra:.2f}':>11}{f'{wi:.2f}/{wa:.2f}':>11}"
+                     f"{_fmt(g.mean, 9)}{_fmt(g.p95, 7)}{_fmt(g.max, 7)} |{f'{ri:.2f}/{ra:.2f}':>14}{f'{wi:.2f}/{wa:.2f}':>14}"
                      f"{r.extra_rate:>11.0f}")
     lines.append("   bound ratios inc/azi: RMS error over the last second of each steady hold divided by the Cramér-Rao"
                  " bound, mean over holds (1.0 = the limit); hold-bound: from that hold's samples alone;"
@@ -172,17 +172,17 @@ def _e3(run, report):
     sc, stream, truth, results = run
     lines = [f"\n== E3 field test ({sc.name}): {conditions(sc)}",
              "   dynamic (while drilling) against static surveys at the connections, degrees",
-             f"{'method':<11}{'n':>4}{'inc mean':>10}{'var':>9}{'max':>8} |{'azi mean':>10}{'var':>9}{'max':>8} |{'tf max':>8}",
-             f"{'seed paper':<11}{'-':>4}{PAPER_E3['inc']['mean_abs']:>10.2f}{PAPER_E3['inc']['variance']:>9.4f}{'-':>8} |"
-             f"{PAPER_E3['azi']['mean_abs']:>10.2f}{PAPER_E3['azi']['variance']:>9.4f}{'-':>8} |{'<5':>8}"]
+             f"{'method':<16}{'n':>4}{'inc mean':>10}{'var':>9}{'max':>8} |{'azi mean':>10}{'var':>11}{'max':>8} |{'tf max':>8}",
+             f"{'seed paper':<16}{'-':>4}{PAPER_E3['inc']['mean_abs']:>10.2f}{PAPER_E3['inc']['variance']:>9.4f}{'-':>8} |"
+             f"{PAPER_E3['azi']['mean_abs']:>10.2f}{PAPER_E3['azi']['variance']:>11.4f}{'-':>8} |{'<5':>8}"]
     report["E3"] = {}
     for m, r in results.items():
         st = dynamic_vs_static(r, stream, truth.static, truth.rpm, truth.md, stream.reference)
         s = summarise(st)
         report["E3"][m] = {"summary": s, "stations": {k: v.tolist() for k, v in st.items()}}
         i, a, g = s["inc"], s["azi"], s["gtf"]
-        lines.append(f"{m:<11}{i['n']:>4}{_fmt(i['mean_abs'], 10)}{_fmt(i['variance'], 9, 4)}{_fmt(i['max_abs'])} |"
-                     f"{_fmt(a['mean_abs'], 10)}{_fmt(a['variance'], 9, 4)}{_fmt(a['max_abs'])} |{_fmt(g['max_abs'])}")
+        lines.append(f"{m:<16}{i['n']:>4}{_fmt(i['mean_abs'], 10)}{_fmt(i['variance'], 9, 4)}{_fmt(i['max_abs'])} |"
+                     f"{_fmt(a['mean_abs'], 10)}{_fmt(a['variance'], 11, 4)}{_fmt(a['max_abs'])} |{_fmt(g['max_abs'])}")
     lines.append("   static = classic formulas on the readings averaged at rest (carries the string's interference, as in the"
                  " field); dynamic inc/azi = last estimate before the stop; dynamic tf = first estimate at rest")
     return "\n".join(lines)

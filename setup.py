@@ -12,7 +12,7 @@ if sys.platform == "win32":
     cflags = ["/O2", "/fp:precise"]
 else:
     # no FMA contraction: the core stays operation-for-operation with the Python reference
-    cflags = ["-O2", "-ffp-contract=off"]
+    cflags = ["-O3", "-ffp-contract=off"]
 
 setup(
     ext_modules=[

@@ -52,25 +52,36 @@ def stream_of(duration_s: float, rate: float):
     return stream
 
 
+def reset_peak_rss() -> bool:
+    """Reset VmHWM to the current RSS (Linux >= 4.0), so the next peak is this step's."""
+    try:
+        with open("/proc/self/clear_refs", "w") as fh:
+            fh.write("5")
+        return True
+    except OSError:
+        return False
+
+
 def c_footprint(core_dir: Path) -> list[str]:
-    """Code size and stack use of nb_kf1.c as compiled here (-O2), if a compiler exists."""
+    """Code size and stack use of nb_kf1.c as compiled here, if a compiler exists."""
     cc = shutil.which(os.environ.get("CC", "cc")) or shutil.which("gcc")
     if cc is None:
         return ["(no C compiler: code size and stack use not measured)"]
     out = []
     with tempfile.TemporaryDirectory() as tmp:
-        obj = Path(tmp) / "nb_kf1.o"
-        r = subprocess.run([cc, "-std=c99", "-O2", "-ffp-contract=off", "-fstack-usage", "-c",
-                            str(core_dir / "nb_kf1.c"), "-o", str(obj)], capture_output=True, text=True, cwd=tmp)
-        if r.returncode != 0:
-            return [f"(compiling nb_kf1.c failed: {r.stderr.strip()[:200]})"]
-        size = shutil.which("size")
-        if size:
-            lines = subprocess.run([size, str(obj)], capture_output=True, text=True).stdout.splitlines()
-            if len(lines) == 2:
-                text, data, bss = lines[1].split()[:3]
-                out.append(f"nb_kf1.o (-O2, {Path(cc).name}): text {int(text):,} B, data {data} B, bss {bss} B "
-                           "(no static state, no heap)")
+        for opt in ("-Os", "-O3"):
+            obj = Path(tmp) / f"nb_kf1{opt}.o"
+            r = subprocess.run([cc, "-std=c99", opt, "-ffp-contract=off", "-fstack-usage", "-c",
+                                str(core_dir / "nb_kf1.c"), "-o", str(obj)], capture_output=True, text=True, cwd=tmp)
+            if r.returncode != 0:
+                return [f"(compiling nb_kf1.c failed: {r.stderr.strip()[:200]})"]
+            size = shutil.which("size")
+            if size:
+                lines = subprocess.run([size, str(obj)], capture_output=True, text=True).stdout.splitlines()
+                if len(lines) == 2:
+                    text, data, bss = lines[1].split()[:3]
+                    out.append(f"nb_kf1.o ({opt}, {Path(cc).name}): text {int(text):,} B, data {data} B, bss {bss} B "
+                               "(no static state, no heap)")
         su = obj.with_suffix(".su")
         if su.exists():
             rows = [line.split("\t") for line in su.read_text().splitlines() if line.strip()]
@@ -81,7 +92,7 @@ def c_footprint(core_dir: Path) -> list[str]:
                                                          stack.get("propagate", 0) + stack.get("rotate_by", 0),
                                                          stack.get("finish_alignment", 0))
             top = ", ".join(f"{k} {v}" for k, v in sorted(stack.items(), key=lambda kv: -kv[1])[:5])
-            out.append(f"stack (bytes): {top}; worst chain under nb_kf1_update <= {deep} B "
+            out.append(f"stack at -O3 (bytes): {top}; worst chain under nb_kf1_update <= {deep} B "
                        "(static functions may be inlined into their callers)")
     return out
 
@@ -134,6 +145,7 @@ def main(argv=None) -> int:
             ekf.update(tm[k], gy[k], ac[k], mg[k], ac[k])
         return time.perf_counter() - t
 
+    cleared = reset_peak_rss()
     base_rss = peak_rss_mb()
     (qc, pc, sc, _), wc = run_batch(False, n)
     rss = peak_rss_mb()
@@ -160,8 +172,8 @@ def main(argv=None) -> int:
     print(f"C vs Python over {n_py:,} samples: max |dq| {np.abs(qc[:n_py][ok] - qp[ok]).max():.1e}, "
           f"max |dP_att| {np.abs(pc[:n_py][ok] - pp[ok]).max():.1e} rad^2, status identical: {same_status}")
     print(f"peak memory (C batch): tracemalloc {traced / 2**20:.1f} MiB = {traced / n:.0f} bytes/sample "
-          f"(the outputs q, P_att, vib, status); peak RSS {rss:.0f} MiB, {rss - base_rss:.0f} MiB above the "
-          "stream and imports")
+          f"(the outputs q, P_att, vib, status); peak RSS {rss:.0f} MiB, {rss - base_rss:.0f} MiB above "
+          + ("the RSS before the batch" if cleared else "the earlier peak (simulation)"))
     print(f"footprint: sizeof(nb_kf1_state) = {kf1_sizeof_state()} B (settings included), "
           f"sizeof(nb_kf1_settings) = {kf1_sizeof_settings()} B; no heap, no static mutable data")
     for line in c_footprint(Path(nearbit.__file__).resolve().parent / "_core"):

@@ -274,7 +274,10 @@ def test_bad_shapes_are_refused(stream, monkeypatch):
 def test_footprint_is_small():
     from nearbit._core import kf1_sizeof_settings, kf1_sizeof_state
 
-    assert kf1_sizeof_settings() == 11 * 8
+    from dataclasses import fields
+
+    # one double per setting of the Python reference
+    assert kf1_sizeof_settings() == len(fields(kf1_mod.AttitudeFilterSettings)) * 8
     assert kf1_sizeof_state() < 1024
 
 
@@ -331,7 +334,8 @@ def test_core_is_strict_c99_without_heap(tmp_path):
     undefined = {line.split()[-1] for line in subprocess.run([nm, "-u", str(obj)], capture_output=True,
                                                              text=True).stdout.splitlines() if line.strip()}
     assert not undefined & {"malloc", "calloc", "realloc", "free"}, undefined
-    assert undefined <= {"sqrt", "sin", "cos", "sincos", "fabs", "__stack_chk_fail"}, undefined
+    # atan2: the toolface re-phase after a gap (standard in every embedded libm)
+    assert undefined <= {"sqrt", "sin", "cos", "sincos", "atan2", "fabs", "__stack_chk_fail"}, undefined
 
 
 @needs_cc

@@ -309,6 +309,33 @@ static void propagate(nb_kf1_state *st, const double w[3], double dt, int gyro_o
     }
 }
 
+/* _rephase: after a gap, turn the estimate about body z so that the predicted radial field
+ * points where the measured one does; the covariance about z restarts at rephase_deg */
+static void rephase(nb_kf1_state *st, const double mag[3]) {
+    double c[3][3], hm[3], fl, d, r[4], out[4];
+    int i, j;
+    dcm(st->q, c);
+    for (i = 0; i < 3; ++i) {
+        hm[i] = 0.0;
+        for (j = 0; j < 3; ++j) hm[i] += c[j][i] * st->m_n[j];
+    }
+    fl = 0.1 * sqrt(st->m_n[0] * st->m_n[0] + st->m_n[1] * st->m_n[1] + st->m_n[2] * st->m_n[2]);
+    if (sqrt(hm[0] * hm[0] + hm[1] * hm[1]) < fl || sqrt(mag[0] * mag[0] + mag[1] * mag[1]) < fl) return;
+    d = atan2(hm[1], hm[0]) - atan2(mag[1], mag[0]);
+    r[0] = cos(0.5 * d);
+    r[1] = 0.0;
+    r[2] = 0.0;
+    r[3] = sin(0.5 * d);
+    qmul(st->q, r, out);
+    qnorm(out, st->q);
+    for (i = 0; i < NX; ++i) {
+        st->P[2][i] = 0.0;
+        st->P[i][2] = 0.0;
+    }
+    d = st->s.rephase_deg * NB_DEG;
+    st->P[2][2] = d * d;
+}
+
 /* ------------------------------------------------------------------ alignment */
 static void reset_alignment(nb_kf1_state *st) {
     int i;
@@ -431,7 +458,9 @@ static int measure(nb_kf1_state *st, const double acc[3], const double mag[3], c
     if (use_acc) {
         /* vibration from the raw accelerometer innovation (before any pre-filter) */
         const double *araw = acc_raw ? acc_raw : acc;
-        double lam = py_min(1.0, st->dt / st->s.vibration_tc_s);
+        /* at most a fifth per sample: after a gap dt/tc is large, and one sample must never
+         * replace the estimate (its own square would then be its noise) */
+        double lam = py_min(0.2, st->dt / st->s.vibration_tc_s);
         double floor_ = st->s.accel_noise_ms2 * st->s.accel_noise_ms2;
         double gate = st->s.gate_sigma * st->s.gate_sigma;
         double e2[3], r_acc[3], lim[3];
@@ -448,7 +477,7 @@ static int measure(nb_kf1_state *st, const double acc[3], const double mag[3], c
         if (shock) {
             st->n_gated += 1;
         } else {
-            for (i = 0; i < 3; ++i) Rd[3 + i] = np_maximum(st->vib[i], floor_);
+            for (i = 0; i < 3; ++i) Rd[3 + i] = r_acc[i]; /* the estimate before this sample */
             rows[m++] = 3;
             rows[m++] = 4;
             rows[m++] = 5;
@@ -557,6 +586,7 @@ int nb_kf1_update(nb_kf1_state *st, double t, const double gyr[3], const double 
         return 0;
     }
     propagate(st, w, dt, gyro_ok, gap);
+    if ((gap || !gyro_ok) && finite3(mag)) rephase(st, mag);
     st->status = measure(st, acc, mag, acc_raw, finite3(acc), finite3(mag)) ? NB_KF1_OK : NB_KF1_PREDICTED;
     return 1;
 }

@@ -68,7 +68,8 @@ class AttitudeFilterSettings:
     (a new interference correction). axial_mag_bias_ut: 1σ prior of an axial (drill-string)
     fluxgate bias estimated as a seventh state (0 = not estimated, the paper's model). The
     radial fluxgates' offsets are M8's job; the axial one no revolution can show, but the
-    known field (F, dip) and gravity make it observable.
+    known field (F, dip) and gravity make it observable. rephase_deg: 1σ about the axis after
+    the toolface is re-phased from the fluxgates following a gap.
     """
 
     gyro_noise_dps: float = 0.05
@@ -76,12 +77,13 @@ class AttitudeFilterSettings:
     gyro_bias_walk_dps_per_sqrt_s: float = 1e-4
     accel_noise_ms2: float = 0.01
     mag_noise_ut: float = 0.3
-    vibration_tc_s: float = 5.0
+    vibration_tc_s: float = 1.0
     align_s: float = 2.0
     align_wait_s: float = 20.0
     gate_sigma: float = 4.0
     reopen_deg: float = 10.0
     axial_mag_bias_ut: float = 0.0
+    rephase_deg: float = 5.0
 
 
 def _qmul(p, q):
@@ -221,6 +223,23 @@ class AttitudeEKF:
             self.P[0, 0] += (0.05 * dt) ** 2
             self.P[1, 1] += (0.05 * dt) ** 2
 
+    def _rephase(self, mag):
+        """After a gap (or a step without gyro) the string's rotation over it is unknown, and
+        an EKF linearised about a toolface that may be 180° off does not come back. The
+        fluxgates' radial phase gives the rotation about the axis directly: turn the estimate
+        about body z so that the predicted radial field points where the measured one does,
+        and let the covariance about z start from a few degrees."""
+        c = _dcm(self.q)
+        hm = c.T @ self.m_n
+        floor = 0.1 * np.sqrt(self.m_n @ self.m_n)
+        if np.hypot(hm[0], hm[1]) < floor or np.hypot(mag[0], mag[1]) < floor:
+            return  # axis along the field: the radial phase is not defined
+        d = np.arctan2(hm[1], hm[0]) - np.arctan2(mag[1], mag[0])
+        self.q = _qnorm(_qmul(self.q, (np.cos(0.5 * d), 0.0, 0.0, np.sin(0.5 * d))))
+        self.P[2, :] = 0.0
+        self.P[:, 2] = 0.0
+        self.P[2, 2] = (self.s.rephase_deg * DEG) ** 2
+
     # ------------------------------------------------------------------ alignment
     def _accumulate_alignment(self, w, dt, acc, mag):
         if self._n_align > 0:
@@ -276,7 +295,9 @@ class AttitudeEKF:
         if use_acc:
             # vibration from the raw accelerometer innovation (before any pre-filter)
             e_raw = (acc_raw if acc_raw is not None else acc) - hg
-            lam = min(1.0, self._dt / self.s.vibration_tc_s)
+            # at most a fifth per sample: after a gap dt/tc is large, and one sample must
+            # never replace the estimate (its own square would then be its noise)
+            lam = min(0.2, self._dt / self.s.vibration_tc_s)
             floor = self.s.accel_noise_ms2**2
             gate = self.s.gate_sigma**2
             vib = self._vib
@@ -289,7 +310,7 @@ class AttitudeEKF:
             if shock:
                 self.n_gated += 1
             else:
-                r_acc = np.maximum(vib, floor)
+                # R from the estimate before this sample, so a sample does not weigh itself
                 R[3, 3], R[4, 4], R[5, 5] = r_acc
                 rows += [3, 4, 5]
         if not rows:
@@ -359,6 +380,8 @@ class AttitudeEKF:
             self.status = "warm_up"
             return False
         self._propagate(w, dt, gyro_ok, gap)
+        if (gap or not gyro_ok) and np.isfinite(mag).all():
+            self._rephase(mag)
         use_acc = bool(np.isfinite(acc).all())
         use_mag = bool(np.isfinite(mag).all())
         updated = self._measure(acc, mag, acc_raw, use_acc, use_mag)

@@ -33,14 +33,21 @@ class DepthFilterSettings:
     """accel_sigma_ms2: 1σ of the along-hole acceleration measurement (vibration dominates;
     None takes the vibration estimate handed in per sample). jerk_sigma: process noise on the
     acceleration (m/s³). md_sigma_m: 1σ of a known depth. max_rop_m_per_h: upper bound of the
-    rate. rop_walk_m_per_h_per_sqrt_s: how fast the rate of penetration may change."""
+    rate. rop_walk_m_per_h_per_sqrt_s: how fast the rate of penetration may change.
+    accel_decay_s: the along-hole acceleration is zero-mean; its state relaxes to 0 with this
+    time constant (a constant-acceleration model would otherwise extrapolate a stop's
+    deceleration into the next stand). rop_window_s: the rate of penetration between known
+    depths is learnt as Δmd over the drilling time (time not at rest) between two known depths
+    at least this far apart in drilling time."""
 
     accel_sigma_ms2: float | None = None
-    jerk_sigma: float = 1e-4
+    jerk_sigma: float = 1e-6
     md_sigma_m: float = 0.05
     max_rop_m_per_h: float = 400.0
     rop_walk_m_per_h_per_sqrt_s: float = 2.0
     start_md_m: float = 0.0
+    accel_decay_s: float = 10.0
+    rop_window_s: float = 10.0
 
 
 class DepthFilter:
@@ -49,8 +56,13 @@ class DepthFilter:
     def __init__(self, settings: DepthFilterSettings = DepthFilterSettings()):
         self.s = settings
         self.x = np.array([settings.start_md_m, 0.0, 0.0])
-        self.P = np.diag([1e4, (50.0 / 3600.0) ** 2, 1e-4])
+        self.P = np.diag([1e4, (50.0 / 3600.0) ** 2, 1e-8])
         self.have_depth = False
+        self._anchor_md = np.nan  # last known depth used to learn the rate
+        self._drill_time = 0.0  # drilling time since that anchor
+        self._last_md = np.nan  # the last known depth
+        self._since_known = 0.0  # drilling time since it
+        self._fit = np.zeros(5)  # n, Σt, Σd, Σt², Σtd of known depths since the anchor
         self._F = np.eye(3)
         self._Q = np.zeros((3, 3))
         self._t_last = np.nan  # time of the last sample of the previous batch
@@ -58,6 +70,16 @@ class DepthFilter:
     def update(self, dt, a_axial, accel_var, md_known=np.nan, at_rest=False):
         s = self.s
         h_prev = self.x[0]
+        if at_rest:
+            # a survey stop: the bit does not move. The filter is frozen (no propagation, no
+            # acceleration update) rather than told "rate = 0", so the rate of penetration it
+            # learns from the depth jump between two stops survives the stop; the rate
+            # reported while at rest is 0.
+            dt = 0.0
+        if not at_rest:
+            self._drill_time += max(dt, 0.0)
+        if np.isfinite(md_known) or self.have_depth:
+            return self._depth_tracking(md_known, dt, at_rest)
         if dt > 0:
             F = self._F
             F[0, 1] = dt
@@ -75,13 +97,15 @@ class DepthFilter:
             q[1, 2] = q[2, 1] = j2 * dt**2 / 2.0
             q[2, 2] = j2 * dt
             self.P = F @ self.P @ F.T + q
-        if np.isfinite(md_known):
-            self._scalar_update(0, md_known, s.md_sigma_m**2)
-            self.have_depth = True
-        if at_rest:
-            self._scalar_update(1, 0.0, (0.01 / 3600.0) ** 2)
-            self._scalar_update(2, 0.0, 1e-8)
-        elif np.isfinite(a_axial):
+            # Gauss-Markov acceleration: relaxes to zero
+            decay = np.exp(-dt / s.accel_decay_s)
+            self.x[2] *= decay
+            self.P[2, :] *= decay
+            self.P[:, 2] *= decay
+        if not at_rest and np.isfinite(a_axial):
+            # only until a depth is known (then _depth_tracking wins): the axial
+            # accelerometer's bias (a few 0.01 m/s² from the sensor and from the inclination
+            # error in g cos I) would otherwise steer a rate of penetration it cannot observe
             var = s.accel_sigma_ms2**2 if s.accel_sigma_ms2 is not None else max(float(accel_var), 1e-6)
             self._scalar_update(2, a_axial, var)
         # keep it physical
@@ -96,7 +120,41 @@ class DepthFilter:
             # cross-covariance by cm a sample, backwards as often as forwards)
             step = self.x[0] - h_prev
             self.x[0] = h_prev + min(max(step, 0.0), vmax * max(dt, 0.0))
-        return float(self.x[0]), float(self.x[1])
+        return float(self.x[0]), (0.0 if at_rest else float(self.x[1]))
+
+    def _depth_tracking(self, md_known, dt, at_rest):
+        """With known depths: the known depth wins; between known depths the depth advances
+        at the rate learnt from the last two known depths (Δmd over the drilling time between
+        them), and stands still at rest; it is what a driller's depth tracking does."""
+        s = self.s
+        if not self.have_depth:
+            self.have_depth = True
+            self._anchor_md = self._last_md = float(md_known)
+            self._drill_time = self._since_known = 0.0
+            self._fit[:] = 0.0
+            self.x = np.array([md_known, 0.0, 0.0])
+        if np.isfinite(md_known):
+            # least-squares slope of the known depths against drilling time since the anchor:
+            # two stops give Δmd/Δt exactly, a depth on every row a slope robust to its noise
+            f = self._fit
+            tt, dd = self._drill_time, md_known - self._anchor_md
+            f += (1.0, tt, dd, tt * tt, tt * dd)
+            if self._drill_time >= s.rop_window_s:
+                n, st_, sd, stt, std = f
+                den = n * stt - st_ * st_
+                if den > 0:
+                    rate = (n * std - st_ * sd) / den
+                    self.x[1] = min(max(rate, 0.0), s.max_rop_m_per_h / 3600.0)
+                self._anchor_md = float(md_known)
+                self._drill_time = 0.0
+                f[:] = (1.0, 0.0, 0.0, 0.0, 0.0)
+            self._last_md = float(md_known)
+            self._since_known = 0.0
+        elif not at_rest:
+            self._since_known += max(dt, 0.0)
+        self.x[0] = self._last_md + self.x[1] * self._since_known if not np.isfinite(md_known) else md_known
+        self.x[2] = 0.0
+        return float(self.x[0]), (0.0 if at_rest else float(self.x[1]))
 
     def _scalar_update(self, i, z, r):
         P = self.P

@@ -190,8 +190,14 @@ class MagneticInterferenceCorrector:
         self.correction = MagneticCorrection(float(cx), float(cy), float(sx), float(sy), True, float(t))
         self.n_fits += 1
 
-    def update(self, t, mag, omega_z, dt):
+    def update(self, t, mag, omega_z, dt, gap=False):
         self._t_last = t
+        if gap:
+            # the turns over a gap were not seen: the window restarts (as after a stop)
+            self._count = 0
+            self._head = 0
+            self._angle_at_fit = self._angle
+            dt = 0.0
         if np.isfinite(mag).all():
             rotating = np.isfinite(omega_z) and abs(omega_z) * 60.0 / TWO_PI >= self.s.min_rpm
             if rotating:
@@ -215,7 +221,7 @@ class MagneticInterferenceCorrector:
         self._out[2] = mag[2]
         return self._out
 
-    def batch(self, time, mag, omega_z):
+    def batch(self, time, mag, omega_z, gap=None):
         """Correct arrays; returns (mag_corrected (n, 3), corrections (n, 4) of
         offset_x, offset_y, scale_x, scale_y in use at each sample, valid (n,)).
         ``dead_rows`` (n,) then tells the rows at which a radial axis was known dead."""
@@ -231,7 +237,7 @@ class MagneticInterferenceCorrector:
         dts = np.diff(time, prepend=prev)
         dead = np.zeros(n, bool)
         for k in range(n):
-            out[k] = self.update(time[k], mag[k], omega_z[k], dts[k])
+            out[k] = self.update(time[k], mag[k], omega_z[k], dts[k], False if gap is None else bool(gap[k]))
             c = self.correction
             corr[k] = (c.offset_x, c.offset_y, c.scale_x, c.scale_y)
             valid[k] = c.valid

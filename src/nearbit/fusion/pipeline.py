@@ -243,7 +243,7 @@ class PaperPipeline:
         acc, mag, gyr = _usable(np.asarray(acc, float), np.asarray(mag, float), np.asarray(gyr, float), flags)
         dt = 0.0 if not np.isfinite(self._t_prev) else t - self._t_prev
         self._t_prev = t
-        mag_c = self.magnetic.update(t, mag, gyr[2], dt if dt > 0 else 0.0).copy()
+        mag_c = self.magnetic.update(t, mag, gyr[2], dt if dt > 0 else 0.0, bool(flags & FLAG_GAP)).copy()
         acc_c = self.rotation.update(acc, gyr, dt if dt > 0 else 1e-3).copy() if self.rotation.active else acc
         self.rotation._t_last = t  # a later batch continues from here
         dead = bool(self.magnetic.dead_axes)
@@ -267,7 +267,7 @@ class PaperPipeline:
     def batch(self, stream: SensorStream) -> SurveyResult:
         t = stream.time
         acc, mag, gyr = _usable(stream.acc, stream.mag, stream.gyr, stream.flags)
-        mag_c, corr, corr_valid = self.magnetic.batch(t, mag, gyr[:, 2])
+        mag_c, corr, corr_valid = self.magnetic.batch(t, mag, gyr[:, 2], (stream.flags & FLAG_GAP) != 0)
         dead = self.magnetic.dead_rows
         # a dead radial fluxgate axis: no fluxgate measurement for M2 and KF1 (reported per row)
         mag_k1 = np.where(dead[:, None], np.nan, mag_c) if dead.any() else mag_c

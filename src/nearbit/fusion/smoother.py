@@ -66,7 +66,7 @@ def process_offline(stream: SensorStream, reference: ReferenceField, accel_offse
     pipe = PaperPipeline(reference, accel_offset_m, s)
     t = stream.time
     acc, mag, gyr = _usable(stream.acc, stream.mag, stream.gyr, stream.flags)
-    mag_c, corr, valid = pipe.magnetic.batch(t, mag, gyr[:, 2])
+    mag_c, corr, valid = pipe.magnetic.batch(t, mag, gyr[:, 2], (stream.flags & FLAG_GAP) != 0)
     if valid.any() and not valid[0]:
         # rows before the first fit: apply that fit (memory data know it)
         k = int(np.argmax(valid))

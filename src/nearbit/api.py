@@ -27,6 +27,8 @@ def process(
     reference = reference or stream.reference
     if reference is None:
         raise ValueError("a reference field is needed (total field, dip, declination)")
+    if isinstance(config, dict):
+        _check_tables(config, method)
     stream = _flag_nonfinite(stream)
     if method == "direct":
         return process_direct_method(stream, reference)
@@ -55,6 +57,18 @@ def process(
             settings = PaperSettings.from_dict((config or {}).get("nearbit"), "[nearbit]", PaperSettings.nearbit())
         return process_offline(stream, reference, accel_offset_m, settings)
     raise ValueError(f"unknown method '{method}' (choose from {', '.join(METHODS)})")
+
+
+def _check_tables(config: dict, method: str) -> None:
+    """A settings file holds the table of the method it is used with: another method's table
+    (or an unknown one) would be ignored silently, so it is refused."""
+    from .config import ConfigError
+
+    own = {"paper": "paper", "nearbit": "nearbit", "nearbit-offline": "nearbit"}.get(method)
+    for table in config:
+        if table != own:
+            hint = f"this method reads [{own}]" if own else f"--method {method} takes no settings"
+            raise ConfigError(f"settings table [{table}] does not apply to --method {method} ({hint})")
 
 
 def process_direct_method(stream, reference):

@@ -157,6 +157,8 @@ def process(sensors, output, field_ut, dip_deg, declination_deg, lat, lon, date_
     method = method or api.DEFAULT_METHOD
     if method not in api.METHODS:
         raise UserError(f"--method: unknown method '{method}' (choose from {', '.join(api.METHODS)})")
+    if Path(output).suffix.lower() not in (".csv", ".parquet", ".pq"):
+        raise UserError(f"{output}: the result is written as .csv or .parquet (RESULT.json goes beside it)")
     reference = reference_from_options(field_ut, dip_deg, declination_deg, lat, lon, date_text, alt_m, model,
                                        gravity_ms2)
     offset = parse_pair(accel_offset_m, "--accel-offset-m")

@@ -160,6 +160,13 @@ def register(cli) -> None:
             tie = TieIn(vals[0], vals[1], vals[2], vals[3])
         azi = st.azi
         if convergence_deg is not None:
+            ref = str(st.azimuth_reference or "").lower()
+            if "grid" in ref:
+                raise UserError(f"{input_path}: azimuths are already referenced to grid north; "
+                                f"--convergence-deg would apply the convergence twice")
+            if "magnetic" in ref:
+                raise UserError(f"{input_path}: azimuths are referenced to magnetic north; grid azimuth needs "
+                                f"the declination first (true = magnetic + declination)")
             azi = np.mod(st.azi - np.radians(convergence_deg), 2 * np.pi)
             st.azimuth_reference = "grid north"
         vsa = section_azimuth_deg if section_azimuth_deg is not None else st.meta.get("aziVertSect", 0.0)

@@ -73,9 +73,11 @@ def angles_from_dcm(dcm):
     near vertical, where acos loses half its digits.
     """
     c = np.asarray(dcm, dtype=float)
+    from .formulas import wrap_2pi  # [0, 2π): np.mod alone can return 2π for −1e-17
+
     inc = np.arctan2(np.hypot(c[..., 0, 2], c[..., 1, 2]), c[..., 2, 2])
-    azi = np.mod(np.arctan2(c[..., 1, 2], c[..., 0, 2]), 2 * np.pi)
-    tf = np.mod(np.arctan2(-c[..., 2, 0], -c[..., 2, 1]), 2 * np.pi)
+    azi = wrap_2pi(np.arctan2(c[..., 1, 2], c[..., 0, 2]))
+    tf = wrap_2pi(np.arctan2(-c[..., 2, 0], -c[..., 2, 1]))
     return inc, azi, tf
 
 

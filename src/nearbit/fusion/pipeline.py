@@ -20,6 +20,7 @@ from dataclasses import dataclass, field, fields
 import numpy as np
 
 from ..config import ConfigError
+from ..conventions.formulas import wrap_deg
 from ..conventions.rotations import angles_from_quat, dcm_from_quat
 from ..streams.results import SurveyResult
 from ..streams.stream import FLAG_GAP, FLAG_NAN, FLAG_SATURATED, ReferenceField, SensorStream, flag_reasons
@@ -109,6 +110,9 @@ class PaperSettings:
                 if not _same_kind(getattr(sub, k), v):
                     raise ConfigError(f"{where}.{key}.{k}: {v!r} is not a valid value "
                                       f"(the default is {getattr(sub, k)!r})")
+                problem = _range_problem(k, v)
+                if problem:
+                    raise ConfigError(f"{where}.{key}.{k}: {v!r} {problem}")
                 setattr(sub, k, v)
         # the stages check their choices and ranges; say so as a settings error
         try:
@@ -117,6 +121,30 @@ class PaperSettings:
         except ValueError as exc:
             raise ConfigError(f"{where}: {exc}") from None
         return out
+
+
+#: settings that must be strictly positive (times, windows, gates, spacings); every other
+#: number must be finite and not negative
+_POSITIVE = ("revs_per_fit", "gate_sigma", "station_spacing_m", "max_rop_m_per_h", "smoothing_fits", "gain",
+             "jerk_sigma")
+
+
+def _range_problem(name, value):
+    """Why a numeric setting value is out of range, or None."""
+    values = value if isinstance(value, tuple) else (value,)
+    if name == "offset_m":
+        return None if all(np.isfinite(float(x)) for x in values) else "must be finite"
+    for x in values:
+        if isinstance(x, (bool, str)) or x is None:
+            continue
+        x = float(x)
+        if not np.isfinite(x) or x < 0:
+            return "must be a finite number >= 0"
+        if (name.endswith("_s") and name != "align_wait_s" or name in _POSITIVE) and x <= 0:
+            return "must be > 0"
+    if name == "window_max" and float(value) < 16:
+        return "must be at least 16 samples"
+    return None
 
 
 def _same_kind(default, value) -> bool:
@@ -404,8 +432,8 @@ class _Rows:
             "md_m": o["md"],
             "inc_sigma_deg": sig[:, 0], "azi_sigma_deg": sig[:, 1], "gtf_sigma_deg": sig[:, 2],
             "mtf_sigma_deg": sig[:, 3],
-            "inc_kf1_deg": np.degrees(o["inc1"]), "azi_kf1_deg": np.degrees(o["azi1"]),
-            "gtf_kf1_deg": np.degrees(o["gtf1"]),
+            "inc_kf1_deg": np.degrees(o["inc1"]), "azi_kf1_deg": wrap_deg(np.degrees(o["azi1"])),
+            "gtf_kf1_deg": wrap_deg(np.degrees(o["gtf1"])),
             "rop_m_per_h": o["rop"] * 3600.0,
             "mag_offset_x_ut": self.corr[:, 0], "mag_offset_y_ut": self.corr[:, 1],
             "mag_scale_x": self.corr[:, 2], "mag_scale_y": self.corr[:, 3],

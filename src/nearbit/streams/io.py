@@ -356,6 +356,12 @@ def _check_unit_sizes(path, acc, mag, units):
     g = g[np.isfinite(g) & (g > 0)]
     if g.size:
         gm = float(np.median(g))
+        if units.accel == "g" and gm > 50.0:
+            # median |G| of ~5 g and more after multiplying by g: the file was in m/s² already
+            # (even 3 g of vibration per axis has a median |G| near 17 m/s²)
+            raise StreamError(
+                f"{path}: columns acc_x, acc_y, acc_z: median |G| = {gm:.4g} m/s² after --accel-unit g, "
+                f"which looks like the file is in m/s² already; drop --accel-unit g")
         if 0.3 < gm < 3.0:
             raise StreamError(
                 f"{path}: columns acc_x, acc_y, acc_z: median |G| = {gm:.3g} m/s², which looks like g; "

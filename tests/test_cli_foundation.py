@@ -67,15 +67,24 @@ def test_end_to_end(runs, name):
     assert np.all(np.diff(sensors["time_s"]) > 0)
     run = json.loads((out / "run.json").read_text())
     assert run["samples"] == n and run["seed"] == sc.seed and run["reference"]["dip_deg"] == sc.dip_deg
-    # angles in range, every row has an estimate and status 'ok' (no bad samples simulated)
+    # angles in range; no bad samples were simulated, so a row is 'ok' unless a sample's
+    # geometry leaves an angle undefined (a vibrating sample near vertical or along the field),
+    # and exactly those rows have that angle empty
     assert (result["inc_deg"] >= 0).all() and (result["inc_deg"] <= 180).all()
     for c in ("azi_deg", "gtf_deg", "mtf_deg"):
-        assert (result[c] >= 0).all() and (result[c] < 360).all()
-    assert set(result["status"]) == {"ok"}
+        v = result[c][np.isfinite(result[c])]
+        assert (v >= 0).all() and (v < 360).all()
+    status = result["status"].astype(str)
+    assert set(status) <= {"ok", "near_vertical", "along_field", "near_vertical+along_field"}
+    inclined = truth["inc_deg"] >= 5.0
+    if inclined.any():
+        assert np.mean(status[inclined] == "ok") > 0.99
+    np.testing.assert_array_equal(~np.isfinite(result["gtf_deg"]), np.char.find(status, "near_vertical") >= 0)
+    np.testing.assert_array_equal(~np.isfinite(result["mtf_deg"]), np.char.find(status, "along_field") >= 0)
     stats = json.loads(steps["evaluate"].stdout)
     for a in ("inc", "azi", "gtf", "mtf"):
         assert stats[a]["n_scored"] + stats[a]["n_missing"] <= n
-    assert stats["inc"]["n_scored"] == n and stats["mtf"]["n_scored"] == n
+    assert stats["inc"]["n_scored"] == n and stats["mtf"]["n_scored"] + stats["mtf"]["n_missing"] == n
     if sc.md_channel == "stops":  # depth known at the connections only
         assert np.isnan(sensors["md_m"]).any()
 

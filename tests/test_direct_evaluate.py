@@ -29,10 +29,20 @@ def test_direct_gives_the_truth_on_noise_free_data(scenario):
     assert len(res) == len(stream) and res.method == "direct"
     tc = truth.columns()
     assert np.abs(res.inc - tc["inc_deg"]).max() < 1e-9
+    # the ramp from (12°, 340°) to (35°, 15°) passes the field direction (I = 90° − 63.5°,
+    # true A = 7.25°): there MTF is not defined, and the rows say so instead of a number
+    axis = np.stack([np.sin(truth.inclination) * np.cos(truth.azimuth),
+                     np.sin(truth.inclination) * np.sin(truth.azimuth), np.cos(truth.inclination)], -1)
+    f = np.radians([63.5, 7.25])
+    field = np.array([np.cos(f[0]) * np.cos(f[1]), np.cos(f[0]) * np.sin(f[1]), np.sin(f[0])])
+    along = np.abs(axis @ field) > np.cos(np.radians(3.0))
+    assert along.any() and not along.all()
+    np.testing.assert_array_equal(res.status == "along_field", along)
+    np.testing.assert_array_equal(np.isnan(res.mtf), along)
+    assert set(res.status) == {"ok", "along_field"}
     for a in ("azi", "gtf", "mtf"):
         d = np.abs((getattr(res, a) - tc[f"{a}_deg"] + 180.0) % 360.0 - 180.0)
-        assert d.max() < 1e-9, a  # azimuth: magnetic + the declination of 7.25°
-    assert set(res.status) == {"ok"}
+        assert np.nanmax(d) < 1e-9, a  # azimuth: magnetic + the declination of 7.25°
     stats = evaluate(res.columns(), tc)
     assert max(stats[a].max for a in ("inc", "azi", "gtf", "mtf")) < 1e-9
 

@@ -227,7 +227,11 @@ def test_no_rotation_at_all(method, vibration_g):
     stream, truth = sim(bad(rpm=0.0, vibration_g=[vibration_g] * 3))
     res = nearbit.process(stream, method=method, accel_offset_m=OFFSET)
     assert_rows_accounted(res, stream)
-    assert np.isfinite(res.gtf[stream.time > 3.0]).all()
+    rows = stream.time > 3.0
+    if method == "direct":
+        # a vibrating sample may point near vertical: its GTF is reported undefined
+        rows &= np.array(["near_vertical" not in s for s in res.status])
+    assert np.isfinite(res.gtf[rows]).all()
     if method != "direct":
         assert not res.extra["mag_corrected"].any()
         if vibration_g == 0.0:

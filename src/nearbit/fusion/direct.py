@@ -9,7 +9,8 @@ import numpy as np
 
 from ..conventions.formulas import survey_angles
 from ..streams.stream import FLAG_NAN, FLAG_SATURATED, ReferenceField, SensorStream, flag_reasons
-from ..streams.results import SurveyResult
+from ..streams.results import SurveyResult, join_status
+from .toolface import ToolfaceSettings, along_field
 
 
 class DirectSurvey:
@@ -32,13 +33,23 @@ class DirectSurvey:
         return s["inc"], azi, s["gtf"], s["mtf"]
 
 
-def process_direct(stream: SensorStream, reference: ReferenceField) -> SurveyResult:
-    """Run the direct method over a stream; rows with NaN or saturated readings get no angles."""
+def process_direct(stream: SensorStream, reference: ReferenceField,
+                   settings: ToolfaceSettings = ToolfaceSettings()) -> SurveyResult:
+    """Run the direct method over a stream; rows with NaN or saturated readings get no angles.
+    Where an angle is not defined it is reported, not computed (as for the fused methods):
+    near vertical (sample inclination < ``vertical_inc_deg``) no azimuth or GTF, with the
+    axis along the field no MTF."""
     inc, azi, gtf, mtf = DirectSurvey(reference.declination_deg).batch(stream.acc, stream.mag)
     unusable = (stream.flags & (FLAG_NAN | FLAG_SATURATED)) != 0
+    vertical = inc < np.radians(settings.vertical_inc_deg)
+    along = along_field(inc, azi - np.radians(reference.declination_deg), np.radians(reference.dip_deg),
+                        settings.along_field_deg)
     deg = [np.where(unusable, np.nan, np.degrees(x)) for x in (inc, azi, gtf, mtf)]
-    status = flag_reasons(stream.flags)
-    status = np.where(status == "", "ok", status)
+    deg[1] = np.where(vertical, np.nan, deg[1])
+    deg[2] = np.where(vertical, np.nan, deg[2])
+    deg[3] = np.where(along, np.nan, deg[3])
+    status = join_status(flag_reasons(stream.flags), np.where(vertical & ~unusable, "near_vertical", ""),
+                         np.where(along & ~unusable, "along_field", ""))
     return SurveyResult(
         time=stream.time, inc=deg[0], azi=deg[1], gtf=deg[2], mtf=deg[3], status=status,
         md=stream.md, method="direct", reference=reference,

@@ -25,10 +25,11 @@ import numpy as np
 
 from ..conventions.rotations import angles_from_quat, dcm_from_quat, quat_from_rotvec, quat_multiply, \
     quat_conjugate, rotvec_from_quat, quat_normalize
-from ..streams.results import SurveyResult
+from ..streams.results import SurveyResult, join_status
 from ..streams.stream import FLAG_GAP, ReferenceField, SensorStream, flag_reasons
 from .kf1 import AttitudeEKF, angle_sigmas
 from .pipeline import PaperPipeline, PaperSettings, _usable
+from .toolface import along_field
 
 TWO_PI = 2.0 * np.pi
 
@@ -100,16 +101,13 @@ def process_offline(stream: SensorStream, reference: ReferenceField, accel_offse
     mtf = np.mod(np.arctan2(hm[:, 0], hm[:, 1]), TWO_PI)
     sig = angle_sigmas(q, p, pipe.m_n)
     vertical = inc < np.radians(s.toolface.vertical_inc_deg)
-    tool_axis_field = np.sin(inc) * np.cos(azi - np.radians(reference.declination_deg)) * np.cos(np.radians(reference.dip_deg)) \
-        + np.cos(inc) * np.sin(np.radians(reference.dip_deg))
-    along = np.abs(tool_axis_field) > np.cos(np.radians(s.toolface.along_field_deg))
+    along = along_field(inc, azi - np.radians(reference.declination_deg), np.radians(reference.dip_deg),
+                        s.toolface.along_field_deg)
     have = np.isfinite(q).all(axis=1)
 
-    status = flag_reasons(stream.flags)
-    extra = np.where(~have, "no_estimate", np.where(vertical, "near_vertical", np.where(along, "along_field", "")))
-    extra = np.where(dead, np.where(extra == "", "mag_dead_axis", extra + "+mag_dead_axis"), extra)
-    status = np.where((status != "") & (extra != ""), status + "+" + extra, status + extra)
-    status = np.where(status == "", "ok", status)
+    status = join_status(flag_reasons(stream.flags), np.where(~have, "no_estimate", ""),
+                         np.where(have & vertical, "near_vertical", ""), np.where(have & along, "along_field", ""),
+                         np.where(dead, "mag_dead_axis", ""))
     deg = np.degrees
     res = SurveyResult(
         time=t, inc=deg(inc), azi=np.where(vertical, np.nan, deg(azi)), gtf=np.where(vertical, np.nan, deg(gtf)),

@@ -31,6 +31,13 @@ class ToolfaceSettings:
     along_field_deg: float = 3.0
 
 
+def along_field(inc, azi_mag, dip, along_field_deg):
+    """Rows whose tool axis is within ``along_field_deg`` of the field vector (either way),
+    where MTF and Δ are undefined: cos(axis, field) = sin I cos A cos θ + cos I sin θ."""
+    cos_axis_field = np.sin(inc) * np.cos(azi_mag) * np.cos(dip) + np.cos(inc) * np.sin(dip)
+    return np.abs(cos_axis_field) > np.cos(np.radians(along_field_deg))
+
+
 def dynamic_toolface(inc, azi_mag, mtf, dip, gtf_fallback, settings: ToolfaceSettings = ToolfaceSettings()):
     """Vectorised M7 over arrays (rad). Returns (gtf, near_vertical, along_field) where gtf is
     NaN where it is undefined."""
@@ -38,9 +45,7 @@ def dynamic_toolface(inc, azi_mag, mtf, dip, gtf_fallback, settings: ToolfaceSet
     azi_mag = np.asarray(azi_mag, float)
     delta = toolface_offset(inc, azi_mag, dip)
     gtf = wrap_2pi(np.asarray(mtf, float) + delta)
-    # angle between the tool axis and the field: cos = t · m̂
-    cos_axis_field = (np.sin(inc) * np.cos(azi_mag) * np.cos(dip) + np.cos(inc) * np.sin(dip))
-    along = np.abs(cos_axis_field) > np.cos(np.radians(settings.along_field_deg))
+    along = along_field(inc, azi_mag, dip, settings.along_field_deg)
     vertical = inc < np.radians(settings.vertical_inc_deg)
     gtf = np.where(along, gtf_fallback, gtf)
     gtf = np.where(vertical, np.nan, gtf)

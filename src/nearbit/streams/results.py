@@ -17,6 +17,19 @@ from .stream import ReferenceField
 ANGLE_COLUMNS = ("inc_deg", "azi_deg", "gtf_deg", "mtf_deg")
 
 
+def join_status(*parts):
+    """Per-row status from reason arrays ('' = none): the reasons joined by '+', 'ok' where
+    there is none."""
+    out = None
+    for p in parts:
+        p = np.asarray(p, dtype=object)
+        if out is None:
+            out = p.copy()
+            continue
+        out = np.where((out != "") & (p != ""), out + "+" + p, np.where(out == "", p, out))
+    return np.where(out == "", "ok", out)
+
+
 @dataclass
 class SurveyResult:
     """Per-sample survey angles of one run.

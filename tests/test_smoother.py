@@ -50,10 +50,11 @@ def test_offline_has_every_row_and_beats_the_real_time_filter():
     e_on = evaluate(online.columns(), truth.columns())
     e_off = evaluate(offline.columns(), truth.columns())
     assert e_off["inc"].n_missing == 0 and e_on["inc"].n_missing > 0
-    # the smoother sees the whole record: its mean error is well below the causal filter's
-    assert e_off["inc"].mean < 0.8 * e_on["inc"].mean
-    assert e_off["azi"].mean < 0.8 * e_on["azi"].mean
-    assert e_off["gtf"].mean < 0.8 * e_on["gtf"].mean
+    # the smoother sees the whole record: its RMS error (over every row, the causal filter's
+    # warm-up included) is well below the causal filter's over the rows it has
+    assert e_off["inc"].rms < 0.8 * e_on["inc"].rms
+    assert e_off["azi"].rms < 0.8 * e_on["azi"].rms
+    assert e_off["gtf"].rms < 0.8 * e_on["gtf"].rms
     # and of the size the vibration allows: within 3x the bound of the whole record (perfect
     # gyro, 1.5 g at 100 Hz for 40 s)
     from nearbit.evaluation.bound import crlb_whole_run
@@ -70,7 +71,13 @@ def test_offline_noise_free_recovers_the_truth():
     sc.gyro.noise_dps = 0.0
     sc.gyro.bias_dps = (0.0, 0.0, 0.0)
     stream, truth = simulate(sc)
+    # the smoother itself is exact to 0.01° ...
+    r = nearbit.process(stream, method="nearbit-offline", config={"nearbit": {"accel_assist": {"form": "off"}}})
+    e = evaluate(r.columns(), truth.columns())
+    for a in ("inc", "azi", "gtf", "mtf"):
+        assert e[a].max < 0.01, (a, e[a].max)
+    # ... and the M2 pre-filter (on by default) lags the 4°/s move by a few samples
     r = nearbit.process(stream, method="nearbit-offline")
     e = evaluate(r.columns(), truth.columns())
     for a in ("inc", "azi", "gtf", "mtf"):
-        assert e[a].max < 0.05, (a, e[a].max)
+        assert e[a].max < 0.2, (a, e[a].max)

@@ -140,19 +140,26 @@ class TrajectoryUKF:
             self.n_stations = 2
             self.last_ds = ds
             return
-        ratio = ds / self.last_ds if self.last_ds > 0 else 1.0
-        ratio = min(ratio, 10.0)
-        pts = self._sigma_points()
-        prop = np.empty_like(pts)
-        for i, p in enumerate(pts):
-            t_prev = axis(p[2], p[3])
-            t_cur = axis(p[0], p[1])
-            nxt = constant_curvature_step(t_prev, t_cur, ratio)
-            ni, na = angles_of(nxt)
-            prop[i] = (ni, na, p[0], p[1])
-        xm = self._mean(prop, self._wm)
-        d = self._resid(prop, xm)
-        P = (self._wc[:, None] * d).T @ d
+        if self.use_depth and ds <= 0:
+            # no depth drilled since the last station (a stop, or sliding with the depth not
+            # yet known): the same station is measured again; shifting it into the previous
+            # one would erase the curvature the filter knows
+            xm = self.x.copy()
+            P = self.P.copy()
+        else:
+            ratio = ds / self.last_ds if self.last_ds > 0 else 1.0
+            ratio = min(ratio, 10.0)
+            pts = self._sigma_points()
+            prop = np.empty_like(pts)
+            for i, p in enumerate(pts):
+                t_prev = axis(p[2], p[3])
+                t_cur = axis(p[0], p[1])
+                nxt = constant_curvature_step(t_prev, t_cur, ratio)
+                ni, na = angles_of(nxt)
+                prop[i] = (ni, na, p[0], p[1])
+            xm = self._mean(prop, self._wm)
+            d = self._resid(prop, xm)
+            P = (self._wc[:, None] * d).T @ d
         q = self._q_sigma(ds, dt) ** 2
         sin_i = max(np.sin(xm[0]), 0.02)
         P[0, 0] += q
@@ -169,6 +176,8 @@ class TrajectoryUKF:
         self.x[3] = np.mod(self.x[3], TWO_PI)
         ikh = np.eye(4) - K @ H
         self.P = ikh @ P @ ikh.T + K @ r @ K.T
+        if self.use_depth and ds <= 0:
+            return
         self.n_stations += 1
         self.last_ds = ds
 

@@ -51,6 +51,8 @@ class PaperSettings:
     rest_vibration_g: float = 0.05
     #: a change of the interference correction worth this much field (µT) reopens KF1
     reopen_correction_ut: float = 1.0
+    #: report KF3's inclination and azimuth (the paper's chain); False reports KF1's
+    use_kf3: bool = True
 
     def to_toml(self, table: str = "paper") -> str:
         """The settings as a TOML file that ``--config`` reads back (documents the defaults)."""
@@ -64,7 +66,7 @@ class PaperSettings:
             return repr(float(v)) if isinstance(v, float) else repr(v)
 
         lines = [f"[{table}]"]
-        for key in ("rest_rpm", "rest_vibration_g", "reopen_correction_ut"):
+        for key in ("rest_rpm", "rest_vibration_g", "reopen_correction_ut", "use_kf3"):
             lines.append(f"{key} = {val(getattr(self, key))}")
         for f in fields(self):
             sub = getattr(self, f.name)
@@ -84,10 +86,14 @@ class PaperSettings:
         """The project's best settings of the same chain (``--method nearbit``), each change
         measured on the shipped scenarios (README): M8 rescales to the fitted circle's own
         radius, not √(F² − Bz²), which any axial interference corrupts; KF1 estimates the axial
-        fluxgate bias (observable from the known field and gravity)."""
+        fluxgate bias (observable from the known field and gravity); the angles are KF1's, not
+        KF3's: the constant-curvature prior lags every change of attitude (a steering change,
+        the lab's moves) and adds nothing while the attitude holds, where KF1 already averages
+        all it has (field: inclination error 0.14° from KF1, 0.19° through KF3)."""
         out = cls()
         out.magnetic.radius = "mean"
         out.kf1.axial_mag_bias_ut = 2.0
+        out.use_kf3 = False
         return out
 
     @classmethod
@@ -98,6 +104,11 @@ class PaperSettings:
         for key, value in data.items():
             if key in ("rest_rpm", "rest_vibration_g", "reopen_correction_ut"):
                 setattr(out, key, float(value))
+                continue
+            if key == "use_kf3":
+                if not isinstance(value, bool):
+                    raise ConfigError(f"{where}.use_kf3: {value!r} is not true or false")
+                out.use_kf3 = value
                 continue
             sub = getattr(out, key, None)
             if sub is None or not isinstance(value, dict):
@@ -195,6 +206,14 @@ class StationDriver:
             self._t_station = t
             self._md_station = md
             self.ukf = self.ukf_depth if have_md else self.ukf_time
+        if self.ukf is self.ukf_time and have_md and self.ukf.n_stations >= 1:
+            # the depth has become known: from here on stations are spaced in depth; the time
+            # filter's state seeds the depth filter (its last interval has no depth length)
+            d = self.ukf_depth
+            d.x, d.P = self.ukf.x.copy(), self.ukf.P.copy()
+            d.n_stations, d.last_ds = self.ukf.n_stations, np.nan
+            self.ukf = d
+            self._md_station = md
         use_depth = self.ukf is self.ukf_depth
         dt = t - self._t_station
         dmd = (md - self._md_station) if (use_depth and have_md and np.isfinite(self._md_station)) else 0.0
@@ -361,7 +380,9 @@ class PaperPipeline:
             self._md_known_ever = True
         md_out = np.where(seen, md_est, np.nan)
         # KF3 on stations, carried to every sample
-        if step:
+        if not s.use_kf3:
+            inc3, azi3 = inc1, azi1
+        elif step:
             i3, a3 = self.stations.update(rows.t[0], md_out[0], inc1[0], azi1[0], sig[0, 0], sig[0, 1])
             inc3, azi3 = np.array([i3]), np.array([a3])
         else:

@@ -14,8 +14,8 @@ gyro links it to, which is what the whole-run bound of :mod:`nearbit.evaluation.
 assumes, and no row is left in warm-up. Beyond the seed (which is real time only).
 
 The fluxgates are corrected by M8 in the forward pass; rows before its first fit take that
-first fit (in memory data it is known). M2 is not used (the smoother averages over both
-directions already; a causal pre-filter would lag in one of them); KF3 is not needed (the
+first fit (in memory data it is known). M2 pre-filters the accelerometers in each direction
+(forward for the forward pass, backward for the backward one); KF3 is not needed (the
 smoothed attitude already uses every sample; the constant-curvature model adds nothing
 between stations in time); GTF and MTF come from the smoothed attitude.
 """
@@ -27,6 +27,7 @@ from ..conventions.rotations import angles_from_quat, dcm_from_quat, quat_from_r
     quat_conjugate, rotvec_from_quat, quat_normalize
 from ..streams.results import SurveyResult, join_status
 from ..streams.stream import FLAG_GAP, ReferenceField, SensorStream, flag_reasons
+from .accel_assist import FluxgateAssistedAccel
 from .kf1 import AttitudeEKF, angle_sigmas
 from .pipeline import PaperPipeline, PaperSettings, _usable
 from .toolface import along_field
@@ -84,15 +85,18 @@ def process_offline(stream: SensorStream, reference: ReferenceField, accel_offse
     acc_c = pipe.rotation.batch(acc, gyr, t)
     gap = (stream.flags & FLAG_GAP) != 0
 
+    # M2 as a pre-filter in each direction (it is causal: run it backward for the backward pass)
+    acc_f = FluxgateAssistedAccel(s.accel_assist).batch(acc_c, mag_c)
     fwd = AttitudeEKF(pipe.m_n, reference.gravity, s.kf1)
-    q_f, p_f, st_f, _ = fwd.batch(t, gyr, acc_c, mag_c, acc_raw=acc_c, gap=gap)
+    q_f, p_f, st_f, _ = fwd.batch(t, gyr, acc_f, mag_c, acc_raw=acc_c, gap=gap)
     # backward: reversed time, negated gyro; a gap flagged on row k (step k−1 → k) belongs to
     # row k−1 in reverse order
     r = slice(None, None, -1)
     gap_b = np.zeros_like(gap)
     gap_b[:-1] = gap[1:]
     bwd = AttitudeEKF(pipe.m_n, reference.gravity, s.kf1)
-    q_b, p_b, st_b, _ = bwd.batch(-t[r], -gyr[r], acc_c[r], mag_c[r], acc_raw=acc_c[r], gap=gap_b[r])
+    acc_b = FluxgateAssistedAccel(s.accel_assist).batch(acc_c[r], mag_c[r])
+    q_b, p_b, st_b, _ = bwd.batch(-t[r], -gyr[r], acc_b, mag_c[r], acc_raw=acc_c[r], gap=gap_b[r])
     q_b, p_b, st_b = q_b[r], p_b[r], st_b[r]
 
     q, p = fuse_two_filters(q_f, p_f, q_b, p_b)

@@ -25,30 +25,14 @@ import tempfile
 import time
 import tracemalloc
 from pathlib import Path
-
-
-def peak_rss_mb() -> float:
-    try:
-        with open("/proc/self/status") as fh:
-            for line in fh:
-                if line.startswith("VmHWM:"):
-                    return int(line.split()[1]) / 1024.0
-    except OSError:
-        pass
-    return resource.getrusage(resource.RUSAGE_SELF).ru_maxrss / 1024.0
+sys.path.insert(0, os.path.dirname(os.path.abspath(__file__)))
+from _common import lab_scenario, peak_rss_mb  # noqa: E402
 
 
 def stream_of(duration_s: float, rate: float):
-    from nearbit.sim import load_scenario, simulate
+    from nearbit.sim import simulate
 
-    sc = load_scenario("lab")
-    scale = duration_s / sc.duration_s
-    for seg in sc.segments:
-        seg.duration_s *= scale
-        if seg.ramp_s is not None:
-            seg.ramp_s *= scale
-    sc.sample_rate_hz = rate
-    stream, _ = simulate(sc)
+    stream, _ = simulate(lab_scenario(duration_s, rate))
     return stream
 
 

@@ -16,21 +16,11 @@ import resource
 import sys
 import time
 import tracemalloc
+sys.path.insert(0, os.path.dirname(os.path.abspath(__file__)))
+from _common import peak_rss_mb  # noqa: E402
+
 
 TARGET_S = 5.0
-
-
-def peak_rss_mb() -> float:
-    """Peak resident memory of this process, MiB: VmHWM (reset by exec, unlike ru_maxrss,
-    which a child inherits from its parent) where /proc has it."""
-    try:
-        with open("/proc/self/status") as fh:
-            for line in fh:
-                if line.startswith("VmHWM:"):
-                    return int(line.split()[1]) / 1024.0
-    except OSError:
-        pass
-    return resource.getrusage(resource.RUSAGE_SELF).ru_maxrss / 1024.0  # kB on Linux
 
 
 def hour_scenario(hours: float, rate: float):

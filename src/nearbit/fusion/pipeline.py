@@ -15,6 +15,7 @@ real time. Settings come from :class:`PaperSettings` (TOML table ``[paper]`` wit
 """
 from __future__ import annotations
 
+import copy
 from dataclasses import dataclass, field, fields
 
 import numpy as np
@@ -271,7 +272,8 @@ class PaperPipeline:
     def __init__(self, reference: ReferenceField, accel_offset_m=(0.0, 0.0),
                  settings: PaperSettings | None = None):
         self.ref = reference
-        self.s = settings or PaperSettings()
+        # a copy: the offset (and any stage's use) must not change the caller's settings
+        self.s = copy.deepcopy(settings) if settings is not None else PaperSettings()
         self.s.rotation.offset_m = tuple(accel_offset_m)
         self.m_n = reference.ned_ut()
         self.magnetic = MagneticInterferenceCorrector(reference.total_ut, self.s.magnetic)

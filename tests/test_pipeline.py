@@ -114,7 +114,9 @@ def test_pipeline_beats_direct_fivefold_on_a_short_lab_stream(lab_short, method)
     assert fused.method == method
     assert_rows_accounted(fused, stream)
     have = np.isfinite(fused.gtf)
-    assert have.mean() > 0.9  # warm-up (alignment, first interference fit) is short
+    # warm-up: the first interference fit, then an alignment that under 3 g goes on until the
+    # average pins the attitude to 3° (at most 10 s): about 6.5 s of the 60
+    assert have.mean() > 0.85
     for name, key in (("gtf", "gtf_deg"), ("inc", "inc_deg"), ("azi", "azi_deg")):
         e_direct = np.nanmean(err_deg(getattr(direct, name), ta[key]))
         e_fused = np.nanmean(err_deg(getattr(fused, name), ta[key]))

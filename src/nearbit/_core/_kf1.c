@@ -36,11 +36,11 @@ static const char *attr_names[A_COUNT] = {
     "_sum_g", "_sum_b", "_sum_gg", "_n_align", "_t0", "_t_first", "_t_prev", "_w_prev", "_vib", "_dt"};
 static PyObject *attr[A_COUNT];
 
-#define N_SETTINGS 12
+#define N_SETTINGS 14
 static const char *setting_names[N_SETTINGS] = {
     "gyro_noise_dps", "gyro_bias_dps", "gyro_bias_walk_dps_per_sqrt_s", "accel_noise_ms2",
     "mag_noise_ut", "vibration_tc_s", "align_s", "align_wait_s", "gate_sigma", "reopen_deg",
-    "axial_mag_bias_ut", "rephase_deg"};
+    "axial_mag_bias_ut", "rephase_deg", "align_target_deg", "align_max_s"};
 static PyObject *setting_attr[N_SETTINGS];
 
 /* ------------------------------------------------------------------ buffers */
@@ -164,7 +164,8 @@ static const size_t setting_offset[N_SETTINGS] = {
     offsetof(nb_kf1_settings, mag_noise_ut), offsetof(nb_kf1_settings, vibration_tc_s),
     offsetof(nb_kf1_settings, align_s), offsetof(nb_kf1_settings, align_wait_s),
     offsetof(nb_kf1_settings, gate_sigma), offsetof(nb_kf1_settings, reopen_deg),
-    offsetof(nb_kf1_settings, axial_mag_bias_ut), offsetof(nb_kf1_settings, rephase_deg)};
+    offsetof(nb_kf1_settings, axial_mag_bias_ut), offsetof(nb_kf1_settings, rephase_deg),
+    offsetof(nb_kf1_settings, align_target_deg), offsetof(nb_kf1_settings, align_max_s)};
 
 static int load_state(PyObject *ekf, nb_kf1_state *st) {
     PyObject *s, *v;

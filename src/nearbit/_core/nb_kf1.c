@@ -366,6 +366,16 @@ static void accumulate_alignment(nb_kf1_state *st, const double w[3], double dt,
 }
 
 /* _finish_alignment: TRIAD on the means, an honest initial covariance */
+/* _align_sigma: 1 sigma (rad) the accumulated accelerometer average pins the attitude to */
+static double align_sigma(const nb_kf1_state *st) {
+    double n = (double)st->n_align, g0[3], var_total, fl;
+    int i;
+    for (i = 0; i < 3; ++i) g0[i] = st->sum_g[i] / n;
+    fl = 3.0 * st->s.accel_noise_ms2 * st->s.accel_noise_ms2;
+    var_total = py_max(st->sum_gg / n - (g0[0] * g0[0] + g0[1] * g0[1] + g0[2] * g0[2]), fl);
+    return sqrt(var_total / 3.0 / n) / st->g;
+}
+
 static void finish_alignment(nb_kf1_state *st) {
     double n = (double)st->n_align;
     double g0[3], b0[3], gn[3], c0[3][3], q0[4], r[4];
@@ -577,7 +587,8 @@ int nb_kf1_update(nb_kf1_state *st, double t, const double gyr[3], const double 
             return 0;
         }
         accumulate_alignment(st, w, dt, acc, mag);
-        if (t - st->t0 >= st->s.align_s && st->n_align >= 3) {
+        if (t - st->t0 >= st->s.align_s && st->n_align >= 3 &&
+            (t - st->t0 >= st->s.align_max_s || align_sigma(st) <= st->s.align_target_deg * NB_DEG)) {
             finish_alignment(st);
             st->status = NB_KF1_OK;
             return 1;

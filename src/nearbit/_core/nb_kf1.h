@@ -44,9 +44,11 @@ typedef struct {
     double reopen_deg;                    /* 1 sigma the attitude is reopened to */
     double axial_mag_bias_ut;             /* prior 1 sigma of the axial fluxgate bias (0: off) */
     double rephase_deg;                   /* 1 sigma about the axis after a re-phase (gap) */
+    double align_target_deg;              /* align past align_s until pinned to this */
+    double align_max_s;                   /* ... but no longer than this */
 } nb_kf1_settings;
 
-#define NB_KF1_SETTINGS_DEFAULT {0.05, 0.2, 1e-4, 0.01, 0.3, 1.0, 2.0, 20.0, 4.0, 10.0, 0.0, 5.0}
+#define NB_KF1_SETTINGS_DEFAULT {0.05, 0.2, 1e-4, 0.01, 0.3, 1.0, 2.0, 20.0, 4.0, 10.0, 0.0, 5.0, 3.0, 10.0}
 
 /* The filter's whole state. Members mirror the Python attributes of the same names; treat
  * them as private and use the readers below (they are public so the state can be set, e.g.

@@ -61,7 +61,11 @@ class AttitudeFilterSettings:
     gyro_bias_walk_dps_per_sqrt_s: bias random walk. accel_noise_ms2: sensor noise floor.
     mag_noise_ut: fluxgate noise plus what the interference correction leaves (a floor).
     vibration_tc_s: time constant of the on-the-fly vibration estimate. align_s: alignment
-    window. align_wait_s: how long the alignment waits for a trusted fluxgate reading (the
+    window (at least). align_target_deg / align_max_s: the alignment goes on past align_s
+    until the averaged accelerometer pins the attitude to about align_target_deg
+    (σ_vib/(g·√N)), at most align_max_s: under heavy vibration at a low rate a 2 s average
+    leaves the EKF tens of degrees off in its weak direction, which it then linearises
+    about. align_wait_s: how long the alignment waits for a trusted fluxgate reading (the
     interference correction's first fit) before aligning on what it has. gate_sigma:
     innovations beyond this many σ on any accelerometer axis are shocks. reopen_deg: 1σ the
     attitude covariance is reopened to when the fluxgate model changes under the filter
@@ -84,6 +88,8 @@ class AttitudeFilterSettings:
     reopen_deg: float = 10.0
     axial_mag_bias_ut: float = 0.0
     rephase_deg: float = 5.0
+    align_target_deg: float = 3.0
+    align_max_s: float = 10.0
 
 
 def _qmul(p, q):
@@ -254,6 +260,13 @@ class AttitudeEKF:
         elif self._n_align == 0:
             return
 
+    def _align_sigma(self):
+        """1σ (rad) the accumulated accelerometer average pins the attitude to."""
+        n = self._n_align
+        g0 = self._sum_g / n
+        var_total = max(self._sum_gg / n - float(g0 @ g0), 3 * self.s.accel_noise_ms2**2)
+        return np.sqrt(var_total / 3.0 / n) / self.g
+
     def _finish_alignment(self):
         n = self._n_align
         g0 = self._sum_g / n
@@ -373,7 +386,9 @@ class AttitudeEKF:
                 self.status = "warm_up"
                 return False
             self._accumulate_alignment(w, dt, acc, mag)
-            if t - self._t0 >= self.s.align_s and self._n_align >= 3:
+            span = t - self._t0
+            if span >= self.s.align_s and self._n_align >= 3 and (
+                    span >= self.s.align_max_s or self._align_sigma() <= self.s.align_target_deg * DEG):
                 self._finish_alignment()
                 self.status = "ok"
                 return True

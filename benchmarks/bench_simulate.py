@@ -17,23 +17,14 @@ import sys
 import time
 import tracemalloc
 sys.path.insert(0, os.path.dirname(os.path.abspath(__file__)))
-from _common import peak_rss_mb  # noqa: E402
+from _common import lab_scenario, peak_rss_mb  # noqa: E402
 
 
 TARGET_S = 5.0
 
 
 def hour_scenario(hours: float, rate: float):
-    from nearbit.sim import load_scenario
-
-    sc = load_scenario("lab")
-    scale = hours * 3600.0 / sc.duration_s
-    for seg in sc.segments:
-        seg.duration_s *= scale
-        if seg.ramp_s is not None:
-            seg.ramp_s *= scale
-    sc.sample_rate_hz = rate
-    return sc
+    return lab_scenario(hours * 3600.0, rate)
 
 
 def main(argv=None) -> int:

@@ -257,8 +257,6 @@ class AttitudeEKF:
             self._sum_b += c @ mag
             self._sum_gg += float(acc @ acc)
             self._n_align += 1
-        elif self._n_align == 0:
-            return
 
     def _align_sigma(self):
         """1σ (rad) the accumulated accelerometer average pins the attitude to."""

@@ -23,7 +23,7 @@ import numpy as np
 from ..config import ConfigError
 from ..conventions.formulas import wrap_deg
 from ..conventions.rotations import angles_from_quat, dcm_from_quat
-from ..streams.results import SurveyResult
+from ..streams.results import SurveyResult, join_status
 from ..streams.stream import FLAG_GAP, FLAG_NAN, FLAG_SATURATED, ReferenceField, SensorStream, flag_reasons
 from .accel_assist import AccelAssistSettings, FluxgateAssistedAccel
 from .kf1 import AttitudeEKF, AttitudeFilterSettings, angle_sigmas
@@ -437,14 +437,12 @@ class _Rows:
                    np.array(corr)[None], [valid], [mag_dead])
 
     def status(self):
-        st = flag_reasons(self.flags)
         k1 = self.kf1_status
-        extra = np.where(k1 == "ok", "", k1)
-        extra = np.where(self.out["vertical"] & (k1 == "ok"), "near_vertical", extra)
-        extra = np.where(self.out["along"] & (k1 == "ok"), np.where(extra == "", "along_field", extra + "+along_field"), extra)
-        extra = np.where(self.mag_dead, np.where(extra == "", "mag_dead_axis", extra + "+mag_dead_axis"), extra)
-        both = np.where((st != "") & (extra != ""), st + "+" + extra, st + extra)
-        return np.where(both == "", "ok", both)
+        ok = k1 == "ok"
+        return join_status(flag_reasons(self.flags), np.where(ok, "", k1),
+                           np.where(self.out["vertical"] & ok, "near_vertical", ""),
+                           np.where(self.out["along"] & ok, "along_field", ""),
+                           np.where(self.mag_dead, "mag_dead_axis", ""))
 
     def columns_deg(self):
         o = self.out

@@ -139,7 +139,8 @@ def simulate(scenario, out_dir, duration_s, seed, fmt):
 @click.option("-o", "--output", required=True, type=click.Path(dir_okay=False), help="RESULT.csv (or .parquet)")
 @reference_options
 @click.option("--accel-offset-m", default="0,0", show_default=True, help="radial offset RX,RY of the accelerometers, m")
-@click.option("--method", default=None, help="nearbit (default, the project's best) | paper | direct")
+@click.option("--method", default=None,
+              help="nearbit (default, the project's best, real time) | nearbit-offline (memory data) | paper | direct")
 @click.option("--config", "config_path", type=click.Path(dir_okay=False), default=None,
               help="method settings, TOML with a [paper] or [nearbit] table")
 @with_unit_options
@@ -178,6 +179,7 @@ def process(sensors, output, field_ut, dip_deg, declination_deg, lat, lon, date_
         "reference": reference.as_dict(), "accel_offset_m": list(offset),
         "site": None if lat is None else {"lat": lat, "lon": lon, "date": date_text, "alt_m": alt_m, "model": model},
         "status_counts": {str(k): int(v) for k, v in zip(*np.unique(result.status.astype(str), return_counts=True))},
+        "settings_changed": config or {},  # the --config tables; everything else is the method's default
     }
     Path(output).with_suffix(".json").write_text(json.dumps(meta, indent=2) + "\n")
     n_no = int(np.sum(~np.isfinite(result.inc)))

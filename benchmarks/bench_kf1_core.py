@@ -107,21 +107,21 @@ def main(argv=None) -> int:
     n_py = n if args.python_s is None else min(n, int(round(args.python_s * args.rate)))
     inputs = (st.time, st.gyr, st.acc, st.mag)
 
-    def run_batch(pure, m):
+    def use_python(pure):
         if pure:
             os.environ["NEARBIT_PURE_PYTHON"] = "1"
         else:
             os.environ.pop("NEARBIT_PURE_PYTHON", None)
+
+    def run_batch(pure, m):
+        use_python(pure)
         ekf = AttitudeEKF(m_n, g)
         t = time.perf_counter()
         out = ekf.batch(*(a[:m] for a in inputs), acc_raw=st.acc[:m])
         return out, time.perf_counter() - t
 
     def run_update(pure, m):
-        if pure:
-            os.environ["NEARBIT_PURE_PYTHON"] = "1"
-        else:
-            os.environ.pop("NEARBIT_PURE_PYTHON", None)
+        use_python(pure)
         ekf = AttitudeEKF(m_n, g)
         tm, gy, ac, mg = (a[:m] for a in inputs)
         t = time.perf_counter()

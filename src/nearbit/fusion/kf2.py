@@ -14,12 +14,14 @@ Deviations from the printed equations (SEED-NOTES.md):
   along-hole (downhole-positive) acceleration is a_axial = g cos I − acc_z.
 * The axial accelerometer alone cannot hold a rate of penetration for long: its bias
   integrates twice and vibration is orders of magnitude larger than the acceleration of a
-  drill string (mm/s²). So a known depth (an ``md_m`` channel, surface depth at connections)
-  wins whenever present, as a measurement of h with ``md_sigma_m``; between known depths the
-  filter carries the rate of penetration learnt from them; the estimate is kept physical: the
-  rate is clipped to [0, ``max_rop_m_per_h``] (a near-bit tool does not drill backwards), the
-  depth between known depths advances by at most that rate and never goes back, and the rate is
-  held at zero while the tool is at rest (not rotating, quiet accelerometers: a survey stop).
+  drill string (mm/s²). So once a depth is known (an ``md_m`` channel, or the surface depth
+  tally at the connections) the filter becomes depth tracking: a known depth is the depth;
+  between known depths it advances at the rate learnt from them (least-squares slope of the
+  known depths against drilling time, over at least ``rop_window_s``), stands still at rest
+  (not rotating, quiet accelerometers: a survey stop) and reports rate 0 there. Only without
+  any known depth does the accelerometer drive the filter, as in the seed; the estimate is
+  then kept physical: the rate is clipped to [0, ``max_rop_m_per_h``] (a near-bit tool does
+  not drill backwards) and the depth advances by at most that rate and never goes back.
 """
 from __future__ import annotations
 
@@ -32,7 +34,7 @@ import numpy as np
 class DepthFilterSettings:
     """accel_sigma_ms2: 1σ of the along-hole acceleration measurement (vibration dominates;
     None takes the vibration estimate handed in per sample). jerk_sigma: process noise on the
-    acceleration (m/s³). md_sigma_m: 1σ of a known depth. max_rop_m_per_h: upper bound of the
+    acceleration (m/s³). max_rop_m_per_h: upper bound of the
     rate. rop_walk_m_per_h_per_sqrt_s: how fast the rate of penetration may change.
     accel_decay_s: the along-hole acceleration is zero-mean; its state relaxes to 0 with this
     time constant (a constant-acceleration model would otherwise extrapolate a stop's
@@ -42,7 +44,6 @@ class DepthFilterSettings:
 
     accel_sigma_ms2: float | None = None
     jerk_sigma: float = 1e-6
-    md_sigma_m: float = 0.05
     max_rop_m_per_h: float = 400.0
     rop_walk_m_per_h_per_sqrt_s: float = 2.0
     start_md_m: float = 0.0

@@ -13,7 +13,7 @@ from nearbit.streams.io import read_table
 
 SENSOR_COLUMNS = ["time_s", "acc_x", "acc_y", "acc_z", "mag_x", "mag_y", "mag_z", "gyr_x", "gyr_y", "gyr_z"]
 #: seconds simulated per scenario (None: the whole run)
-DURATIONS = {"lab": 30.0, "interference": None, "field": 60.0, "field-full": 20.0}
+DURATIONS = {"lab": 30.0, "interference": None, "field": 60.0, "field-full": 20.0, "disturbance": 60.0}
 
 
 def pipeline(cli, name, root):

@@ -108,7 +108,7 @@ def cli():
 @report_user_errors
 def simulate(scenario, out_dir, duration_s, seed, fmt):
     """Simulate SCENARIO (a TOML file or a shipped name: lab, interference, field,
-    field-full) into OUT/sensors.csv, OUT/truth.csv and OUT/run.json."""
+    field-full, disturbance) into OUT/sensors.csv, OUT/truth.csv and OUT/run.json."""
     from ..sim import load_scenario
     from ..sim.simulate import simulate as run_sim
     from ..streams.io import write_stream, write_table

@@ -6,6 +6,7 @@ here, so a scenario states only what differs. Units are in the key names (``_deg
 """
 from __future__ import annotations
 
+import math
 import sys
 from dataclasses import dataclass, field, fields
 from pathlib import Path
@@ -46,6 +47,36 @@ class Segment:
     wobble_deg: float = 0.0  # coning of the tool axis while rotating, amplitude
     rop_m_per_h: float = 0.0
     static: bool = False
+    label: str = ""
+
+
+@dataclass
+class Anomaly:
+    """An external field anomaly fixed in space: ``field_ned_ut`` (NED, µT) is added to the
+    Earth field over a span of the hole, defined either along hole (``md_m`` the centre,
+    ``length_m`` the whole span, ``edge_m`` the raised-cosine edges inside that span) or in
+    time (``start_s``, ``duration_s``, ``edge_s``). Outside the span it is exactly zero;
+    inside it the weight is ½(1 − cos πu) over each edge and 1 between them."""
+
+    field_ned_ut: tuple
+    md_m: Optional[float] = None
+    length_m: Optional[float] = None
+    edge_m: float = 0.0
+    start_s: Optional[float] = None
+    duration_s: Optional[float] = None
+    edge_s: float = 0.0
+    label: str = ""
+
+
+@dataclass
+class MagnetisationStep:
+    """A change of the drill string's magnetisation: ``hard_iron_ut`` (tool frame, µT; z is
+    an axial field) is added to the hard iron from ``time_s`` on, reached over ``ramp_s``
+    with ½(1 − cos πu) (0: a step at the first sample at or after ``time_s``)."""
+
+    time_s: float
+    hard_iron_ut: tuple
+    ramp_s: float = 0.0
     label: str = ""
 
 
@@ -102,7 +133,15 @@ class Scenario:
     accel: AccelErrors = field(default_factory=AccelErrors)
     mag: MagErrors = field(default_factory=MagErrors)
     gyro: GyroErrors = field(default_factory=GyroErrors)
+    anomalies: list = field(default_factory=list)  # [[anomaly]] tables (Anomaly)
+    magnetisation_steps: list = field(default_factory=list)  # [[magnetisation_step]] tables
     description: str = ""
+
+    @property
+    def has_disturbances(self) -> bool:
+        """True when the scenario has [[anomaly]] or [[magnetisation_step]] tables (then
+        truth.csv carries the mag_anomaly_ut, mag_disturbance_ut, mag_disturbed columns)."""
+        return bool(self.anomalies or self.magnetisation_steps)
 
     @property
     def duration_s(self) -> float:
@@ -137,6 +176,9 @@ def scenario_from_dict(data: dict, source: str = "<dict>") -> Scenario:
             raise ScenarioError(f"{source}: segment {i + 1}: vibration_g needs 3 values (x, y, z)")
         if not 0.0 <= s.stick_slip <= 1.0:
             raise ScenarioError(f"{source}: segment {i + 1}: stick_slip must be in [0, 1]")
+    anomalies = [_anomaly(a, f"{source}: anomaly {i + 1}") for i, a in enumerate(_tables(data, "anomaly", source))]
+    steps = [_magnetisation_step(m, f"{source}: magnetisation_step {i + 1}")
+             for i, m in enumerate(_tables(data, "magnetisation_step", source))]
     sensors = data.pop("sensors", {})
     fld = data.pop("field", {})
     init = data.pop("initial", {})
@@ -162,8 +204,13 @@ def scenario_from_dict(data: dict, source: str = "<dict>") -> Scenario:
         data["name"] = Path(source).stem
     if "sample_rate_hz" not in data:
         raise ScenarioError(f"{source}: sample_rate_hz is required")
+    for key, table in (("anomalies", "anomaly"), ("magnetisation_steps", "magnetisation_step")):
+        if key in data:  # set from their own tables only
+            raise ScenarioError(f"{source}: unknown key {key} (use [[{table}]] tables)")
     sc = _build(Scenario, {**data, "segments": segments, **kwargs}, source)
     sc.segments = segments
+    sc.anomalies = anomalies
+    sc.magnetisation_steps = steps
     if sc.md_channel not in ("none", "all", "stops"):
         raise ScenarioError(f"{source}: md_channel must be none, all or stops")
     if not sc.sample_rate_hz > 0:
@@ -171,9 +218,67 @@ def scenario_from_dict(data: dict, source: str = "<dict>") -> Scenario:
     return sc
 
 
+def _tables(data: dict, key: str, source: str) -> list:
+    """Pop an array of tables ([[key]]) from data."""
+    v = data.pop(key, [])
+    if not isinstance(v, list) or not all(isinstance(x, dict) for x in v):
+        raise ScenarioError(f"{source}: {key} must be [[{key}]] tables")
+    return v
+
+
+def _number(v, where: str, key: str) -> float:
+    if isinstance(v, bool) or not isinstance(v, (int, float)) or not math.isfinite(v):
+        raise ScenarioError(f"{where}: {key} must be a finite number")
+    return float(v)
+
+
+def _vector3(v, where: str, key: str) -> tuple:
+    if not isinstance(v, (list, tuple)) or len(v) != 3:
+        raise ScenarioError(f"{where}: {key} needs 3 numbers")
+    return tuple(_number(x, where, key) for x in v)
+
+
+def _anomaly(data: dict, where: str) -> Anomaly:
+    if "field_ned_ut" not in data:
+        raise ScenarioError(f"{where}: field_ned_ut = [dN, dE, dD] is required")
+    a = _build(Anomaly, data, where)
+    a.field_ned_ut = _vector3(a.field_ned_ut, where, "field_ned_ut")
+    by_md = [k for k in ("md_m", "length_m", "edge_m") if k in data]
+    by_time = [k for k in ("start_s", "duration_s", "edge_s") if k in data]
+    if by_md and by_time:
+        raise ScenarioError(f"{where}: either md_m/length_m/edge_m or start_s/duration_s/edge_s, not both")
+    if by_time:
+        centre, span, edge = ("start_s", "duration_s", "edge_s")
+    else:
+        centre, span, edge = ("md_m", "length_m", "edge_m")
+    if getattr(a, centre) is None or getattr(a, span) is None:
+        raise ScenarioError(f"{where}: md_m and length_m (with optional edge_m), "
+                            "or start_s and duration_s (with optional edge_s), are required")
+    for key in (centre, span, edge):
+        setattr(a, key, _number(getattr(a, key), where, key))
+    if not getattr(a, span) > 0:
+        raise ScenarioError(f"{where}: {span} must be > 0")
+    if not 0.0 <= getattr(a, edge) <= 0.5 * getattr(a, span):
+        raise ScenarioError(f"{where}: {edge} must be in [0, {span}/2]")
+    return a
+
+
+def _magnetisation_step(data: dict, where: str) -> MagnetisationStep:
+    for key in ("time_s", "hard_iron_ut"):
+        if key not in data:
+            raise ScenarioError(f"{where}: {key} is required")
+    m = _build(MagnetisationStep, data, where)
+    m.hard_iron_ut = _vector3(m.hard_iron_ut, where, "hard_iron_ut")
+    m.time_s = _number(m.time_s, where, "time_s")
+    m.ramp_s = _number(m.ramp_s, where, "ramp_s")
+    if not m.ramp_s >= 0:
+        raise ScenarioError(f"{where}: ramp_s must be >= 0")
+    return m
+
+
 def load_scenario(path_or_name) -> Scenario:
     """Load a scenario file, or a shipped scenario by name (``lab``, ``interference``,
-    ``field``, ``field-full``)."""
+    ``field``, ``field-full``, ``disturbance``)."""
     p = Path(path_or_name)
     if not p.is_file():
         # a shipped name wins over a folder of that name (e.g. the output of an earlier

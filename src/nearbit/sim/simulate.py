@@ -16,10 +16,20 @@ B_b = C_bnᵀ m_n, then soft iron, hard iron (+ axial drill-string field) in the
 gyro ω_b (+ Earth rate C_bnᵀ ω_ie). Then scale factor, misalignment, bias, noise, saturation
 and quantisation. The random draws come from one ``numpy.random.Generator`` seeded by the
 scenario, in a fixed order: same seed, same numbers, same bytes on disk.
+
+Magnetic disturbances (optional ``[[anomaly]]`` and ``[[magnetisation_step]]`` tables): an
+anomaly d_n, fixed in space, is added to the Earth field where the tool is (by its true
+measured depth, or by time), and a magnetisation step Δh(t) to the hard iron:
+B_b = S · C_bnᵀ (m_n + d_n(md)) + h + Δh(t). They draw no random numbers, so a scenario with
+and without them has the same noise, vibration and shocks; the readings differ by exactly
+Δb = S · C_bnᵀ d_n + Δh(t), which the truth records (``mag_anomaly_ut`` = |d_n|,
+``mag_disturbance_ut`` = |Δb|, ``mag_disturbed`` = |Δb| > 0.05 µT). The truth angles stay
+those of the attitude (azimuth true north, MTF of the Earth field alone).
 """
 from __future__ import annotations
 
 from dataclasses import dataclass
+from typing import Optional
 
 import numpy as np
 
@@ -29,6 +39,7 @@ from ..streams.stream import ReferenceField, SensorStream
 from .scenario import Scenario, ScenarioError
 
 EARTH_RATE = 7.2921159e-5  # rad/s
+DISTURBED_UT = 0.05  # truth's mag_disturbed: |Δb| above this, µT
 
 
 @dataclass
@@ -49,9 +60,20 @@ class Truth:
     gyro: np.ndarray  # exact body rate, rad/s (n, 3)
     specific_gravity: np.ndarray  # G_b without sensor errors (n, 3), m/s²
     field_b: np.ndarray  # B_b of the Earth field alone (n, 3), µT
+    # only for scenarios with magnetic disturbances ([[anomaly]], [[magnetisation_step]]):
+    anomaly_n: Optional[np.ndarray] = None  # d_n, the anomaly field at the tool (n, 3), NED, µT
+    disturbance_b: Optional[np.ndarray] = None  # Δb = S·C_bnᵀ d_n + Δh (n, 3), tool frame, µT
+
+    @property
+    def mag_disturbed(self) -> Optional[np.ndarray]:
+        """Where the field the tool sees differs from reference plus initial iron by more
+        than DISTURBED_UT (None without disturbances)."""
+        if self.disturbance_b is None:
+            return None
+        return np.linalg.norm(self.disturbance_b, axis=1) > DISTURBED_UT
 
     def columns(self) -> dict:
-        return {
+        cols = {
             "time_s": self.time,
             "inc_deg": np.degrees(self.inclination),
             "azi_deg": np.degrees(self.azimuth),
@@ -65,12 +87,54 @@ class Truth:
             "q0": self.quaternion[:, 0], "q1": self.quaternion[:, 1],
             "q2": self.quaternion[:, 2], "q3": self.quaternion[:, 3],
         }
+        if self.disturbance_b is not None:
+            cols["mag_anomaly_ut"] = np.linalg.norm(self.anomaly_n, axis=1)
+            cols["mag_disturbance_ut"] = np.linalg.norm(self.disturbance_b, axis=1)
+            cols["mag_disturbed"] = self.mag_disturbed.astype(np.int8)
+        return cols
 
 
 def _smooth(u):
     """½(1 − cos πu) on [0, 1] and its derivative d/du."""
     u = np.clip(u, 0.0, 1.0)
     return 0.5 * (1.0 - np.cos(np.pi * u)), 0.5 * np.pi * np.sin(np.pi * u)
+
+
+def span_weight(x, lo, hi, edge):
+    """Weight of the span [lo, hi) with raised-cosine edges of length ``edge`` inside it
+    (edge <= (hi − lo)/2): exactly 0 outside, ½(1 − cos πu) over each edge, exactly 1
+    between them; a plain window for edge = 0."""
+    x = np.asarray(x, float)
+    if edge > 0:
+        up, _ = _smooth((x - lo) / edge)
+        down, _ = _smooth((hi - x) / edge)
+        return up * down
+    return ((x >= lo) & (x < hi)).astype(float)
+
+
+def anomaly_field(sc: Scenario, t, md):
+    """d_n (n, 3), NED, µT: the sum of the scenario's anomalies where the tool is, at the
+    true measured depth md (or time t, for time-defined anomalies)."""
+    d = np.zeros((len(t), 3))
+    for a in sc.anomalies:
+        if a.md_m is not None:
+            w = span_weight(md, a.md_m - 0.5 * a.length_m, a.md_m + 0.5 * a.length_m, a.edge_m)
+        else:
+            w = span_weight(t, a.start_s, a.start_s + a.duration_s, a.edge_s)
+        d += w[:, None] * np.asarray(a.field_ned_ut, float)
+    return d
+
+
+def magnetisation_change(sc: Scenario, t):
+    """Δh(t) (n, 3), tool frame, µT: the sum of the magnetisation steps so far."""
+    dh = np.zeros((len(t), 3))
+    for m in sc.magnetisation_steps:
+        if m.ramp_s > 0:
+            w, _ = _smooth((t - m.time_s) / m.ramp_s)
+        else:
+            w = (t >= m.time_s).astype(float)
+        dh += w[:, None] * np.asarray(m.hard_iron_ut, float)
+    return dh
 
 
 def ramped_profile(t, starts, values, ramps, initial=None):
@@ -223,7 +287,16 @@ def simulate(sc: Scenario, duration_s: float | None = None) -> tuple[SensorStrea
     b_earth = np.einsum("nji,j->ni", cbn, m_n)
     soft = np.asarray(sc.mag.soft_iron, float)
     hard = np.asarray(sc.mag.hard_iron_ut, float) + np.array([0.0, 0.0, sc.mag.axial_ut])
-    b_b = b_earth @ soft.T + hard
+    if sc.has_disturbances:
+        # no random draws here: the noise of the same scenario without them is unchanged
+        d_n = anomaly_field(sc, t, md)
+        b_anom = np.einsum("nji,nj->ni", cbn, d_n)
+        dh = magnetisation_change(sc, t)
+        b_b = (b_earth + b_anom) @ soft.T + (hard + dh)
+        delta_b = b_anom @ soft.T + dh
+    else:
+        d_n = delta_b = None
+        b_b = b_earth @ soft.T + hard
 
     w_b = omega_b.copy()
     if sc.gyro.earth_rate:
@@ -260,7 +333,7 @@ def simulate(sc: Scenario, duration_s: float | None = None) -> tuple[SensorStrea
         time=t, inclination=inc_true, azimuth=azi_true, gtf=gtf_true, mtf=mtf_true, md=md,
         rpm=rpm_now, steady_s=steady, segment=seg_idx, static=is_static,
         quaternion=quat_from_dcm(cbn), gyro=omega_b, specific_gravity=clean_g - a_b - rot_terms,
-        field_b=b_earth,
+        field_b=b_earth, anomaly_n=d_n, disturbance_b=delta_b,
     )
     return stream, truth
 

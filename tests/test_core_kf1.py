@@ -24,6 +24,7 @@ import pytest
 import nearbit
 from nearbit.fusion import kf1 as kf1_mod
 from nearbit.fusion.kf1 import HAVE_CORE, AttitudeEKF, AttitudeFilterSettings
+from nearbit.conventions.rotations import dcm_from_quat
 from nearbit.sim import scenario_from_dict, simulate
 
 needs_core = pytest.mark.skipif(not HAVE_CORE, reason="the compiled KF1 core (nearbit._core._kf1) is not built")
@@ -96,12 +97,45 @@ def _case(stream, kind):
         gap = np.zeros(n, bool)
         gap[200] = True
         kw = dict(acc_raw=acc, gap=gap)
+    elif kind == "disturbed":
+        # a field anomaly fixed in the navigation frame (pulls dip and heading) over rows
+        # 300-449 with smooth edges, then a step of the axial magnetisation from row 600
+        ref = stream.reference
+        d_n = np.array([1.5, -3.0, 2.5])
+        w = np.zeros(n)
+        k = np.arange(300, 450)
+        w[k] = np.sin(np.pi * (k - 300) / 150.0) ** 2
+        c = dcm_from_quat(_truth_q(stream))
+        mag = mag + w[:, None] * np.einsum("nji,j->ni", c, d_n)
+        mag[600:, 2] += 2.0
+        kw = dict(acc_raw=acc)
+    elif kind == "heading_jump":
+        # from row 300 the field the tool sees is turned 25° about the vertical: total field
+        # and dip stay the reference, only the innovation tells (a lost heading, or a
+        # heading-only anomaly)
+        m_n = stream.reference.ned_ut()
+        a = np.radians(25.0)
+        rz = np.array([[np.cos(a), -np.sin(a), 0.0], [np.sin(a), np.cos(a), 0.0], [0.0, 0.0, 1.0]])
+        c = dcm_from_quat(_truth_q(stream))
+        mag[300:] += np.einsum("nji,j->ni", c[300:], rz @ m_n - m_n)
+        kw = dict(acc_raw=acc)
     elif kind == "never_trusted":
         # the fluxgates are never trusted: the alignment gives up waiting after align_wait_s
         kw = dict(mag_trusted=np.zeros(n, bool))
     else:  # pragma: no cover
         raise ValueError(kind)
     return (t, gyr, acc, mag), kw
+
+
+_TRUTH = {}
+
+
+def _truth_q(stream):
+    """The simulated attitude of the module's stream (the anomaly turns with it)."""
+    if id(stream) not in _TRUTH:
+        _, truth = simulate(scenario_from_dict(copy.deepcopy(BASE), "<core-xcheck>"))
+        _TRUTH[id(stream)] = truth.quaternion
+    return _TRUTH[id(stream)]
 
 
 def _run(stream, settings, args, kw, pure, monkeypatch):
@@ -135,9 +169,16 @@ def test_have_core_is_exposed():
 
 @needs_core
 @pytest.mark.parametrize("axial_ut", [0.0, 2.0], ids=["axial_off", "axial_on"])
-@pytest.mark.parametrize("kind", ["plain", "dirty", "reversed", "never_trusted"])
+@pytest.mark.parametrize("kind", ["plain", "dirty", "reversed", "never_trusted", "disturbed",
+                                  "disturbed_projected", "heading_jump"])
 def test_c_batch_equals_python_reference(stream, kind, axial_ut, monkeypatch):
-    s = AttitudeFilterSettings(axial_mag_bias_ut=axial_ut, align_wait_s=1.5)
+    s = AttitudeFilterSettings(axial_mag_bias_ut=axial_ut, align_wait_s=1.5,
+                               mag_sharpens_inclination=kind != "disturbed_projected")
+    if kind.startswith("disturbed") or kind == "heading_jump":
+        # short re-acquisition times, so the 7.5 s stream reaches the heading and the axial
+        # bias re-acquisitions
+        s = AttitudeFilterSettings(**{**s.__dict__, "mag_reacquire_s": 0.5, "axial_refit_s": 0.3})
+    kind = kind.replace("_projected", "")
     args, kw = _case(stream, kind)
     py, e_py = _run(stream, s, args, kw, True, monkeypatch)
     c, e_c = _run(stream, s, args, kw, False, monkeypatch)
@@ -146,6 +187,14 @@ def test_c_batch_equals_python_reference(stream, kind, axial_ut, monkeypatch):
     assert "ok" in status and "warm_up" in status
     if kind == "dirty":
         assert "predicted" in status and e_py.n_gated > 0
+    if kind == "disturbed":
+        assert "mag_disturbed" in status and e_py.n_mag_rejected > 50
+        if axial_ut > 0:
+            assert e_py.n_reacquired > 0
+    if kind == "heading_jump" and axial_ut > 0:
+        assert "mag_disturbed" in status and e_py.n_reacquired > 0
+    assert e_c.n_mag_rejected == e_py.n_mag_rejected and e_c.n_reacquired == e_py.n_reacquired
+    assert abs(e_c.dip_error - e_py.dip_error) < 1e-9
     # the state the two leave behind
     assert e_c.n_gated == e_py.n_gated and e_c.aligned == e_py.aligned and e_c.status == e_py.status
     np.testing.assert_allclose(e_c.bias, e_py.bias, rtol=0, atol=1e-12)
@@ -278,7 +327,8 @@ def test_footprint_is_small():
 
     # one double per setting of the Python reference
     assert kf1_sizeof_settings() == len(fields(kf1_mod.AttitudeFilterSettings)) * 8
-    assert kf1_sizeof_state() < 1024
+    # 8 error states: the covariance is 512 of the bytes; the whole state stays under 1.25 KiB
+    assert kf1_sizeof_state() < 1280
 
 
 # ------------------------------------------------------------------ the core as plain C
@@ -310,7 +360,7 @@ int main(void) {
         nb_kf1_get_q(&st, q);
         nb_kf1_get_P(&st, P);
         printf("%d %d %.17g %.17g %.17g %.17g %.17g %.17g %.17g\n", nb_kf1_status(&st), nb_kf1_aligned(&st),
-               q[0], q[1], q[2], q[3], P[0], P[8], P[16]);
+               q[0], q[1], q[2], q[3], P[0], P[NB_KF1_NX + 1], P[2 * (NB_KF1_NX + 1)]);
     }
     return 0;
 }
@@ -334,8 +384,10 @@ def test_core_is_strict_c99_without_heap(tmp_path):
     undefined = {line.split()[-1] for line in subprocess.run([nm, "-u", str(obj)], capture_output=True,
                                                              text=True).stdout.splitlines() if line.strip()}
     assert not undefined & {"malloc", "calloc", "realloc", "free"}, undefined
-    # atan2: the toolface re-phase after a gap (standard in every embedded libm)
-    assert undefined <= {"sqrt", "sin", "cos", "sincos", "atan2", "fabs", "__stack_chk_fail"}, undefined
+    # atan2: the toolface re-phase after a gap; asin, hypot: the dip of a fluxgate reading
+    # (all standard in every embedded libm)
+    assert undefined <= {"sqrt", "sin", "cos", "sincos", "atan2", "asin", "hypot", "copysign", "fabs",
+                         "__stack_chk_fail"}, undefined
 
 
 @needs_cc
@@ -370,7 +422,7 @@ def test_plain_c_api_equals_the_binding(stream, tmp_path, monkeypatch):
     monkeypatch.delenv("NEARBIT_PURE_PYTHON", raising=False)
     q, p, status, _ = AttitudeEKF(f, ref.gravity).batch(t[:n], gyr[:n], acc[:n], mag[:n], gap=gap, mag_trusted=tr,
                                                        reopen=ro)
-    codes = {"warm_up": 0, "ok": 1, "predicted": 2}
+    codes = {"warm_up": 0, "ok": 1, "predicted": 2, "mag_disturbed": 3}
     assert list(rows[:, 0].astype(int)) == [codes[s] for s in status]
     have = rows[:, 1] == 1
     np.testing.assert_array_equal(have, np.isfinite(q[:, 0]))
@@ -381,7 +433,7 @@ def test_plain_c_api_equals_the_binding(stream, tmp_path, monkeypatch):
 def test_settings_defaults_match_the_c_header():
     # the header's NB_KF1_SETTINGS_DEFAULT initialiser lists AttitudeFilterSettings' defaults in order
     text = (CORE_DIR / "nb_kf1.h").read_text()
-    init = text.split("#define NB_KF1_SETTINGS_DEFAULT", 1)[1].split("\n", 1)[0]
+    init = text.split("#define NB_KF1_SETTINGS_DEFAULT", 1)[1].replace("\\\n", " ").split("\n", 1)[0]
     values = [float(x) for x in init.strip().strip("{}").split(",")]
     from dataclasses import fields
 

@@ -24,23 +24,28 @@
 
 static PyObject *np_empty, *np_ascontig, *str_float64;
 static PyObject *shape3, *shape4, *shape77;
-static PyObject *status_str[3];
+#define N_STATUS 4
+static PyObject *status_str[N_STATUS];
 
 /* attribute names (interned) */
 enum {
     A_S, A_M_N, A_G, A_Q, A_BIAS, A_MAG_BIAS_Z, A_P, A_ALIGNED, A_STATUS, A_N_GATED, A_Q_REL,
-    A_SUM_G, A_SUM_B, A_SUM_GG, A_N_ALIGN, A_T0, A_T_FIRST, A_T_PREV, A_W_PREV, A_VIB, A_DT, A_COUNT
+    A_SUM_G, A_SUM_B, A_SUM_GG, A_N_ALIGN, A_T0, A_T_FIRST, A_T_PREV, A_W_PREV, A_VIB, A_DT, A_DIP_ERROR,
+    A_N_MAG_REJECTED, A_N_REACQUIRED, A_MAG_AVG, A_MAG_AVG_BZ, A_T_AXIAL_SINCE, A_T_MAG_BAD, A_T_QC_BAD, A_T_INNO_GOOD, A_COUNT
 };
 static const char *attr_names[A_COUNT] = {
     "s", "m_n", "g", "q", "bias", "mag_bias_z", "P", "aligned", "status", "n_gated", "_q_rel",
-    "_sum_g", "_sum_b", "_sum_gg", "_n_align", "_t0", "_t_first", "_t_prev", "_w_prev", "_vib", "_dt"};
+    "_sum_g", "_sum_b", "_sum_gg", "_n_align", "_t0", "_t_first", "_t_prev", "_w_prev", "_vib", "_dt",
+    "dip_error", "n_mag_rejected", "n_reacquired", "_mag_avg", "_mag_avg_bz", "_t_axial_since", "_t_mag_bad", "_t_qc_bad", "_t_inno_good"};
 static PyObject *attr[A_COUNT];
 
-#define N_SETTINGS 14
+#define N_SETTINGS 24
 static const char *setting_names[N_SETTINGS] = {
     "gyro_noise_dps", "gyro_bias_dps", "gyro_bias_walk_dps_per_sqrt_s", "accel_noise_ms2",
     "mag_noise_ut", "vibration_tc_s", "align_s", "align_wait_s", "gate_sigma", "reopen_deg",
-    "axial_mag_bias_ut", "rephase_deg", "align_target_deg", "align_max_s"};
+    "axial_mag_bias_ut", "rephase_deg", "align_target_deg", "align_max_s", "mag_total_tol_ut",
+    "mag_dip_tol_deg", "mag_gate_sigma", "mag_test_tc_s", "mag_return_s", "mag_reacquire_s", "axial_refit_s",
+    "axial_bias_min_obs", "mag_dip_sigma_deg", "mag_sharpens_inclination"};
 static PyObject *setting_attr[N_SETTINGS];
 
 /* ------------------------------------------------------------------ buffers */
@@ -165,7 +170,13 @@ static const size_t setting_offset[N_SETTINGS] = {
     offsetof(nb_kf1_settings, align_s), offsetof(nb_kf1_settings, align_wait_s),
     offsetof(nb_kf1_settings, gate_sigma), offsetof(nb_kf1_settings, reopen_deg),
     offsetof(nb_kf1_settings, axial_mag_bias_ut), offsetof(nb_kf1_settings, rephase_deg),
-    offsetof(nb_kf1_settings, align_target_deg), offsetof(nb_kf1_settings, align_max_s)};
+    offsetof(nb_kf1_settings, align_target_deg), offsetof(nb_kf1_settings, align_max_s),
+    offsetof(nb_kf1_settings, mag_total_tol_ut), offsetof(nb_kf1_settings, mag_dip_tol_deg),
+    offsetof(nb_kf1_settings, mag_gate_sigma), offsetof(nb_kf1_settings, mag_test_tc_s),
+    offsetof(nb_kf1_settings, mag_return_s), offsetof(nb_kf1_settings, mag_reacquire_s),
+    offsetof(nb_kf1_settings, axial_refit_s),
+    offsetof(nb_kf1_settings, axial_bias_min_obs), offsetof(nb_kf1_settings, mag_dip_sigma_deg),
+    offsetof(nb_kf1_settings, mag_sharpens_inclination)};
 
 static int load_state(PyObject *ekf, nb_kf1_state *st) {
     PyObject *s, *v;
@@ -198,7 +209,15 @@ static int load_state(PyObject *ekf, nb_kf1_state *st) {
         get_double(ekf, attr[A_T_FIRST], &st->t_first, NAN) < 0 ||
         get_double(ekf, attr[A_T_PREV], &st->t_prev, NAN) < 0 ||
         get_array(ekf, A_W_PREV, st->w_prev, 3) < 0 || get_array(ekf, A_VIB, st->vib, 3) < 0 ||
-        get_double(ekf, attr[A_DT], &st->dt, 1e-3) < 0)
+        get_double(ekf, attr[A_DT], &st->dt, 1e-3) < 0 ||
+        get_double(ekf, attr[A_DIP_ERROR], &st->dip_error, 0.0) < 0 ||
+        get_int64(ekf, A_N_MAG_REJECTED, &st->n_mag_rejected) < 0 ||
+        get_int64(ekf, A_N_REACQUIRED, &st->n_reacquired) < 0 || get_array(ekf, A_MAG_AVG, st->mag_avg, 3) < 0 ||
+        get_double(ekf, attr[A_MAG_AVG_BZ], &st->mag_avg_bz, 0.0) < 0 ||
+        get_double(ekf, attr[A_T_AXIAL_SINCE], &st->t_axial_since, NAN) < 0 ||
+        get_double(ekf, attr[A_T_MAG_BAD], &st->t_mag_bad, NAN) < 0 ||
+        get_double(ekf, attr[A_T_QC_BAD], &st->t_qc_bad, NAN) < 0 ||
+        get_double(ekf, attr[A_T_INNO_GOOD], &st->t_inno_good, NAN) < 0)
         return -1;
     v = PyObject_GetAttr(ekf, attr[A_ALIGNED]);
     if (v == NULL) return -1;
@@ -209,7 +228,7 @@ static int load_state(PyObject *ekf, nb_kf1_state *st) {
     v = PyObject_GetAttr(ekf, attr[A_STATUS]);
     if (v == NULL) return -1;
     st->status = NB_KF1_WARM_UP;
-    for (i = 0; i < 3; ++i)
+    for (i = 0; i < N_STATUS; ++i)
         if (PyUnicode_Check(v) && PyUnicode_Compare(v, status_str[i]) == 0) st->status = i;
     Py_DECREF(v);
     return 0;
@@ -226,7 +245,12 @@ static int store_state(PyObject *ekf, const nb_kf1_state *st) {
         set_double(ekf, A_SUM_GG, st->sum_gg) < 0 || set_int64(ekf, A_N_ALIGN, st->n_align) < 0 ||
         set_double(ekf, A_T0, st->t0) < 0 || set_double(ekf, A_T_FIRST, st->t_first) < 0 ||
         set_double(ekf, A_T_PREV, st->t_prev) < 0 || set_array(ekf, A_W_PREV, st->w_prev, 3, shape3) < 0 ||
-        set_array(ekf, A_VIB, st->vib, 3, shape3) < 0 || set_double(ekf, A_DT, st->dt) < 0)
+        set_array(ekf, A_VIB, st->vib, 3, shape3) < 0 || set_double(ekf, A_DT, st->dt) < 0 ||
+        set_double(ekf, A_DIP_ERROR, st->dip_error) < 0 || set_int64(ekf, A_N_MAG_REJECTED, st->n_mag_rejected) < 0 ||
+        set_int64(ekf, A_N_REACQUIRED, st->n_reacquired) < 0 || set_array(ekf, A_MAG_AVG, st->mag_avg, 3, shape3) < 0 ||
+        set_double(ekf, A_MAG_AVG_BZ, st->mag_avg_bz) < 0 || set_double(ekf, A_T_AXIAL_SINCE, st->t_axial_since) < 0 ||
+        set_double(ekf, A_T_MAG_BAD, st->t_mag_bad) < 0 || set_double(ekf, A_T_QC_BAD, st->t_qc_bad) < 0 ||
+        set_double(ekf, A_T_INNO_GOOD, st->t_inno_good) < 0)
         return -1;
     return 0;
 }
@@ -395,7 +419,9 @@ PyMODINIT_FUNC PyInit__kf1(void) {
     status_str[NB_KF1_WARM_UP] = PyUnicode_InternFromString("warm_up");
     status_str[NB_KF1_OK] = PyUnicode_InternFromString("ok");
     status_str[NB_KF1_PREDICTED] = PyUnicode_InternFromString("predicted");
-    if (!str_float64 || !shape3 || !shape4 || !shape77 || !status_str[0] || !status_str[1] || !status_str[2])
+    status_str[NB_KF1_MAG_DISTURBED] = PyUnicode_InternFromString("mag_disturbed");
+    if (!str_float64 || !shape3 || !shape4 || !shape77 || !status_str[0] || !status_str[1] ||
+        !status_str[2] || !status_str[3])
         return NULL;
     for (i = 0; i < A_COUNT; ++i)
         if ((attr[i] = PyUnicode_InternFromString(attr_names[i])) == NULL) return NULL;
@@ -405,6 +431,7 @@ PyMODINIT_FUNC PyInit__kf1(void) {
     if (m == NULL) return NULL;
     if (PyModule_AddIntConstant(m, "WARM_UP", NB_KF1_WARM_UP) < 0 || PyModule_AddIntConstant(m, "OK", NB_KF1_OK) < 0 ||
         PyModule_AddIntConstant(m, "PREDICTED", NB_KF1_PREDICTED) < 0 ||
+        PyModule_AddIntConstant(m, "MAG_DISTURBED", NB_KF1_MAG_DISTURBED) < 0 ||
         PyModule_AddIntConstant(m, "NX", NB_KF1_NX) < 0) {
         Py_DECREF(m);
         return NULL;

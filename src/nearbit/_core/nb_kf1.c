@@ -223,6 +223,12 @@ void nb_kf1_init(nb_kf1_state *st, const nb_kf1_settings *settings, const double
     st->q[0] = 1.0; st->q[1] = 0.0; st->q[2] = 0.0; st->q[3] = 0.0;
     for (i = 0; i < 3; ++i) st->bias[i] = 0.0;
     st->mag_bias_z = 0.0;
+    st->dip_error = 0.0;
+    st->n_mag_rejected = 0;
+    st->n_reacquired = 0;
+    st->mag_avg[0] = st->mag_avg[1] = st->mag_avg[2] = NAN;
+    st->mag_avg_bz = 0.0;
+    st->t_mag_bad = st->t_qc_bad = st->t_inno_good = st->t_axial_since = NAN;
     for (i = 0; i < NX; ++i)
         for (j = 0; j < NX; ++j) st->P[i][j] = 0.0;
     st->aligned = 0;
@@ -293,6 +299,11 @@ static void propagate(nb_kf1_state *st, const double w[3], double dt, int gyro_o
             for (k = 0; k < NX; ++k) acc += tmp[i][k] * phi[j][k];
             st->P[i][j] = acc;
         }
+    /* the low-passed fluxgate reading turns with the tool */
+    {
+        double m0 = st->mag_avg[0], m1 = st->mag_avg[1], m2 = st->mag_avg[2];
+        for (i = 0; i < 3; ++i) st->mag_avg[i] = phi[i][0] * m0 + phi[i][1] * m1 + phi[i][2] * m2;
+    }
     st->P[0][0] += q_th;
     st->P[1][1] += q_th;
     st->P[2][2] += q_th;
@@ -300,6 +311,7 @@ static void propagate(nb_kf1_state *st, const double w[3], double dt, int gyro_o
     st->P[4][4] += q_b;
     st->P[5][5] += q_b;
     if (!gyro_ok || gap) {
+        st->mag_avg[0] = st->mag_avg[1] = st->mag_avg[2] = NAN;
         /* the rotation over this step is not known: open the attitude, mostly about z */
         a = NB_PI * dt;
         st->P[2][2] += a * a + 0.01;
@@ -403,6 +415,8 @@ static void finish_alignment(nb_kf1_state *st) {
     sb = a * a;
     st->P[3][3] = st->P[4][4] = st->P[5][5] = sb;
     st->P[6][6] = st->s.axial_mag_bias_ut * st->s.axial_mag_bias_ut;
+    a = st->s.mag_dip_sigma_deg * NB_DEG;
+    st->P[7][7] = a * a;
     st->aligned = 1;
 }
 
@@ -437,72 +451,23 @@ static void solve(int m, double S[6][6], double B[6][NX]) {
         }
 }
 
-/* _measure: fluxgate and accelerometer update (Joseph form); 0 when no row was usable */
-static int measure(nb_kf1_state *st, const double acc[3], const double mag[3], const double acc_raw[3],
-                   int use_acc, int use_mag) {
-    double c[3][3], hm[3], hm_field[3], hg[3], H[6][NX], Rd[6], z[6];
-    double Hs[6][NX], Rs[6], zs[6], PHt[NX][6], S[6][6], X[6][NX], K[NX][6], dx[NX];
+/* Solve S x = b in place (m x m, one right-hand side), as solve() */
+static void solve_vec(int m, double S[6][6], double b[6]) {
+    double B[6][NX];
+    int i, j;
+    for (i = 0; i < m; ++i)
+        for (j = 0; j < NX; ++j) B[i][j] = (j == 0) ? b[i] : 0.0;
+    solve(m, S, B);
+    for (i = 0; i < m; ++i) b[i] = B[i][0];
+}
+
+/* _kalman: one EKF update on m rows (Joseph form, valid for any gain); proj (NX x NX, or
+ * NULL) scales the gain's rows; dx receives the state correction */
+static void kalman(nb_kf1_state *st, int m, double Hs[6][NX], const double Rs[6], const double zs[6],
+                   double proj[NX][NX], double dx[NX]) {
+    double PHt[NX][6], S[6][6], X[6][NX], K[NX][6], K2[NX][6];
     double ikh[NX][NX], tmp[NX][NX], Pn[NX][NX];
-    int rows[6], m = 0, i, j, k;
-    dcm(st->q, c);
-    for (i = 0; i < 3; ++i) {
-        hm_field[i] = c[0][i] * st->m_n[0] + c[1][i] * st->m_n[1] + c[2][i] * st->m_n[2];
-        hm[i] = hm_field[i];
-        hg[i] = c[2][i] * st->g;
-    }
-    hm[2] += st->mag_bias_z;
-    for (i = 0; i < 6; ++i) {
-        for (j = 0; j < NX; ++j) H[i][j] = 0.0;
-        Rd[i] = 0.0;
-    }
-    skew_into(H, 0, hm_field);
-    skew_into(H, 3, hg);
-    H[2][6] = 1.0;
-    if (use_mag) {
-        double rm = st->s.mag_noise_ut * st->s.mag_noise_ut;
-        Rd[0] = Rd[1] = Rd[2] = rm;
-        rows[m++] = 0;
-        rows[m++] = 1;
-        rows[m++] = 2;
-    }
-    if (use_acc) {
-        /* vibration from the raw accelerometer innovation (before any pre-filter) */
-        const double *araw = acc_raw ? acc_raw : acc;
-        /* at most a fifth per sample: after a gap dt/tc is large, and one sample must never
-         * replace the estimate (its own square would then be its noise) */
-        double lam = py_min(0.2, st->dt / st->s.vibration_tc_s);
-        double floor_ = st->s.accel_noise_ms2 * st->s.accel_noise_ms2;
-        double gate = st->s.gate_sigma * st->s.gate_sigma;
-        double e2[3], r_acc[3], lim[3];
-        int shock = 0;
-        for (i = 0; i < 3; ++i) {
-            double e = araw[i] - hg[i];
-            r_acc[i] = np_maximum(st->vib[i], floor_);
-            e2[i] = e * e;
-            lim[i] = gate * r_acc[i];
-            if (e2[i] > lim[i]) shock = 1;
-        }
-        /* the vibration estimate always learns (clipped) */
-        for (i = 0; i < 3; ++i) st->vib[i] += lam * (np_minimum(e2[i], lim[i]) - st->vib[i]);
-        if (shock) {
-            st->n_gated += 1;
-        } else {
-            for (i = 0; i < 3; ++i) Rd[3 + i] = r_acc[i]; /* the estimate before this sample */
-            rows[m++] = 3;
-            rows[m++] = 4;
-            rows[m++] = 5;
-        }
-    }
-    if (m == 0) return 0;
-    for (i = 0; i < 3; ++i) {
-        z[i] = mag[i] - hm[i];
-        z[3 + i] = acc[i] - hg[i];
-    }
-    for (i = 0; i < m; ++i) {
-        for (j = 0; j < NX; ++j) Hs[i][j] = H[rows[i]][j];
-        Rs[i] = Rd[rows[i]];
-        zs[i] = z[rows[i]];
-    }
+    int i, j, k;
     /* PHt = P Hs^T; S = Hs PHt + Rs; K = (S^-1 PHt^T)^T */
     for (i = 0; i < NX; ++i)
         for (j = 0; j < m; ++j) {
@@ -521,6 +486,16 @@ static int measure(nb_kf1_state *st, const double acc[3], const double mag[3], c
     solve(m, S, X);
     for (i = 0; i < NX; ++i)
         for (j = 0; j < m; ++j) K[i][j] = X[j][i];
+    if (proj) {
+        for (i = 0; i < NX; ++i)
+            for (j = 0; j < m; ++j) {
+                double acc_ = 0.0;
+                for (k = 0; k < NX; ++k) acc_ += proj[i][k] * K[k][j];
+                K2[i][j] = acc_;
+            }
+        for (i = 0; i < NX; ++i)
+            for (j = 0; j < m; ++j) K[i][j] = K2[i][j];
+    }
     for (i = 0; i < NX; ++i) {
         double acc_ = 0.0;
         for (j = 0; j < m; ++j) acc_ += K[i][j] * zs[j];
@@ -548,22 +523,325 @@ static int measure(nb_kf1_state *st, const double acc[3], const double mag[3], c
         }
     for (i = 0; i < NX; ++i)
         for (j = 0; j < NX; ++j) st->P[i][j] = 0.5 * (Pn[i][j] + Pn[j][i]);
+}
+
+/* _accel_update: 0 when the sample is a shock (only the vibration estimate learns) */
+static int accel_update(nb_kf1_state *st, const double acc[3], const double acc_raw[3]) {
+    double c[3][3], hg[3], H[6][NX], Rd[6], z[6], dx[NX];
+    /* vibration from the raw accelerometer innovation (before any pre-filter) */
+    const double *araw = acc_raw ? acc_raw : acc;
+    /* at most a fifth per sample: after a gap dt/tc is large, and one sample must never
+     * replace the estimate (its own square would then be its noise) */
+    double lam = py_min(0.2, st->dt / st->s.vibration_tc_s);
+    double floor_ = st->s.accel_noise_ms2 * st->s.accel_noise_ms2;
+    double gate = st->s.gate_sigma * st->s.gate_sigma;
+    double e2[3], r_acc[3], lim[3];
+    int shock = 0, i, j;
+    dcm(st->q, c);
+    for (i = 0; i < 3; ++i) hg[i] = c[2][i] * st->g;
+    for (i = 0; i < 3; ++i) {
+        double e = araw[i] - hg[i];
+        r_acc[i] = np_maximum(st->vib[i], floor_);
+        e2[i] = e * e;
+        lim[i] = gate * r_acc[i];
+        if (e2[i] > lim[i]) shock = 1;
+    }
+    /* the vibration estimate always learns (clipped) */
+    for (i = 0; i < 3; ++i) st->vib[i] += lam * (np_minimum(e2[i], lim[i]) - st->vib[i]);
+    if (shock) {
+        st->n_gated += 1;
+        return 0;
+    }
+    for (i = 0; i < 3; ++i)
+        for (j = 0; j < NX; ++j) H[i][j] = 0.0;
+    skew_into(H, 0, hg);
+    for (i = 0; i < 3; ++i) {
+        Rd[i] = r_acc[i]; /* the estimate before this sample */
+        z[i] = acc[i] - hg[i];
+    }
+    kalman(st, 3, H, Rd, z, NULL, dx);
     rotate_by(st->q, dx[0], dx[1], dx[2]);
     for (i = 0; i < 3; ++i) st->bias[i] += dx[3 + i];
     st->mag_bias_z += dx[6];
+    st->dip_error += dx[7];
     return 1;
 }
 
+/* _field_nav: the reference field with the dip error so far, and its dip derivative */
+static void field_nav(const nb_kf1_state *st, double m_eff[3], double dm[3]) {
+    const double *m = st->m_n;
+    double F = sqrt(m[0] * m[0] + m[1] * m[1] + m[2] * m[2]);
+    double h = hypot(m[0], m[1]);
+    double cd = 1.0, sd = 0.0, dip, c, s;
+    if (h > 0) {
+        cd = m[0] / h;
+        sd = m[1] / h;
+    }
+    dip = atan2(m[2], h) + st->dip_error;
+    c = cos(dip);
+    s = sin(dip);
+    m_eff[0] = F * c * cd;
+    m_eff[1] = F * c * sd;
+    m_eff[2] = F * s;
+    dm[0] = -F * s * cd;
+    dm[1] = -F * s * sd;
+    dm[2] = F * c;
+}
+
+/* _mag_model: predicted fluxgate reading hm and its Jacobian rows H (3 x NX) at C_bn = c */
+static void mag_model(const nb_kf1_state *st, double c[3][3], double hm[3], double H[6][NX], double m_eff[3]) {
+    double dm[3], hm_field[3];
+    int i, j;
+    field_nav(st, m_eff, dm);
+    for (i = 0; i < 3; ++i) {
+        hm_field[i] = c[0][i] * m_eff[0] + c[1][i] * m_eff[1] + c[2][i] * m_eff[2];
+        hm[i] = hm_field[i];
+    }
+    hm[2] += st->mag_bias_z;
+    for (i = 0; i < 3; ++i)
+        for (j = 0; j < NX; ++j) H[i][j] = 0.0;
+    skew_into(H, 0, hm_field);
+    H[2][6] = 1.0;
+    for (i = 0; i < 3; ++i) H[i][7] = c[0][i] * dm[0] + c[1][i] * dm[1] + c[2][i] * dm[2];
+}
+
+/* _reacquire_heading: TRIAD with gravity exact, the fluxgates fixing the heading */
+static void reacquire_heading(nb_kf1_state *st, const double mc[3], const double m_eff[3]) {
+    double c[3][3], gbody[3], gn[3], cn[3][3], gb[3], q0[4], a;
+    int i, j;
+    dcm(st->q, c);
+    for (i = 0; i < 3; ++i) gbody[i] = c[2][i] * st->g;
+    gn[0] = 0.0; gn[1] = 0.0; gn[2] = st->g;
+    triad(gbody, mc, gn, m_eff, cn);
+    quat_from_dcm(cn, q0);
+    qnorm(q0, st->q);
+    dcm(st->q, c);
+    for (i = 0; i < 3; ++i) gb[i] = c[2][i];
+    a = st->s.reopen_deg * NB_DEG;
+    for (i = 0; i < 3; ++i)
+        for (j = 0; j < 3; ++j) st->P[i][j] += (a * a) * (gb[i] * gb[j]);
+    st->n_reacquired += 1;
+}
+
+/* _axial_step: the axial-bias change that makes the low-passed field the reference (NaN: none) */
+static double axial_step(const nb_kf1_state *st, const double avg[3], double c[3][3], double F, double tol_dip,
+                         const double nu[3], double S[6][6]) {
+    const nb_kf1_settings *s = &st->s;
+    double hn, hh0, hh1, dz, h2, z_new, db, sin_dip, dip, v[6], Sc[6][6], d2;
+    int i, j;
+    if (s->axial_mag_bias_ut <= 0.0) return NAN;
+    hn = py_max(hypot(st->m_n[0], st->m_n[1]), 1e-12);
+    hh0 = st->m_n[0] / hn;
+    hh1 = st->m_n[1] / hn;
+    dz = c[0][2] * -hh1 + c[1][2] * hh0; /* tool axis . magnetic east */
+    if (sqrt(py_max(1.0 - dz * dz, 0.0)) < s->axial_bias_min_obs) return NAN;
+    h2 = F * F - avg[0] * avg[0] - avg[1] * avg[1];
+    if (!(h2 > 0.0)) return NAN;
+    z_new = copysign(sqrt(h2), avg[2]);
+    db = avg[2] - z_new;
+    if (!(fabs(db) >= s->mag_total_tol_ut)) return NAN;
+    sin_dip = (avg[0] * c[2][0] + avg[1] * c[2][1] + z_new * c[2][2]) / F;
+    dip = asin(py_min(1.0, py_max(-1.0, sin_dip))) - asin(st->m_n[2] / F);
+    if (!(fabs(dip) <= tol_dip)) return NAN;
+    v[0] = nu[0];
+    v[1] = nu[1];
+    v[2] = nu[2] - db;
+    for (i = 0; i < 3; ++i)
+        for (j = 0; j < 3; ++j) Sc[i][j] = S[i][j];
+    {
+        double w[6];
+        for (i = 0; i < 3; ++i) w[i] = v[i];
+        solve_vec(3, Sc, w);
+        d2 = v[0] * w[0] + v[1] * w[1] + v[2] * w[2];
+    }
+    return (d2 <= s->mag_gate_sigma * s->mag_gate_sigma) ? db : NAN;
+}
+
+/* _mag_check: 1 when the reading is the reference field (see the Python docstring) */
+static int mag_check(nb_kf1_state *st, double t, const double mag[3]) {
+    const nb_kf1_settings *s = &st->s;
+    double c[3][3], gb[3], mc[3], mh[3], res[2], x[3], hm[3], H[6][NX], m_eff[3], S[6][6], Sw[6][6], nu[6], sol[6];
+    double F, nb, sin_dip, lam, cos_dip, sig_bz, sig_tilt, ddip_db, tol_b, tol_d, xpx, d2, db;
+    double *avg = st->mag_avg;
+    int qc_ok, inno_ok, i, j, k;
+    if (!isfinite(st->t_inno_good)) st->t_inno_good = t; /* a (re)start */
+    dcm(st->q, c);
+    for (i = 0; i < 3; ++i) gb[i] = c[2][i];
+    F = sqrt(st->m_n[0] * st->m_n[0] + st->m_n[1] * st->m_n[1] + st->m_n[2] * st->m_n[2]);
+    mc[0] = mag[0];
+    mc[1] = mag[1];
+    mc[2] = mag[2] - st->mag_bias_z;
+    if (!(norm3(mc) > 0.0)) return 0;
+    /* the tests read the low-passed field, de-rotated by the gyro into the current tool frame */
+    lam = py_min(1.0, st->dt / s->mag_test_tc_s);
+    if (!finite3(avg)) {
+        for (i = 0; i < 3; ++i) avg[i] = mc[i];
+    } else {
+        avg[2] -= st->mag_bias_z - st->mag_avg_bz; /* carry it to the current axial bias */
+        for (i = 0; i < 3; ++i) avg[i] += lam * (mc[i] - avg[i]);
+    }
+    st->mag_avg_bz = st->mag_bias_z;
+    nb = sqrt(avg[0] * avg[0] + avg[1] * avg[1] + avg[2] * avg[2]);
+    for (i = 0; i < 3; ++i) mh[i] = avg[i] / nb;
+    sin_dip = py_min(1.0, py_max(-1.0, mh[0] * gb[0] + mh[1] * gb[1] + mh[2] * gb[2]));
+    res[0] = nb - F;
+    res[1] = asin(sin_dip) - asin(st->m_n[2] / F);
+    cos_dip = py_max(sqrt(1.0 - sin_dip * sin_dip), 1e-3);
+    ddip_db = fabs(gb[2] - sin_dip * mh[2]) / nb / cos_dip; /* rad/uT */
+    sig_bz = sqrt(py_max(st->P[6][6], 0.0));
+    cross3(mh, gb, x);
+    xpx = 0.0;
+    for (i = 0; i < 3; ++i)
+        for (j = 0; j < 3; ++j) xpx += x[i] * st->P[i][j] * x[j];
+    sig_tilt = sqrt(py_max(xpx, 0.0)) / cos_dip;
+    tol_b = s->mag_total_tol_ut + 2.0 * fabs(mh[2]) * sig_bz;
+    tol_d = s->mag_dip_tol_deg * NB_DEG + 2.0 * (sig_tilt + ddip_db * sig_bz);
+    qc_ok = fabs(res[0]) <= tol_b && fabs(res[1]) <= tol_d;
+    mag_model(st, c, hm, H, m_eff);
+    for (i = 0; i < 3; ++i)
+        for (j = 0; j < 3; ++j) {
+            double acc_ = 0.0;
+            int l;
+            for (k = 0; k < NX; ++k)
+                for (l = 0; l < NX; ++l) acc_ += H[i][k] * st->P[k][l] * H[j][l];
+            S[i][j] = Sw[i][j] = acc_ + ((i == j) ? s->mag_noise_ut * s->mag_noise_ut : 0.0);
+        }
+    for (i = 0; i < 3; ++i) nu[i] = sol[i] = mag[i] - hm[i];
+    solve_vec(3, Sw, sol);
+    d2 = nu[0] * sol[0] + nu[1] * sol[1] + nu[2] * sol[2];
+    inno_ok = d2 <= s->mag_gate_sigma * s->mag_gate_sigma;
+    if (!qc_ok) st->t_qc_bad = t;
+    if (inno_ok) st->t_inno_good = t;
+    if (qc_ok && inno_ok) return !(t - st->t_mag_bad < s->mag_return_s);
+    st->t_mag_bad = t;
+    if (qc_ok && !(t - st->t_qc_bad < s->mag_reacquire_s) && !(t - st->t_inno_good < s->mag_reacquire_s)) {
+        /* QC has passed all along, the innovation failed all along: the heading is lost */
+        reacquire_heading(st, mc, m_eff);
+        st->t_inno_good = t;
+        return 1;
+    }
+    db = qc_ok ? NAN : axial_step(st, avg, c, F, s->mag_dip_tol_deg * NB_DEG + 2.0 * sig_tilt, nu, S);
+    if (!isfinite(db)) {
+        st->t_axial_since = NAN;
+        return 0;
+    }
+    if (!isfinite(st->t_axial_since)) st->t_axial_since = t;
+    if (t - st->t_axial_since < s->axial_refit_s) return 0;
+    /* the string's magnetisation changed: take the new axial bias, with its prior sigma */
+    st->mag_bias_z += db;
+    for (i = 0; i < NX; ++i) {
+        st->P[6][i] = 0.0;
+        st->P[i][6] = 0.0;
+    }
+    st->P[6][6] = s->axial_mag_bias_ut * s->axial_mag_bias_ut;
+    st->t_qc_bad = st->t_axial_since = NAN;
+    st->t_inno_good = t;
+    st->n_reacquired += 1;
+    return 1;
+}
+
+/* _mag_update: fluxgate update of an accepted reading (see the Python docstring) */
+static void mag_update(nb_kf1_state *st, const double mag[3]) {
+    static const double sin_vertical = 0.052335956242943835; /* sin 3 deg */
+    double c[3][3], gb[3], hm[3], H[6][NX], m_eff[3], proj[NX][NX], u2[3] = {0.0, 0.0, 0.0};
+    double Rd[6], z[6], dx[NX], ci, si, hh0, hh1, hn, em[3], dz, obs;
+    int i, j;
+    dcm(st->q, c);
+    for (i = 0; i < 3; ++i) gb[i] = c[2][i];
+    mag_model(st, c, hm, H, m_eff);
+    for (i = 0; i < NX; ++i)
+        for (j = 0; j < NX; ++j) proj[i][j] = (i == j) ? 1.0 : 0.0;
+    ci = gb[2];
+    si = sqrt(py_max(1.0 - ci * ci, 0.0));
+    if (st->s.mag_sharpens_inclination == 0.0) {
+        double w = (si >= sin_vertical) ? 1.0 : (si / sin_vertical) * (si / sin_vertical);
+        for (i = 0; i < 3; ++i)
+            for (j = 0; j < 3; ++j) proj[i][j] = gb[i] * gb[j];
+        if (si > 1e-9) {
+            u2[0] = (0.0 - ci * gb[0]) / si;
+            u2[1] = (0.0 - ci * gb[1]) / si;
+            u2[2] = (1.0 - ci * gb[2]) / si;
+            for (i = 0; i < 3; ++i)
+                for (j = 0; j < 3; ++j) proj[i][j] += w * (u2[i] * u2[j]);
+        }
+    }
+    hn = py_max(hypot(st->m_n[0], st->m_n[1]), 1e-12);
+    hh0 = st->m_n[0] / hn;
+    hh1 = st->m_n[1] / hn;
+    em[0] = -hh1;
+    em[1] = hh0;
+    em[2] = 0.0;
+    dz = c[0][2] * em[0] + c[1][2] * em[1] + c[2][2] * em[2];
+    obs = sqrt(py_max(1.0 - dz * dz, 0.0));
+    if (obs < st->s.axial_bias_min_obs) proj[6][6] = 0.0;
+    for (i = 0; i < 3; ++i) {
+        Rd[i] = st->s.mag_noise_ut * st->s.mag_noise_ut;
+        z[i] = mag[i] - hm[i];
+    }
+    kalman(st, 3, H, Rd, z, proj, dx);
+    if (st->s.mag_sharpens_inclination != 0.0) {
+        rotate_by(st->q, dx[0], dx[1], dx[2]);
+    } else {
+        double a = dx[0] * gb[0] + dx[1] * gb[1] + dx[2] * gb[2];
+        double b = dx[0] * u2[0] + dx[1] * u2[1] + dx[2] * u2[2];
+        double alpha = (si > 1e-9) ? b / si : 0.0;         /* about the tool axis */
+        double beta = (si > 1e-9) ? a - b * ci / si : a;   /* about the vertical */
+        double e[4], r[4];
+        exp_quat(beta * gb[0], beta * gb[1], beta * gb[2], e);
+        qmul(st->q, e, r);
+        exp_quat(0.0, 0.0, alpha, e);
+        qmul(r, e, st->q);
+        qnorm(st->q, r);
+        for (i = 0; i < 4; ++i) st->q[i] = r[i];
+    }
+    for (i = 0; i < 3; ++i) st->bias[i] += dx[3 + i];
+    st->mag_bias_z += dx[6];
+    st->dip_error += dx[7];
+}
+
+/* _measure: accelerometer update, then the fluxgates' if they pass mag_check; the status */
+static int measure(nb_kf1_state *st, double t, const double acc[3], const double mag[3], const double acc_raw[3],
+                   int use_acc, int use_mag) {
+    int used = use_acc ? accel_update(st, acc, acc_raw) : 0;
+    if (use_mag) {
+        if (mag_check(st, t, mag)) {
+            mag_update(st, mag);
+            return NB_KF1_OK;
+        }
+        st->n_mag_rejected += 1;
+        return NB_KF1_MAG_DISTURBED;
+    }
+    return used ? NB_KF1_OK : NB_KF1_PREDICTED;
+}
+
 void nb_kf1_reopen(nb_kf1_state *st) {
-    double a, s2, sb;
-    int i;
+    double a, s2, sb, c[3][3], gb[3], ci, si, u2[3];
+    int i, j;
     if (!st->aligned) return;
+    /* heading and toolface only: the rotations about the vertical and about the tool axis */
     a = st->s.reopen_deg * NB_DEG;
     s2 = a * a;
-    for (i = 0; i < 3; ++i) st->P[i][i] = py_max(st->P[i][i], s2);
+    dcm(st->q, c);
+    for (i = 0; i < 3; ++i) gb[i] = c[2][i];
+    ci = gb[2];
+    si = sqrt(py_max(1.0 - ci * ci, 0.0));
+    for (i = 0; i < 3; ++i)
+        for (j = 0; j < 3; ++j) st->P[i][j] += s2 * (gb[i] * gb[j]);
+    if (si > 1e-9) {
+        u2[0] = (0.0 - ci * gb[0]) / si;
+        u2[1] = (0.0 - ci * gb[1]) / si;
+        u2[2] = (1.0 - ci * gb[2]) / si;
+        for (i = 0; i < 3; ++i)
+            for (j = 0; j < 3; ++j) st->P[i][j] += s2 * (u2[i] * u2[j]);
+    }
     a = st->s.gyro_bias_dps * NB_DEG;
     sb = a * a;
     for (i = 3; i < 6; ++i) st->P[i][i] = py_max(st->P[i][i], sb);
+    /* the axial bias learnt on the old readings is no better than its prior, and the
+     * disturbance tests start afresh on the new ones */
+    st->P[6][6] = py_max(st->P[6][6], st->s.axial_mag_bias_ut * st->s.axial_mag_bias_ut);
+    st->mag_avg[0] = st->mag_avg[1] = st->mag_avg[2] = NAN;
+    st->t_mag_bad = st->t_qc_bad = st->t_inno_good = st->t_axial_since = NAN;
 }
 
 int nb_kf1_update(nb_kf1_state *st, double t, const double gyr[3], const double acc[3],
@@ -598,7 +876,7 @@ int nb_kf1_update(nb_kf1_state *st, double t, const double gyr[3], const double 
     }
     propagate(st, w, dt, gyro_ok, gap);
     if ((gap || !gyro_ok) && finite3(mag)) rephase(st, mag);
-    st->status = measure(st, acc, mag, acc_raw, finite3(acc), finite3(mag)) ? NB_KF1_OK : NB_KF1_PREDICTED;
+    st->status = measure(st, t, acc, mag, acc_raw, finite3(acc), finite3(mag));
     return 1;
 }
 

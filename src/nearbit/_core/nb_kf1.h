@@ -1,9 +1,11 @@
 /*
  * nb_kf1: the compiled core of nearbit's KF1 attitude filter (nearbit.fusion.kf1.AttitudeEKF).
  *
- * A multiplicative quaternion EKF with 7 error states (attitude 3, gyro bias 3, axial fluxgate
- * bias 1): alignment by de-rotated averaging and TRIAD, exact exponential propagation, Joseph
- * update, on-the-fly vibration estimate with shock gating, reopen, mag_trusted and gaps.
+ * A multiplicative quaternion EKF with 8 error states (attitude 3, gyro bias 3, axial fluxgate
+ * bias 1, reference dip 1): alignment by de-rotated averaging and TRIAD, exact exponential
+ * propagation, Joseph updates (accelerometers, then fluxgates), on-the-fly vibration estimate
+ * with shock gating, magnetic disturbance rejection (total field, dip and innovation tests;
+ * heading re-acquisition), reopen, mag_trusted and gaps.
  * The Python class is the reference; this core follows it operation by operation and the
  * cross-check tests (tests/test_core_kf1.py) hold the two together.
  *
@@ -23,12 +25,13 @@
 extern "C" {
 #endif
 
-#define NB_KF1_NX 7 /* error states: attitude 3, gyro bias 3, axial fluxgate bias 1 */
+#define NB_KF1_NX 8 /* error states: attitude 3, gyro bias 3, axial fluxgate bias 1, dip 1 */
 
-/* Status of a sample, the same three as the Python class's strings. */
+/* Status of a sample, the same as the Python class's strings. */
 #define NB_KF1_WARM_UP 0   /* 'warm_up': aligning, no estimate yet */
 #define NB_KF1_OK 1        /* 'ok': propagated and updated by at least one sensor triad */
 #define NB_KF1_PREDICTED 2 /* 'predicted': propagated only (no usable reading, or a shock) */
+#define NB_KF1_MAG_DISTURBED 3 /* 'mag_disturbed': the fluxgate reading was not the reference field */
 
 /* Sensor specification and tuning: the fields and defaults of AttitudeFilterSettings. */
 typedef struct {
@@ -46,9 +49,21 @@ typedef struct {
     double rephase_deg;                   /* 1 sigma about the axis after a re-phase (gap) */
     double align_target_deg;              /* align past align_s until pinned to this */
     double align_max_s;                   /* ... but no longer than this */
+    double mag_total_tol_ut;              /* total-field tolerance against the reference */
+    double mag_dip_tol_deg;               /* dip tolerance against the reference */
+    double mag_gate_sigma;                /* fluxgate innovation gate (Mahalanobis) */
+    double mag_test_tc_s;                 /* time constant of the low-passed field tests */
+    double mag_return_s;                  /* field must pass this long before it is used again */
+    double mag_reacquire_s;               /* QC passes but innovation fails this long: re-acquire */
+    double axial_refit_s;                 /* an axial-bias step explains a QC failure this long */
+    double axial_bias_min_obs;            /* axial bias corrected only above this observability */
+    double mag_dip_sigma_deg;             /* 1 sigma of the reference dip (state 8) */
+    double mag_sharpens_inclination;      /* 0: the fluxgates never move inclination */
 } nb_kf1_settings;
 
-#define NB_KF1_SETTINGS_DEFAULT {0.05, 0.2, 1e-4, 0.01, 0.3, 1.0, 2.0, 20.0, 4.0, 10.0, 0.0, 5.0, 3.0, 10.0}
+#define NB_KF1_SETTINGS_DEFAULT \
+    {0.05, 0.2, 1e-4, 0.01, 0.3, 1.0, 2.0, 20.0, 4.0, 10.0, 0.0, 5.0, 3.0, 10.0, 0.3, 0.45, 4.0, 0.5, 1.0, 30.0, 5.0, \
+     0.34, 0.15, 1.0}
 
 /* The filter's whole state. Members mirror the Python attributes of the same names; treat
  * them as private and use the readers below (they are public so the state can be set, e.g.
@@ -60,10 +75,20 @@ typedef struct {
     double q[4];              /* attitude, tool to NED */
     double bias[3];           /* gyro bias, rad/s */
     double mag_bias_z;        /* axial fluxgate bias, uT */
+    double dip_error;         /* error of the reference dip, rad */
     double P[NB_KF1_NX][NB_KF1_NX]; /* error covariance */
     int32_t aligned;          /* an estimate exists */
-    int32_t status;           /* NB_KF1_WARM_UP / NB_KF1_OK / NB_KF1_PREDICTED */
+    int32_t status;           /* NB_KF1_WARM_UP / _OK / _PREDICTED / _MAG_DISTURBED */
     int64_t n_gated;          /* accelerometer updates skipped as shocks */
+    int64_t n_mag_rejected;   /* fluxgate readings rejected as disturbed */
+    int64_t n_reacquired;     /* heading re-acquisitions */
+    /* magnetic disturbance detector */
+    double mag_avg[3];        /* low-passed fluxgate reading in the tool frame, uT (NaN: none) */
+    double mag_avg_bz;        /* the axial bias mag_avg is corrected by, uT */
+    double t_axial_since;     /* since when a step of the axial bias explains the field (NaN) */
+    double t_mag_bad;         /* last time a fluxgate test failed (NaN: never) */
+    double t_qc_bad;          /* last time the total-field or dip test failed */
+    double t_inno_good;       /* last time the innovation test passed */
     /* alignment accumulators */
     double q_rel[4];          /* current tool frame -> first sample's frame */
     double sum_g[3];

@@ -43,6 +43,10 @@ from .._core import kf1_update as _core_update
 from ..conventions.rotations import angles_from_quat, dcm_from_quat, quat_from_dcm, quat_multiply, quat_normalize
 
 DEG = np.pi / 180.0
+#: error states: attitude 3, gyro bias 3, axial fluxgate bias 1, reference dip 1
+NX = 8
+#: below this sin I the fluxgates correct only the rotation about the vertical (3°)
+_SIN_VERTICAL = float(np.sin(3.0 * DEG))
 
 
 def _use_core():
@@ -74,6 +78,31 @@ class AttitudeFilterSettings:
     radial fluxgates' offsets are M8's job; the axial one no revolution can show, but the
     known field (F, dip) and gravity make it observable. rephase_deg: 1σ about the axis after
     the toolface is re-phased from the fluxgates following a gap.
+
+    Magnetic disturbance (see :meth:`AttitudeEKF._mag_check`): mag_total_tol_ut and
+    mag_dip_tol_deg are the survey-QC tolerances of the total field and the dip against the
+    reference (300 nT and 0.45°, those of :mod:`nearbit.survey.qc`), widened by what the
+    filter does not know (its tilt σ, the axial bias σ); mag_gate_sigma: a fluxgate
+    innovation beyond this Mahalanobis distance from the filter's own prediction is not the
+    reference field; mag_test_tc_s: time constant of the low-passed total-field and dip
+    residuals; mag_return_s: how long the field must pass every test before the fluxgates are
+    used again; mag_reacquire_s: how long the field may pass QC while the innovation still
+    fails before the heading is taken as lost and re-acquired from the fluxgates (long: a
+    heading-only anomaly looks the same, and while σ is honest the widening gate lets the
+    reference field back in by itself); axial_refit_s: how long a step of the axial bias
+    must explain a field that fails QC before it is taken as a change of the string's
+    magnetisation.
+    axial_bias_min_obs: the axial fluxgate bias is corrected only where the tool axis is out
+    of the plane perpendicular to the magnetic meridian by more than this
+    (√(1 − sin²I sin²A_m); 0.34 is sin I·|sin A_m| < 0.94, where the short-collar noise gain
+    passes 2.9): nearer to magnetic east or west, horizontal, the bias and the heading trade
+    (a Schmidt "consider" state there: its σ counts, its value is not moved).
+    mag_dip_sigma_deg: 1σ of the reference dip (an eighth state, a constant): the fluxgates
+    can tell inclination no better than the dip is known, however many samples agree, so a
+    verified reading sharpens inclination only that far (IGRF/WMM dip: 0.1-0.2°).
+    mag_sharpens_inclination: false: the fluxgates never move inclination, not even a
+    verified reading (the gain is projected onto heading and toolface, as VQF's
+    magnetometer corrects heading only).
     """
 
     gyro_noise_dps: float = 0.05
@@ -90,6 +119,16 @@ class AttitudeFilterSettings:
     rephase_deg: float = 5.0
     align_target_deg: float = 3.0
     align_max_s: float = 10.0
+    mag_total_tol_ut: float = 0.3
+    mag_dip_tol_deg: float = 0.45
+    mag_gate_sigma: float = 4.0
+    mag_test_tc_s: float = 0.5
+    mag_return_s: float = 1.0
+    mag_reacquire_s: float = 30.0
+    axial_refit_s: float = 5.0
+    axial_bias_min_obs: float = 0.34
+    mag_dip_sigma_deg: float = 0.15
+    mag_sharpens_inclination: bool = True
 
 
 def _qmul(p, q):
@@ -174,7 +213,8 @@ class AttitudeEKF:
         self.q = np.array([1.0, 0.0, 0.0, 0.0])
         self.bias = np.zeros(3)
         self.mag_bias_z = 0.0
-        self.P = np.zeros((7, 7))
+        self.dip_error = 0.0  # rad, the reference dip's error (state 8)
+        self.P = np.zeros((NX, NX))
         self.aligned = False
         self.status = "warm_up"
         # alignment accumulators
@@ -188,11 +228,22 @@ class AttitudeEKF:
         self._w_prev = np.full(3, np.nan)
         self._vib = np.full(3, np.nan)
         # work arrays (no allocation in the update's linear algebra beyond numpy temporaries)
-        self._H = np.zeros((6, 7))
+        self._H = np.zeros((6, NX))
         self._R = np.zeros((6, 6))
-        self._phi = np.eye(7)
-        self._eye = np.eye(7)
+        self._phi = np.eye(NX)
+        self._proj = np.eye(NX)
+        self._eye = np.eye(NX)
         self.n_gated = 0
+        # magnetic disturbance detector: low-passed (|B| − F, dip − dip_ref), the last time a
+        # fluxgate test failed, QC failed, and the innovation passed
+        self._mag_avg = np.full(3, np.nan)  # low-passed field in the tool frame, µT
+        self._mag_avg_bz = 0.0  # the axial bias _mag_avg is corrected by
+        self._t_mag_bad = np.nan
+        self._t_qc_bad = np.nan
+        self._t_inno_good = np.nan
+        self._t_axial_since = np.nan  # since when a step of the axial bias explains the field
+        self.n_mag_rejected = 0
+        self.n_reacquired = 0
 
     # ------------------------------------------------------------------ propagation
     def _mean_rate(self, gyr):
@@ -217,6 +268,7 @@ class AttitudeEKF:
         q_th = (self.s.gyro_noise_dps * DEG * dt) ** 2
         q_b = (self.s.gyro_bias_walk_dps_per_sqrt_s * DEG) ** 2 * dt
         self.P = phi @ self.P @ phi.T
+        self._mag_avg[:] = phi[:3, :3] @ self._mag_avg
         self.P[0, 0] += q_th
         self.P[1, 1] += q_th
         self.P[2, 2] += q_th
@@ -224,6 +276,7 @@ class AttitudeEKF:
         self.P[4, 4] += q_b
         self.P[5, 5] += q_b
         if not gyro_ok or gap:
+            self._mag_avg[:] = np.nan
             # the rotation over this step is not known: open the attitude, mostly about z
             self.P[2, 2] += (np.pi * dt) ** 2 + 0.01
             self.P[0, 0] += (0.05 * dt) ** 2
@@ -282,82 +335,307 @@ class AttitudeEKF:
         sb = (self.s.gyro_bias_dps * DEG) ** 2
         self.P[3, 3] = self.P[4, 4] = self.P[5, 5] = sb
         self.P[6, 6] = self.s.axial_mag_bias_ut**2
+        self.P[7, 7] = (self.s.mag_dip_sigma_deg * DEG) ** 2
         self.aligned = True
 
     # ------------------------------------------------------------------ update
-    def _measure(self, acc, mag, acc_raw, use_acc, use_mag):
-        c = _dcm(self.q)
-        hm = c.T @ self.m_n
-        hm_field = hm.copy()
-        hm[2] += self.mag_bias_z
-        hg = c[2] * self.g
-        H = self._H
-        H[:] = 0.0
-        _skew_into(H[0:3, 0:3], hm_field)
-        _skew_into(H[3:6, 0:3], hg)
-        H[2, 6] = 1.0
-        R = self._R
-        R[:] = 0.0
-        rm = self.s.mag_noise_ut**2
-        rows = []
-        if use_mag:
-            R[0, 0] = R[1, 1] = R[2, 2] = rm
-            rows += [0, 1, 2]
-        if use_acc:
-            # vibration from the raw accelerometer innovation (before any pre-filter)
-            e_raw = (acc_raw if acc_raw is not None else acc) - hg
-            # at most a fifth per sample: after a gap dt/tc is large, and one sample must
-            # never replace the estimate (its own square would then be its noise)
-            lam = min(0.2, self._dt / self.s.vibration_tc_s)
-            floor = self.s.accel_noise_ms2**2
-            gate = self.s.gate_sigma**2
-            vib = self._vib
-            r_acc = np.maximum(vib, floor)
-            e2 = e_raw * e_raw
-            shock = bool(np.any(e2 > gate * r_acc))
-            # the vibration estimate always learns (clipped, so a shock moves it little and an
-            # underestimate cannot lock every later sample out)
-            vib += lam * (np.minimum(e2, gate * r_acc) - vib)
-            if shock:
-                self.n_gated += 1
-            else:
-                # R from the estimate before this sample, so a sample does not weigh itself
-                R[3, 3], R[4, 4], R[5, 5] = r_acc
-                rows += [3, 4, 5]
-        if not rows:
-            return False
-        z = np.concatenate([mag - hm, acc - hg])
-        if len(rows) == 6:
-            Hs, Rs, zs = H, R, z
-        else:
-            idx = np.array(rows)
-            Hs = H[idx]
-            Rs = R[np.ix_(idx, idx)]
-            zs = z[idx]
+    def _kalman(self, Hs, Rs, zs, proj=None):
+        """One EKF update on the rows given (Joseph form, valid for any gain). proj: per-state
+        weights that scale the gain's rows, or None. Returns the state correction dx."""
         P = self.P
         PHt = P @ Hs.T
         S = Hs @ PHt + Rs
         K = np.linalg.solve(S, PHt.T).T
+        if proj is not None:
+            K = proj @ K
         dx = K @ zs
         ikh = self._eye - K @ Hs
-        self.P = ikh @ P @ ikh.T + K @ Rs @ K.T
-        self.P = 0.5 * (self.P + self.P.T)
+        P = ikh @ P @ ikh.T + K @ Rs @ K.T
+        self.P = 0.5 * (P + P.T)
+        return dx
+
+    def _accel_update(self, acc, acc_raw):
+        """Accelerometer update: gravity predicted through C_bnᵀ, noise = vibration measured
+        on the fly; False when the sample is a shock (only the vibration estimate learns)."""
+        c = _dcm(self.q)
+        hg = c[2] * self.g
+        # vibration from the raw accelerometer innovation (before any pre-filter)
+        e_raw = (acc_raw if acc_raw is not None else acc) - hg
+        # at most a fifth per sample: after a gap dt/tc is large, and one sample must
+        # never replace the estimate (its own square would then be its noise)
+        lam = min(0.2, self._dt / self.s.vibration_tc_s)
+        floor = self.s.accel_noise_ms2**2
+        gate = self.s.gate_sigma**2
+        vib = self._vib
+        r_acc = np.maximum(vib, floor)
+        e2 = e_raw * e_raw
+        shock = bool(np.any(e2 > gate * r_acc))
+        # the vibration estimate always learns (clipped, so a shock moves it little and an
+        # underestimate cannot lock every later sample out)
+        vib += lam * (np.minimum(e2, gate * r_acc) - vib)
+        if shock:
+            self.n_gated += 1
+            return False
+        H = self._H[3:6]
+        H[:] = 0.0
+        _skew_into(H[:, 0:3], hg)
+        # R from the estimate before this sample, so a sample does not weigh itself
+        dx = self._kalman(H, np.diag(r_acc), acc - hg)
         self.q = _qnorm(_qmul(self.q, _exp_quat(dx[0], dx[1], dx[2])))
         self.bias += dx[3:6]
         self.mag_bias_z += dx[6]
+        self.dip_error += dx[7]
         return True
 
+    def _field_nav(self):
+        """The reference field with the dip error estimated so far (NED, µT), and its
+        derivative with respect to the dip (µT/rad): F (cos θ cos D, cos θ sin D, sin θ)."""
+        m = self.m_n
+        F = float(np.sqrt(m @ m))
+        h = float(np.hypot(m[0], m[1]))
+        cd, sd = (m[0] / h, m[1] / h) if h > 0 else (1.0, 0.0)
+        dip = float(np.arctan2(m[2], h)) + self.dip_error
+        c, s = np.cos(dip), np.sin(dip)
+        return (np.array([F * c * cd, F * c * sd, F * s]), np.array([-F * s * cd, -F * s * sd, F * c]))
+
+    def _mag_model(self, c):
+        """Predicted fluxgate reading and its Jacobian rows (3 × NX) at attitude C_bn = c."""
+        m_eff, dm = self._field_nav()
+        hm_field = c.T @ m_eff
+        hm = hm_field.copy()
+        hm[2] += self.mag_bias_z
+        H = self._H[0:3]
+        H[:] = 0.0
+        _skew_into(H[:, 0:3], hm_field)
+        H[2, 6] = 1.0
+        H[:, 7] = c.T @ dm
+        return hm, H, m_eff
+
+    def _mag_check(self, t, mag):
+        """Is this fluxgate reading the reference field? Three tests, any failure rejects it:
+
+        * total field: |B − b_z e_z| − F within mag_total_tol_ut;
+        * dip: the angle between the reading and the filter's gravity direction, less the
+          reference dip, within mag_dip_tol_deg;
+          (both on the reading low-passed with mag_test_tc_s, de-rotated by the gyro into
+          the current tool frame as the alignment does, so the current tilt reads its dip;
+          the tolerances widened by 2σ of what the filter does not know: the axial bias,
+          and for the dip the tilt);
+        * innovation: the reading against the filter's own prediction, Mahalanobis distance
+          within mag_gate_sigma (S = H P Hᵀ + R: the gyro-grown σ counts).
+
+        After a failure the field must pass for mag_return_s before the fluxgates are used
+        again. When QC passes for that long but the innovation keeps failing for
+        mag_reacquire_s, the field is the reference and the filter's heading is what is
+        wrong: it is re-acquired (:meth:`_reacquire_heading`). When QC keeps failing for
+        mag_reacquire_s in a way a step of the axial bias explains (:meth:`_axial_step`), the
+        string's magnetisation has changed: the bias is re-acquired.
+
+        Taken from VQF's magnetic disturbance rejection (Laidig and Seel 2023, Information
+        Fusion 91, §3.3): the norm and dip tests against a reference, the low-passed test
+        quantities, the gyro carrying heading while rejected, and a way out of a rejection
+        that would otherwise last for ever. Different: VQF learns its reference (norm, dip)
+        from the data, where a survey knows it (IGRF/WMM and the site), so the tolerances are
+        those of survey QC, far tighter than VQF's 10 % and 10°; VQF's way out is a timed
+        slow correction (after 60 s), ours is the innovation test and a heading re-acquisition
+        as soon as the field is the reference again; and VQF's heading correction is its
+        whole use of the magnetometer, where here the fluxgates also carry toolface, so a
+        rejected reading leaves both to the gyro."""
+        s = self.s
+        if not np.isfinite(self._t_inno_good):
+            self._t_inno_good = t  # a (re)start: the re-acquisition clock starts here
+        c = _dcm(self.q)
+        gb = c[2]
+        F = float(np.sqrt(self.m_n @ self.m_n))
+        mc = np.array([mag[0], mag[1], mag[2] - self.mag_bias_z])
+        if not np.linalg.norm(mc) > 0.0:
+            return False
+        # the tests read the low-passed field, de-rotated by the gyro into the current tool
+        # frame (so the average is of one vector, and the current tilt reads its dip)
+        lam = min(1.0, self._dt / s.mag_test_tc_s)
+        avg = self._mag_avg
+        if not np.isfinite(avg).all():
+            avg[:] = mc
+        else:
+            # carry the average to the current axial bias (a rotation about z leaves e_z)
+            avg[2] -= self.mag_bias_z - self._mag_avg_bz
+            avg += lam * (mc - avg)
+        self._mag_avg_bz = self.mag_bias_z
+        nb = float(np.sqrt(avg @ avg))
+        mh = avg / nb
+        sin_dip = min(1.0, max(-1.0, float(mh @ gb)))
+        res = (nb - F, np.arcsin(sin_dip) - np.arcsin(self.m_n[2] / F))
+        cos_dip = max(np.sqrt(1.0 - sin_dip * sin_dip), 1e-3)
+        ddip_db = abs(gb[2] - sin_dip * mh[2]) / nb / cos_dip  # rad/µT
+        sig_bz = np.sqrt(max(self.P[6, 6], 0.0))
+        x = np.cross(mh, gb)
+        sig_tilt = np.sqrt(max(float(x @ self.P[:3, :3] @ x), 0.0)) / cos_dip
+        tol_b = s.mag_total_tol_ut + 2.0 * abs(mh[2]) * sig_bz
+        tol_d = s.mag_dip_tol_deg * DEG + 2.0 * (sig_tilt + ddip_db * sig_bz)
+        qc_ok = abs(res[0]) <= tol_b and abs(res[1]) <= tol_d
+        hm, H, m_eff = self._mag_model(c)
+        S = H @ self.P @ H.T + np.eye(3) * s.mag_noise_ut**2
+        nu = mag - hm
+        inno_ok = float(nu @ np.linalg.solve(S, nu)) <= s.mag_gate_sigma**2
+        if not qc_ok:
+            self._t_qc_bad = t
+        if inno_ok:
+            self._t_inno_good = t
+        if qc_ok and inno_ok:
+            return not (t - self._t_mag_bad < s.mag_return_s)  # NaN (never bad): False
+        self._t_mag_bad = t
+        if qc_ok and not (t - self._t_qc_bad < s.mag_reacquire_s) and not (t - self._t_inno_good < s.mag_reacquire_s):
+            # QC has passed all along, the innovation failed all along: the heading is lost
+            self._reacquire_heading(mc, m_eff)
+            self._t_inno_good = t
+            return True
+        db = np.nan if qc_ok else self._axial_step(avg, c, F, s.mag_dip_tol_deg * DEG + 2.0 * sig_tilt, nu, S)
+        if not np.isfinite(db):
+            self._t_axial_since = np.nan
+            return False
+        if not np.isfinite(self._t_axial_since):
+            self._t_axial_since = t
+        if t - self._t_axial_since < s.axial_refit_s:
+            return False
+        # the string's magnetisation changed: take the new axial bias, with its prior σ
+        self.mag_bias_z += db
+        self.P[6, :] = 0.0
+        self.P[:, 6] = 0.0
+        self.P[6, 6] = s.axial_mag_bias_ut**2
+        self._t_qc_bad = self._t_axial_since = np.nan
+        self._t_inno_good = t
+        self.n_reacquired += 1
+        return True
+
+    def _axial_step(self, avg, c, F, tol_dip, nu, S):
+        """The change of the axial fluxgate bias (µT) that makes the low-passed field the
+        reference in total field and dip and the reading agree with the prediction, or NaN
+        if none does (or the bias is not estimated, or not observable in this attitude). A
+        step of the drill string's magnetisation fails QC for ever otherwise; an anomaly of
+        the field is not explained by a shift along the tool axis (three tests, one
+        unknown), save by chance."""
+        s = self.s
+        if s.axial_mag_bias_ut <= 0.0:
+            return np.nan
+        hh = self.m_n[:2] / max(float(np.hypot(self.m_n[0], self.m_n[1])), 1e-12)
+        dz = float(c[0, 2] * -hh[1] + c[1, 2] * hh[0])  # tool axis · magnetic east
+        if np.sqrt(max(1.0 - dz * dz, 0.0)) < s.axial_bias_min_obs:
+            return np.nan
+        h2 = F * F - avg[0] * avg[0] - avg[1] * avg[1]
+        if not h2 > 0.0:
+            return np.nan
+        z_new = np.copysign(np.sqrt(h2), avg[2])
+        db = float(avg[2] - z_new)
+        if not abs(db) >= s.mag_total_tol_ut:
+            return np.nan
+        gb = c[2]
+        sin_dip = (avg[0] * gb[0] + avg[1] * gb[1] + z_new * gb[2]) / F
+        dip = np.arcsin(min(1.0, max(-1.0, sin_dip))) - np.arcsin(self.m_n[2] / F)
+        if not abs(dip) <= tol_dip:
+            return np.nan
+        nu = np.array([nu[0], nu[1], nu[2] - db])
+        return db if float(nu @ np.linalg.solve(S, nu)) <= s.mag_gate_sigma**2 else np.nan
+
+    def _reacquire_heading(self, mc, m_eff):
+        """The field has been the reference for a while but the innovation says the heading
+        is off (lost during a long disturbance): solve the attitude again from the filter's
+        gravity direction (kept exactly: inclination and gravity toolface do not move) and the
+        fluxgate reading (which then fixes the rotation about the vertical), and open the
+        heading's σ to reopen_deg."""
+        c = _dcm(self.q)
+        c_new = triad(c[2] * self.g, mc, self.g_n, m_eff)
+        self.q = _qnorm(np.asarray(quat_from_dcm(c_new), float))
+        gb = _dcm(self.q)[2]
+        self.P[:3, :3] += (self.s.reopen_deg * DEG) ** 2 * np.outer(gb, gb)
+        self.n_reacquired += 1
+
+    def _mag_update(self, mag):
+        """Fluxgate update of a reading :meth:`_mag_check` accepted.
+
+        The reading is the reference field (within survey QC and the filter's prediction),
+        so it may sharpen inclination, but only as far as the reference dip is known: the
+        dip's error is a state (mag_dip_sigma_deg), and however many samples agree the
+        fluxgates cannot pin inclination beyond it; the rest comes from the accelerometers.
+        With mag_sharpens_inclination false the gain's attitude part is projected onto the
+        rotations about the vertical (heading) and about the tool axis (toolface), the two
+        that leave inclination unchanged, and the correction is applied as those two exact
+        rotations (a rotation vector in their span would move inclination at second order).
+        The axial fluxgate bias is corrected only where it is observable
+        (axial_bias_min_obs); elsewhere it and the heading would trade."""
+        c = _dcm(self.q)
+        gb = c[2]
+        hm, H, _ = self._mag_model(c)
+        proj = self._proj
+        proj[:] = self._eye
+        ci = float(gb[2])
+        si = float(np.sqrt(max(1.0 - ci * ci, 0.0)))
+        u2 = np.zeros(3)
+        sharpen = bool(self.s.mag_sharpens_inclination)
+        if not sharpen:
+            # u2: the tool axis' part orthogonal to the vertical (toolface beyond heading);
+            # near vertical the two coincide and only the rotation about the vertical is kept
+            w = 1.0 if si >= _SIN_VERTICAL else (si / _SIN_VERTICAL) ** 2
+            proj[:3, :3] = np.outer(gb, gb)
+            if si > 1e-9:
+                u2 = (np.array([0.0, 0.0, 1.0]) - ci * gb) / si
+                proj[:3, :3] += w * np.outer(u2, u2)
+        # the axial bias is observable where the axis is out of the plane ⟂ to the magnetic
+        # meridian
+        hh = self.m_n[:2] / max(float(np.hypot(self.m_n[0], self.m_n[1])), 1e-12)
+        east_mag = np.array([-hh[1], hh[0], 0.0])  # magnetic east, NED
+        obs = np.sqrt(max(1.0 - float(c[:, 2] @ east_mag) ** 2, 0.0))
+        if obs < self.s.axial_bias_min_obs:
+            proj[6, 6] = 0.0
+        dx = self._kalman(H, np.eye(3) * self.s.mag_noise_ut**2, mag - hm, proj)
+        if sharpen:
+            self.q = _qnorm(_qmul(self.q, _exp_quat(dx[0], dx[1], dx[2])))
+        else:
+            a = float(dx[:3] @ gb)
+            b = float(dx[:3] @ u2)
+            alpha = b / si if si > 1e-9 else 0.0  # about the tool axis
+            beta = a - b * ci / si if si > 1e-9 else a  # about the vertical
+            q = _qmul(self.q, _exp_quat(beta * gb[0], beta * gb[1], beta * gb[2]))
+            self.q = _qnorm(_qmul(q, _exp_quat(0.0, 0.0, alpha)))
+        self.bias += dx[3:6]
+        self.mag_bias_z += dx[6]
+        self.dip_error += dx[7]
+
+    def _measure(self, t, acc, mag, acc_raw, use_acc, use_mag):
+        """Accelerometer update, then the fluxgates' if they pass :meth:`_mag_check`.
+        Returns 'ok', 'mag_disturbed' (the fluxgates were rejected) or 'predicted'."""
+        used = self._accel_update(acc, acc_raw) if use_acc else False
+        if use_mag:
+            if self._mag_check(t, mag):
+                self._mag_update(mag)
+                return "ok"
+            self.n_mag_rejected += 1
+            return "mag_disturbed"
+        return "ok" if used else "predicted"
+
     def reopen(self):
-        """The fluxgate model changed (new interference correction): reopen the attitude
-        covariance so the filter moves to the corrected readings instead of bending the bias."""
+        """The fluxgate model changed (new interference correction): reopen the heading and
+        toolface covariance (the rotations about the vertical and about the tool axis) by
+        reopen_deg so the filter moves to the corrected readings instead of bending the bias.
+        Inclination is not reopened: a fluxgate model says nothing about it (reopening it let
+        the vibrating accelerometers walk it by degrees while it re-converged)."""
         if not self.aligned:
             return
         s2 = (self.s.reopen_deg * DEG) ** 2
-        for i in range(3):
-            self.P[i, i] = max(self.P[i, i], s2)
+        gb = _dcm(self.q)[2]
+        ci = float(gb[2])
+        si = float(np.sqrt(max(1.0 - ci * ci, 0.0)))
+        self.P[:3, :3] += s2 * np.outer(gb, gb)
+        if si > 1e-9:
+            u2 = (np.array([0.0, 0.0, 1.0]) - ci * gb) / si
+            self.P[:3, :3] += s2 * np.outer(u2, u2)
         sb = (self.s.gyro_bias_dps * DEG) ** 2
         for i in range(3, 6):
             self.P[i, i] = max(self.P[i, i], sb)
+        # the axial bias learnt on the old readings is no better than its prior, and the
+        # disturbance tests start afresh on the new ones
+        self.P[6, 6] = max(self.P[6, 6], self.s.axial_mag_bias_ut**2)
+        self._mag_avg[:] = np.nan
+        self._t_mag_bad = self._t_qc_bad = self._t_inno_good = self._t_axial_since = np.nan
 
     def update(self, t, gyr, acc, mag, acc_raw=None, gap=False, mag_trusted=True):
         """Process one sample at time t (s): gyr rad/s, acc m/s² (the update's input), mag µT,
@@ -397,8 +675,7 @@ class AttitudeEKF:
             self._rephase(mag)
         use_acc = bool(np.isfinite(acc).all())
         use_mag = bool(np.isfinite(mag).all())
-        updated = self._measure(acc, mag, acc_raw, use_acc, use_mag)
-        self.status = "ok" if updated else "predicted"
+        self.status = self._measure(t, acc, mag, acc_raw, use_acc, use_mag)
         return True
 
     def angles(self):

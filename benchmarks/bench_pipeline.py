@@ -63,7 +63,7 @@ def stage_plan(stream, offset, settings):
         data["acc_c"] = new().rotation.batch(data["acc"], data["gyr"], data["t"])
 
     def m2():
-        data["acc_a"] = new().assist.batch(data["acc_c"], data["mag_c"])
+        data["acc_a"] = new().assist.batch(data["acc_c"], data["mag_c"], data["gyr"], data["t"])
 
     def trust():
         data["trusted"], data["reopen"] = new()._mag_state(data["corr"], data["valid"], data["gyr"][:, 2])

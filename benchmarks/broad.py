@@ -275,7 +275,7 @@ def output_lag(utils, q_est, trial, max_lag=3.0, step=0.25):
 # --------------------------------------------------------------------------- methods
 
 
-def run_method(method, trial, c_sb, reference):
+def run_method(method, trial, c_sb, reference, config=None):
     """q_ES estimate (n, 4), counts of filled rows (nearbit methods) and status counts."""
     if method in ("vqf", "vqf-offline"):
         from vqf import VQF, offlineVQF
@@ -290,7 +290,7 @@ def run_method(method, trial, c_sb, reference):
     import nearbit
 
     stream = to_stream(trial, c_sb)
-    res = nearbit.process(stream, method=method, reference=reference)
+    res = nearbit.process(stream, method=method, reference=reference, config=config)
     q, counts = q_es_from_result(res, c_sb)
     states, nums = np.unique(np.asarray(res.status, dtype=str), return_counts=True)
     return q, counts, {str(s): int(c) for s, c in zip(states, nums)}
@@ -321,7 +321,14 @@ def main(argv=None) -> int:
     ap.add_argument("--json", help="write the numbers to this file")
     ap.add_argument("--max-lag", type=float, default=3.0, help="lag search range ± samples (quarter steps)")
     ap.add_argument("--no-memory", action="store_true", help="skip the tracemalloc pass")
+    ap.add_argument("--config", help="a TOML settings file for the nearbit methods, as `nearbit process --config`")
     args = ap.parse_args(argv)
+    config = None
+    if args.config:
+        import tomllib
+
+        with open(args.config, "rb") as fh:
+            config = tomllib.load(fh)
 
     data = Path(args.data)
     files = trial_files(data, args.trials) if data.is_dir() else []
@@ -360,7 +367,7 @@ def main(argv=None) -> int:
             first_trial = (trial, c_sb, ref)
         for m in args.methods:
             t0 = time.perf_counter()
-            q, counts, status = run_method(m, trial, c_sb, ref)
+            q, counts, status = run_method(m, trial, c_sb, ref, config)
             wall = time.perf_counter() - t0
             rates[m][0] += n
             rates[m][1] += wall
@@ -387,7 +394,7 @@ def main(argv=None) -> int:
     if not args.no_memory and first_trial is not None:
         trial, c_sb, ref = first_trial
         for m in args.methods:
-            peaks[m] = traced_peak_mb(lambda: run_method(m, trial, c_sb, ref))
+            peaks[m] = traced_peak_mb(lambda: run_method(m, trial, c_sb, ref, config))
 
     names = [p.stem for p in files]
     groups = (("all", names), ("undisturbed", [n for n in names if n[:2] in UNDISTURBED]),

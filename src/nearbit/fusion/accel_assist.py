@@ -12,6 +12,17 @@ fluxgate phase atan2(By, Bx). So
 a constant-gain filter in the de-rotated frame; κ sets the averaging length (≈ 2/κ samples).
 The axial channel does not rotate and gets the same κ without the rotation.
 
+``form='gyro'`` (the project's choice, ``--method nearbit``) carries the previous estimate by the
+whole rotation the gyros measure over the step, not by the fluxgate phase alone:
+
+    Ĝ⁻(k+1) = Exp(−[ω̄ t_s ×]) Ĝ(k),     ω̄ the mean of the two gyro samples bounding the step
+
+Gravity is fixed in the navigation frame, so this is exact for any motion. The fluxgate phase
+sees only the turn about the tool axis: while the axis itself turns (a build or a turn, a
+wobble, a hand-held sensor) the carried estimate falls behind by (1 − κ)/κ samples (4 at
+κ = 0.2), and the attitude filter then reads a late gravity (measured: inclination 4 samples
+behind on a 1.5°/s build at 100 Hz; none with the gyro form).
+
 Deviation: the printed eq. (2)-(4) scale each axis by B(k+1)/B(k); that divides by Bx, By,
 which cross zero twice a turn, and is exact only when the gravity and field radial vectors are
 in phase (Δω = 0, SEED-NOTES.md). ``form='paper'`` keeps that form for comparison, with the
@@ -19,6 +30,7 @@ ratio replaced by the measurement where |B(k)| is below ``paper_min_ut`` (where 
 """
 from __future__ import annotations
 
+import math
 from dataclasses import dataclass
 
 import numpy as np
@@ -26,7 +38,9 @@ import numpy as np
 
 @dataclass
 class AccelAssistSettings:
-    """form: 'rotation' (physically correct), 'paper' (eq. 2-4 as printed, guarded) or 'off'.
+    """form: 'gyro' (carried by the gyros' rotation: exact for any motion), 'rotation' (by the
+    fluxgate phase about the axis, the seed's idea made physical), 'paper' (eq. 2-4 as
+    printed, guarded) or 'off'.
     gain: κ, 0 < κ <= 1 (1 passes the measurement through). paper_min_ut: below this |B(k)|
     the paper form's ratio is not used."""
 
@@ -39,25 +53,39 @@ class FluxgateAssistedAccel:
     """Streaming M2. ``update(acc, mag) -> acc_estimate``; ``batch`` gives the same numbers."""
 
     def __init__(self, settings: AccelAssistSettings = AccelAssistSettings()):
-        if settings.form not in ("rotation", "paper", "off"):
-            raise ValueError(f"accelerometer assist form must be rotation, paper or off, not {settings.form!r}")
+        if settings.form not in ("gyro", "rotation", "paper", "off"):
+            raise ValueError(f"accelerometer assist form must be gyro, rotation, paper or off, not {settings.form!r}")
         if not 0.0 < settings.gain <= 1.0:
             raise ValueError("accelerometer assist gain must be in (0, 1]")
         self.s = settings
         self._g = np.full(3, np.nan)
         self._b_prev = np.full(3, np.nan)
+        self._w_prev = np.full(3, np.nan)
         self._out = np.zeros(3)
 
     def reset(self):
         self._g[:] = np.nan
         self._b_prev[:] = np.nan
 
-    def update(self, acc, mag):
-        if self.s.form == "off" or not (np.isfinite(acc).all() and np.isfinite(mag).all()):
+    def update(self, acc, mag, gyr=None, dt=0.0):
+        """One sample: acc m/s², mag µT; for form 'gyro' also gyr rad/s and dt (s) since the
+        previous sample (a step without a finite gyro, or dt <= 0, restarts the average)."""
+        gyro = self.s.form == "gyro"
+        if gyro:
+            w = np.full(3, np.nan) if gyr is None else np.asarray(gyr, float)
+            w_prev = self._w_prev.copy()
+            self._w_prev[:] = w
+            step_ok = bool(np.isfinite(w).all() and np.isfinite(w_prev).all() and dt > 0)
+            usable = bool(np.isfinite(acc).all())
+        else:
+            usable = bool(np.isfinite(acc).all() and np.isfinite(mag).all())
+        if self.s.form == "off" or not usable:
             self._out[:] = acc
-            if not (np.isfinite(acc).all() and np.isfinite(mag).all()):
+            if not usable:
                 self.reset()
             return self._out
+        if gyro and not step_ok:
+            self.reset()
         if not np.isfinite(self._g[0]):
             self._g[:] = acc
             self._b_prev[:] = mag
@@ -66,6 +94,13 @@ class FluxgateAssistedAccel:
         k = self.s.gain
         g = self._g
         bp = self._b_prev
+        if gyro:
+            px, py, pz = _rotate(-0.5 * (w + w_prev) * dt, g)
+            g[0] = px + k * (acc[0] - px)
+            g[1] = py + k * (acc[1] - py)
+            g[2] = pz + k * (acc[2] - pz)
+            self._out[:] = g
+            return self._out
         if self.s.form == "rotation":
             d = np.arctan2(mag[1], mag[0]) - np.arctan2(bp[1], bp[0])
             c, s = np.cos(d), np.sin(d)
@@ -81,9 +116,35 @@ class FluxgateAssistedAccel:
         self._out[:] = g
         return self._out
 
-    def batch(self, acc, mag):
+    def batch(self, acc, mag, gyr=None, time=None):
+        """Over arrays (gyr and time needed by form 'gyro'); continues from the last call."""
         n = len(acc)
         out = np.empty((n, 3))
+        if self.s.form == "gyro" and (gyr is None or time is None):
+            raise ValueError("accelerometer assist form 'gyro' needs the gyro and the time")
+        t_prev = getattr(self, "_t_last", np.nan)
         for i in range(n):
-            out[i] = self.update(acc[i], mag[i])
+            if gyr is None:
+                out[i] = self.update(acc[i], mag[i])
+                continue
+            dt = time[i] - t_prev if np.isfinite(t_prev) else 0.0
+            t_prev = time[i]
+            out[i] = self.update(acc[i], mag[i], gyr[i], dt)
+        self._t_last = t_prev
         return out
+
+
+def _rotate(v, x):
+    """Exp([v×]) x (Rodrigues), v a rotation vector (rad); scalar code (the per-sample path)."""
+    vx, vy, vz = float(v[0]), float(v[1]), float(v[2])
+    x0, x1, x2 = float(x[0]), float(x[1]), float(x[2])
+    a = math.sqrt(vx * vx + vy * vy + vz * vz)
+    cx, cy, cz = vy * x2 - vz * x1, vz * x0 - vx * x2, vx * x1 - vy * x0  # v × x
+    if a < 1e-12:
+        return x0 + cx, x1 + cy, x2 + cz
+    s1 = math.sin(a) / a
+    c1 = (1.0 - math.cos(a)) / (a * a)
+    # v × (v × x) = v (v·x) − x |v|²
+    d = vx * x0 + vy * x1 + vz * x2
+    return (x0 + s1 * cx + c1 * (vx * d - x0 * a * a), x1 + s1 * cy + c1 * (vy * d - x1 * a * a),
+            x2 + s1 * cz + c1 * (vz * d - x2 * a * a))

@@ -86,13 +86,15 @@ class PaperSettings:
     def nearbit(cls) -> "PaperSettings":
         """The project's best settings of the same chain (``--method nearbit``), each change
         measured on the shipped scenarios (README): M8 rescales to the fitted circle's own
-        radius, not √(F² − Bz²), which any axial interference corrupts; KF1 estimates the axial
+        radius, not √(F² − Bz²), which any axial interference corrupts; M2 carries its average by
+        the gyros' rotation (the fluxgate phase alone lags every turn of the axis); KF1 estimates the axial
         fluxgate bias (observable from the known field and gravity); the angles are KF1's, not
         KF3's: the constant-curvature prior lags every change of attitude (a steering change,
         the lab's moves) and adds nothing while the attitude holds, where KF1 already averages
         all it has (field: inclination error 0.14° from KF1, 0.19° through KF3)."""
         out = cls()
         out.magnetic.radius = "mean"
+        out.accel_assist.form = "gyro"
         out.kf1.axial_mag_bias_ut = 2.0
         out.use_kf3 = False
         return out
@@ -297,7 +299,8 @@ class PaperPipeline:
         self.rotation._t_last = t  # a later batch continues from here
         dead = bool(self.magnetic.dead_axes)
         mag_k1 = np.full(3, np.nan) if dead else mag_c
-        acc_a = self.assist.update(acc_c, mag_k1).copy()
+        acc_a = self.assist.update(acc_c, mag_k1, gyr, dt).copy()
+        self.assist._t_last = t  # a later batch continues from here
         c = self.magnetic.correction
         corr = np.array([c.offset_x, c.offset_y, c.scale_x, c.scale_y])
         trusted, reopen = self._mag_state(corr[None], np.array([c.valid]), gyr[None, 2])
@@ -321,7 +324,7 @@ class PaperPipeline:
         # a dead radial fluxgate axis: no fluxgate measurement for M2 and KF1 (reported per row)
         mag_k1 = np.where(dead[:, None], np.nan, mag_c) if dead.any() else mag_c
         acc_c = self.rotation.batch(acc, gyr, t)
-        acc_a = self.assist.batch(acc_c, mag_k1)
+        acc_a = self.assist.batch(acc_c, mag_k1, gyr, t)
         gap = (stream.flags & FLAG_GAP) != 0
         trusted, reopen = self._mag_state(corr, corr_valid, gyr[:, 2])
         q, p, kf1_status, vib = self.kf1.batch(t, gyr, acc_a, mag_k1, acc_raw=acc_c, gap=gap,

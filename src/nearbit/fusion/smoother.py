@@ -86,7 +86,7 @@ def process_offline(stream: SensorStream, reference: ReferenceField, accel_offse
     gap = (stream.flags & FLAG_GAP) != 0
 
     # M2 as a pre-filter in each direction (it is causal: run it backward for the backward pass)
-    acc_f = FluxgateAssistedAccel(s.accel_assist).batch(acc_c, mag_c)
+    acc_f = FluxgateAssistedAccel(s.accel_assist).batch(acc_c, mag_c, gyr, t)
     fwd = AttitudeEKF(pipe.m_n, reference.gravity, s.kf1)
     q_f, p_f, st_f, _ = fwd.batch(t, gyr, acc_f, mag_c, acc_raw=acc_c, gap=gap)
     # backward: reversed time, negated gyro; a gap flagged on row k (step k−1 → k) belongs to
@@ -95,7 +95,7 @@ def process_offline(stream: SensorStream, reference: ReferenceField, accel_offse
     gap_b = np.zeros_like(gap)
     gap_b[:-1] = gap[1:]
     bwd = AttitudeEKF(pipe.m_n, reference.gravity, s.kf1)
-    acc_b = FluxgateAssistedAccel(s.accel_assist).batch(acc_c[r], mag_c[r])
+    acc_b = FluxgateAssistedAccel(s.accel_assist).batch(acc_c[r], mag_c[r], -gyr[r], -t[r])
     q_b, p_b, st_b, _ = bwd.batch(-t[r], -gyr[r], acc_b, mag_c[r], acc_raw=acc_c[r], gap=gap_b[r])
     q_b, p_b, st_b = q_b[r], p_b[r], st_b[r]
 
@@ -109,7 +109,10 @@ def process_offline(stream: SensorStream, reference: ReferenceField, accel_offse
                         s.toolface.along_field_deg)
     have = np.isfinite(q).all(axis=1)
 
+    # a fluxgate reading either pass rejected as disturbed gave that pass no heading: say so
+    disturbed = (st_f == "mag_disturbed") | (st_b == "mag_disturbed")
     status = join_status(flag_reasons(stream.flags), np.where(~have, "no_estimate", ""),
+                         np.where(have & disturbed, "mag_disturbed", ""),
                          np.where(have & vertical, "near_vertical", ""), np.where(have & along, "along_field", ""),
                          np.where(dead, "mag_dead_axis", ""))
     deg = np.degrees

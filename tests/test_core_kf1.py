@@ -184,7 +184,9 @@ def test_c_batch_equals_python_reference(stream, kind, axial_ut, monkeypatch):
     c, e_c = _run(stream, s, args, kw, False, monkeypatch)
     _assert_close(py, c)
     status = set(py[2])
-    assert "ok" in status and "warm_up" in status
+    # without the axial-bias state this stream's 1.5 µT axial field fails the total-field test:
+    # the fluxgates are then never the reference field (mag_disturbed from the alignment on)
+    assert ("ok" in status or axial_ut == 0.0) and "warm_up" in status
     if kind == "dirty":
         assert "predicted" in status and e_py.n_gated > 0
     if kind == "disturbed":

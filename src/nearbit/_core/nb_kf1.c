@@ -388,36 +388,81 @@ static double align_sigma(const nb_kf1_state *st) {
     return sqrt(var_total / 3.0 / n) / st->g;
 }
 
-static void finish_alignment(nb_kf1_state *st) {
+/* _open_heading_toolface: add s2 (rad^2) about the vertical and about the tool axis (its part
+ * orthogonal to the vertical): the two rotations that leave inclination */
+static void open_heading_toolface(nb_kf1_state *st, double s2) {
+    double c[3][3], gb[3], ci, si, u2[3];
+    int i, j;
+    dcm(st->q, c);
+    for (i = 0; i < 3; ++i) gb[i] = c[2][i];
+    ci = gb[2];
+    si = sqrt(py_max(1.0 - ci * ci, 0.0));
+    for (i = 0; i < 3; ++i)
+        for (j = 0; j < 3; ++j) st->P[i][j] += s2 * (gb[i] * gb[j]);
+    if (si > 1e-9) {
+        u2[0] = (0.0 - ci * gb[0]) / si;
+        u2[1] = (0.0 - ci * gb[1]) / si;
+        u2[2] = (1.0 - ci * gb[2]) / si;
+        for (i = 0; i < 3; ++i)
+            for (j = 0; j < 3; ++j) st->P[i][j] += s2 * (u2[i] * u2[j]);
+    }
+}
+
+/* _finish_alignment: TRIAD on the means (field first if the mean field passes QC, else gravity
+ * first with heading and toolface opened), an honest initial covariance; the row's status */
+static int finish_alignment(nb_kf1_state *st, double t) {
+    const nb_kf1_settings *s = &st->s;
     double n = (double)st->n_align;
     double g0[3], b0[3], gn[3], c0[3][3], q0[4], r[4];
-    double var_total, sig, s_att, sb, a;
-    int i, j;
+    double var_total, sig, s_att, sb, a, F, bn, gnorm;
+    int i, j, field_ok = 0;
     for (i = 0; i < 3; ++i) {
         g0[i] = st->sum_g[i] / n;
         b0[i] = st->sum_b[i] / n;
     }
+    /* per-axis vibration variance from the spread of |acc|^2 about g^2 */
+    a = s->accel_noise_ms2;
+    var_total = py_max(st->sum_gg / n - (g0[0] * g0[0] + g0[1] * g0[1] + g0[2] * g0[2]), 3.0 * (a * a));
+    sig = sqrt(var_total / 3.0 / n) / st->g;
+    s_att = py_min(py_max(3.0 * sig, 2.0 * NB_DEG), 30.0 * NB_DEG);
+    F = sqrt(st->m_n[0] * st->m_n[0] + st->m_n[1] * st->m_n[1] + st->m_n[2] * st->m_n[2]);
+    bn = sqrt(b0[0] * b0[0] + b0[1] * b0[1] + b0[2] * b0[2]);
+    gnorm = sqrt(g0[0] * g0[0] + g0[1] * g0[1] + g0[2] * g0[2]);
+    if (bn > 0.0 && gnorm > 0.0) {
+        double mh[3], sin_dip, cos_dip, ddip_db, tol_b, tol_d;
+        for (i = 0; i < 3; ++i) mh[i] = b0[i] / bn;
+        sin_dip = py_min(1.0, py_max(-1.0, (mh[0] * g0[0] + mh[1] * g0[1] + mh[2] * g0[2]) / gnorm));
+        cos_dip = py_max(sqrt(1.0 - sin_dip * sin_dip), 1e-3);
+        ddip_db = fabs(g0[2] / gnorm - sin_dip * mh[2]) / bn / cos_dip;
+        tol_b = s->mag_total_tol_ut + 2.0 * fabs(mh[2]) * s->axial_mag_bias_ut;
+        tol_d = s->mag_dip_tol_deg * NB_DEG + 2.0 * (s_att + ddip_db * s->axial_mag_bias_ut);
+        field_ok = fabs(bn - F) <= tol_b && fabs(asin(sin_dip) - asin(st->m_n[2] / F)) <= tol_d;
+    }
     gn[0] = 0.0; gn[1] = 0.0; gn[2] = st->g;
-    triad(b0, g0, st->m_n, gn, c0);
+    if (field_ok)
+        triad(b0, g0, st->m_n, gn, c0);
+    else
+        triad(g0, b0, gn, st->m_n, c0);
     quat_from_dcm(c0, q0);
     qmul(q0, st->q_rel, r);
     qnorm(r, st->q);
-    /* per-axis vibration variance from the spread of |acc|^2 about g^2 */
-    a = st->s.accel_noise_ms2;
-    var_total = py_max(st->sum_gg / n - (g0[0] * g0[0] + g0[1] * g0[1] + g0[2] * g0[2]), 3.0 * (a * a));
     for (i = 0; i < 3; ++i) st->vib[i] = var_total / 3.0;
-    sig = sqrt(st->vib[0] / n) / st->g;
-    s_att = py_min(py_max(3.0 * sig, 2.0 * NB_DEG), 30.0 * NB_DEG);
     for (i = 0; i < NX; ++i)
         for (j = 0; j < NX; ++j) st->P[i][j] = 0.0;
     st->P[0][0] = st->P[1][1] = st->P[2][2] = s_att * s_att;
-    a = st->s.gyro_bias_dps * NB_DEG;
+    a = s->gyro_bias_dps * NB_DEG;
     sb = a * a;
     st->P[3][3] = st->P[4][4] = st->P[5][5] = sb;
-    st->P[6][6] = st->s.axial_mag_bias_ut * st->s.axial_mag_bias_ut;
-    a = st->s.mag_dip_sigma_deg * NB_DEG;
+    st->P[6][6] = s->axial_mag_bias_ut * s->axial_mag_bias_ut;
+    a = s->mag_dip_sigma_deg * NB_DEG;
     st->P[7][7] = a * a;
     st->aligned = 1;
+    if (field_ok) return NB_KF1_OK;
+    a = 30.0 * NB_DEG;
+    open_heading_toolface(st, a * a);
+    st->t_mag_bad = t;
+    st->n_mag_rejected += 1;
+    return NB_KF1_MAG_DISTURBED;
 }
 
 /* ------------------------------------------------------------------ update */
@@ -815,25 +860,12 @@ static int measure(nb_kf1_state *st, double t, const double acc[3], const double
 }
 
 void nb_kf1_reopen(nb_kf1_state *st) {
-    double a, s2, sb, c[3][3], gb[3], ci, si, u2[3];
-    int i, j;
+    double a, sb;
+    int i;
     if (!st->aligned) return;
     /* heading and toolface only: the rotations about the vertical and about the tool axis */
     a = st->s.reopen_deg * NB_DEG;
-    s2 = a * a;
-    dcm(st->q, c);
-    for (i = 0; i < 3; ++i) gb[i] = c[2][i];
-    ci = gb[2];
-    si = sqrt(py_max(1.0 - ci * ci, 0.0));
-    for (i = 0; i < 3; ++i)
-        for (j = 0; j < 3; ++j) st->P[i][j] += s2 * (gb[i] * gb[j]);
-    if (si > 1e-9) {
-        u2[0] = (0.0 - ci * gb[0]) / si;
-        u2[1] = (0.0 - ci * gb[1]) / si;
-        u2[2] = (1.0 - ci * gb[2]) / si;
-        for (i = 0; i < 3; ++i)
-            for (j = 0; j < 3; ++j) st->P[i][j] += s2 * (u2[i] * u2[j]);
-    }
+    open_heading_toolface(st, a * a);
     a = st->s.gyro_bias_dps * NB_DEG;
     sb = a * a;
     for (i = 3; i < 6; ++i) st->P[i][i] = py_max(st->P[i][i], sb);
@@ -867,8 +899,7 @@ int nb_kf1_update(nb_kf1_state *st, double t, const double gyr[3], const double 
         accumulate_alignment(st, w, dt, acc, mag);
         if (t - st->t0 >= st->s.align_s && st->n_align >= 3 &&
             (t - st->t0 >= st->s.align_max_s || align_sigma(st) <= st->s.align_target_deg * NB_DEG)) {
-            finish_alignment(st);
-            st->status = NB_KF1_OK;
+            st->status = finish_alignment(st, t);
             return 1;
         }
         st->status = NB_KF1_WARM_UP;

@@ -318,25 +318,63 @@ class AttitudeEKF:
         var_total = max(self._sum_gg / n - float(g0 @ g0), 3 * self.s.accel_noise_ms2**2)
         return np.sqrt(var_total / 3.0 / n) / self.g
 
-    def _finish_alignment(self):
+    def _finish_alignment(self, t):
+        """TRIAD on the averaged readings, field first (exact) when the averaged field passes
+        the total-field and dip tests against the reference (the tilt tolerance widened by
+        twice the attitude σ the filter starts with); gravity first otherwise (the field then
+        fixes only the rotation about the vertical), with heading and toolface opened to 30°
+        and the fluxgates held off for mag_return_s: an alignment inside a disturbance must
+        not hand its tilt to the field. Returns the row's status."""
         n = self._n_align
         g0 = self._sum_g / n
         b0 = self._sum_b / n
-        c0 = triad(b0, g0, self.m_n, self.g_n)
+        s = self.s
+        # per-axis vibration variance from the spread of |acc|² about g²
+        var_total = max(self._sum_gg / n - float(g0 @ g0), 3 * s.accel_noise_ms2**2)
+        sig = np.sqrt(var_total / 3.0 / n) / self.g
+        # 3σ: the spread of the pre-filtered (M2) accelerometer understates the average's noise
+        s_att = min(max(3.0 * sig, 2.0 * DEG), 30.0 * DEG)
+        F = float(np.sqrt(self.m_n @ self.m_n))
+        bn = float(np.sqrt(b0 @ b0))
+        gn = float(np.sqrt(g0 @ g0))
+        field_ok = False
+        if bn > 0.0 and gn > 0.0:
+            mh = b0 / bn
+            sin_dip = min(1.0, max(-1.0, float(mh @ g0) / gn))
+            cos_dip = max(np.sqrt(1.0 - sin_dip * sin_dip), 1e-3)
+            ddip_db = abs(g0[2] / gn - sin_dip * mh[2]) / bn / cos_dip
+            tol_b = s.mag_total_tol_ut + 2.0 * abs(mh[2]) * s.axial_mag_bias_ut
+            tol_d = s.mag_dip_tol_deg * DEG + 2.0 * (s_att + ddip_db * s.axial_mag_bias_ut)
+            field_ok = (abs(bn - F) <= tol_b
+                        and abs(np.arcsin(sin_dip) - np.arcsin(self.m_n[2] / F)) <= tol_d)
+        c0 = triad(b0, g0, self.m_n, self.g_n) if field_ok else triad(g0, b0, self.g_n, self.m_n)
         q0 = quat_from_dcm(c0)
         self.q = _qnorm(_qmul(q0, self._q_rel))
-        # per-axis vibration variance from the spread of |acc|² about g²
-        var_total = max(self._sum_gg / n - float(g0 @ g0), 3 * self.s.accel_noise_ms2**2)
         self._vib[:] = var_total / 3.0
-        sig = np.sqrt(self._vib[0] / n) / self.g
-        s_att = min(max(3.0 * sig, 2.0 * DEG), 30.0 * DEG)
         self.P[:] = 0.0
         self.P[0, 0] = self.P[1, 1] = self.P[2, 2] = s_att**2
-        sb = (self.s.gyro_bias_dps * DEG) ** 2
+        sb = (s.gyro_bias_dps * DEG) ** 2
         self.P[3, 3] = self.P[4, 4] = self.P[5, 5] = sb
-        self.P[6, 6] = self.s.axial_mag_bias_ut**2
-        self.P[7, 7] = (self.s.mag_dip_sigma_deg * DEG) ** 2
+        self.P[6, 6] = s.axial_mag_bias_ut**2
+        self.P[7, 7] = (s.mag_dip_sigma_deg * DEG) ** 2
         self.aligned = True
+        if field_ok:
+            return "ok"
+        self._open_heading_toolface((30.0 * DEG) ** 2)
+        self._t_mag_bad = t
+        self.n_mag_rejected += 1
+        return "mag_disturbed"
+
+    def _open_heading_toolface(self, s2):
+        """Add s2 (rad²) to the attitude covariance about the vertical and about the tool axis
+        (its part orthogonal to the vertical): the two rotations that leave inclination."""
+        gb = _dcm(self.q)[2]
+        ci = float(gb[2])
+        si = float(np.sqrt(max(1.0 - ci * ci, 0.0)))
+        self.P[:3, :3] += s2 * np.outer(gb, gb)
+        if si > 1e-9:
+            u2 = (np.array([0.0, 0.0, 1.0]) - ci * gb) / si
+            self.P[:3, :3] += s2 * np.outer(u2, u2)
 
     # ------------------------------------------------------------------ update
     def _kalman(self, Hs, Rs, zs, proj=None):
@@ -620,14 +658,7 @@ class AttitudeEKF:
         the vibrating accelerometers walk it by degrees while it re-converged)."""
         if not self.aligned:
             return
-        s2 = (self.s.reopen_deg * DEG) ** 2
-        gb = _dcm(self.q)[2]
-        ci = float(gb[2])
-        si = float(np.sqrt(max(1.0 - ci * ci, 0.0)))
-        self.P[:3, :3] += s2 * np.outer(gb, gb)
-        if si > 1e-9:
-            u2 = (np.array([0.0, 0.0, 1.0]) - ci * gb) / si
-            self.P[:3, :3] += s2 * np.outer(u2, u2)
+        self._open_heading_toolface((self.s.reopen_deg * DEG) ** 2)
         sb = (self.s.gyro_bias_dps * DEG) ** 2
         for i in range(3, 6):
             self.P[i, i] = max(self.P[i, i], sb)
@@ -665,8 +696,7 @@ class AttitudeEKF:
             span = t - self._t0
             if span >= self.s.align_s and self._n_align >= 3 and (
                     span >= self.s.align_max_s or self._align_sigma() <= self.s.align_target_deg * DEG):
-                self._finish_alignment()
-                self.status = "ok"
+                self.status = self._finish_alignment(t)
                 return True
             self.status = "warm_up"
             return False

@@ -1,0 +1,118 @@
+"""Benchmark: magnetic disturbance on the shipped `disturbance` scenario, and σ coverage.
+
+    python benchmarks/disturbance.py [--methods nearbit nearbit-offline paper] [--coverage]
+
+Part 1 runs each method on the `disturbance` scenario (100 Hz, 360 s, 60-100 rpm, 1-1.5 g,
+three depth-fixed anomalies of 2, 4 and 6 µT and a 1.5 µT axial step of the string's
+magnetisation) and on the same scenario without the disturbances (same noise and motion),
+and prints per stretch (clean / anomaly) the RMS inclination, azimuth and GTF error of both
+runs, the share of rows flagged `mag_disturbed`, and the azimuth error over the last 10 s of
+each clean stretch.
+
+Part 2 (``--coverage``): the share of rows whose |error| is within the reported 1σ and 2σ
+(68 % and 95 % if σ is honest), per angle, on the shipped scenarios, rows steady ≥ 10 s.
+A script, not a test: it asserts nothing.
+"""
+from __future__ import annotations
+
+import argparse
+import copy
+import os
+import sys
+import time
+
+import numpy as np
+
+sys.path.insert(0, os.path.dirname(os.path.abspath(__file__)))
+from _common import peak_rss_mb  # noqa: E402
+
+import nearbit  # noqa: E402
+from nearbit.sim import load_scenario, simulate  # noqa: E402
+from nearbit.sim.simulate import truth_angles_deg  # noqa: E402
+
+
+def _wrap(x):
+    return (x + 180.0) % 360.0 - 180.0
+
+
+def _rms(x):
+    x = x[np.isfinite(x)]
+    return float(np.sqrt(np.mean(x * x))) if len(x) else float("nan")
+
+
+def _run(sc, method):
+    stream, truth = simulate(sc)
+    t0 = time.perf_counter()
+    res = nearbit.process(stream, method=method, reference=stream.reference, accel_offset_m=tuple(sc.accel.offset_m))
+    return res, truth, len(stream) / (time.perf_counter() - t0)
+
+
+def _errors(res, truth):
+    tr = truth_angles_deg(truth)
+    return (res.inc - tr["inc_deg"], _wrap(res.azi - tr["azi_deg"]), _wrap(res.gtf - tr["gtf_deg"]))
+
+
+def disturbance_table(methods):
+    sc = load_scenario("disturbance")
+    clean = copy.deepcopy(sc)
+    clean.anomalies = []
+    clean.magnetisation_steps = []
+    print("disturbance scenario: 100 Hz, 360 s, 60-100 rpm, 1-1.5 g white vibration, inc 36-39°, "
+          "F 53.74 µT, dip 55.8°; anomalies 2, 4, 6 µT fixed in depth, then a 1.5 µT axial step")
+    print("RMS error, degrees: disturbed run (its clean twin); flagged = rows with status mag_disturbed")
+    for m in methods:
+        res_d, truth, rate = _run(sc, m)
+        res_c, _, _ = _run(clean, m)
+        ed, ec = _errors(res_d, truth), _errors(res_c, truth)
+        dist = np.asarray(truth.mag_disturbed, bool)
+        flag = np.array(["mag_disturbed" in s for s in res_d.status])
+        t = truth.time
+        edges = np.flatnonzero(np.diff(dist.astype(int))) + 1
+        print(f"\n{m} ({rate / 1e3:.0f} k samples/s): flagged {flag[dist].mean() * 100:.0f} % of disturbed rows, "
+              f"{flag[~dist].mean() * 100:.2f} % of clean rows (clean twin: "
+              f"{np.mean(['mag_disturbed' in s for s in res_c.status]) * 100:.2f} %)")
+        print(f"  {'stretch':<22}{'inc':>16}{'azi':>16}{'gtf':>16}{'flagged':>9}   azi, last 10 s")
+        for idx in np.split(np.arange(len(t)), edges):
+            lab = ("anomaly" if dist[idx[0]] else "clean") + f" {t[idx[0]]:.0f}-{t[idx[-1]]:.0f} s"
+            cells = "".join(f"{_rms(a[idx]):>8.3f} ({_rms(b[idx]):.3f})" for a, b in zip(ed, ec))
+            line = f"  {lab:<22}{cells}{flag[idx].mean() * 100:>8.0f}%"
+            if not dist[idx[0]]:
+                last = idx[t[idx] >= t[idx[-1]] - 10.0]
+                line += f"   {_rms(ed[1][last]):.3f} ({_rms(ec[1][last]):.3f})"
+            print(line)
+
+
+def coverage_table(methods, names=("lab", "interference", "field", "disturbance")):
+    print("\nσ coverage: share of rows (steady >= 10 s; azimuth where inc >= 5°) with |error| <= 1σ / 2σ "
+          "(honest: 68 / 95 %)")
+    print(f"  {'scenario':<14}{'method':<17}{'inc':>12}{'azi':>12}{'gtf':>12}")
+    for name in names:
+        sc = load_scenario(name)
+        for m in methods:
+            res, truth, _ = _run(sc, m)
+            errs = _errors(res, truth)
+            tr = truth_angles_deg(truth)
+            steady = np.asarray(truth.steady_s) >= 10.0
+            cells = ""
+            for e, key, need_inc in zip(errs, ("inc_sigma_deg", "azi_sigma_deg", "gtf_sigma_deg"), (0.0, 5.0, 3.0)):
+                s = res.extra.get(key)
+                k = steady & np.isfinite(e) & np.isfinite(s) & (tr["inc_deg"] >= need_inc)
+                r = np.abs(e[k]) / s[k]
+                cells += f"{np.mean(r <= 1) * 100:>7.0f}/{np.mean(r <= 2) * 100:<4.0f}"
+            print(f"  {name:<14}{m:<17}{cells}")
+
+
+def main(argv=None) -> int:
+    ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
+    ap.add_argument("--methods", nargs="+", default=["nearbit", "nearbit-offline", "paper"])
+    ap.add_argument("--coverage", action="store_true", help="also the σ coverage on the shipped scenarios")
+    args = ap.parse_args(argv)
+    disturbance_table(args.methods)
+    if args.coverage:
+        coverage_table([m for m in args.methods if m != "paper"] or args.methods)
+    print(f"\npeak RSS {peak_rss_mb():.0f} MiB")
+    return 0
+
+
+if __name__ == "__main__":
+    raise SystemExit(main())

@@ -99,3 +99,4 @@ def test_m2_gyro_form_batch_equals_update_and_chunks():
 def test_m2_gyro_form_needs_the_gyro():
     with pytest.raises(ValueError, match="needs the gyro"):
         FluxgateAssistedAccel(AccelAssistSettings(form="gyro")).batch(np.zeros((3, 3)), np.zeros((3, 3)))
+

@@ -740,10 +740,15 @@ class AttitudeEKF:
         return qs, ps, status, vib
 
 
-def angle_sigmas(q, p_att, field_ned_ut, eps=1e-6):
+def angle_sigmas(q, p_att, field_ned_ut, eps=1e-6, tilt_floor_rad=0.0):
     """1σ (rad) of inclination, azimuth, GTF and MTF from the attitude covariance, by the
     Jacobian of the angles with respect to the body-frame error δθ (finite differences,
-    vectorised). Rows with NaN q give NaN."""
+    vectorised). Rows with NaN q give NaN.
+
+    tilt_floor_rad: 1σ of a tilt error the filter does not model (an accelerometer bias b
+    tilts the measured gravity by b/g however long it is averaged), added to the covariance
+    about the two body axes orthogonal to gravity before the angles' σ are read; it reaches
+    azimuth and toolface through the tilt."""
     from ..conventions.rotations import quat_from_rotvec
 
     q = np.asarray(q, float)
@@ -753,6 +758,10 @@ def angle_sigmas(q, p_att, field_ned_ut, eps=1e-6):
         return out
     qq = q[ok]
     m_n = np.asarray(field_ned_ut, float)
+    pp = p_att[ok]
+    if tilt_floor_rad > 0.0:
+        gb = dcm_from_quat(qq)[:, 2, :]  # the vertical in the tool frame
+        pp = pp + tilt_floor_rad**2 * (np.eye(3)[None] - gb[:, :, None] * gb[:, None, :])
 
     def ang(qx):
         i, a, g = angles_from_quat(qx)
@@ -767,6 +776,6 @@ def angle_sigmas(q, p_att, field_ned_ut, eps=1e-6):
         diff = ang(quat_multiply(qq, quat_from_rotvec(d))) - base
         diff[:, 1:] = np.mod(diff[:, 1:] + np.pi, 2 * np.pi) - np.pi
         jac[:, :, j] = diff / eps
-    cov = np.einsum("nij,njk,nlk->nil", jac, p_att[ok], jac)
+    cov = np.einsum("nij,njk,nlk->nil", jac, pp, jac)
     out[ok] = np.sqrt(np.maximum(np.einsum("nii->ni", cov), 0.0))
     return out

@@ -54,6 +54,10 @@ class PaperSettings:
     reopen_correction_ut: float = 1.0
     #: report KF3's inclination and azimuth (the paper's chain); False reports KF1's
     use_kf3: bool = True
+    #: 1σ of the accelerometer bias no stage estimates (m/s²): the reported σ of inclination
+    #: and, through the tilt, of azimuth and toolface include it (b/g of tilt, not averaged
+    #: away); 0.003 m/s² (0.3 mg) is a calibrated MWD accelerometer's
+    accel_bias_ms2: float = 0.003
 
     def to_toml(self, table: str = "paper") -> str:
         """The settings as a TOML file that ``--config`` reads back (documents the defaults)."""
@@ -67,7 +71,7 @@ class PaperSettings:
             return repr(float(v)) if isinstance(v, float) else repr(v)
 
         lines = [f"[{table}]"]
-        for key in ("rest_rpm", "rest_vibration_g", "reopen_correction_ut", "use_kf3"):
+        for key in ("rest_rpm", "rest_vibration_g", "reopen_correction_ut", "use_kf3", "accel_bias_ms2"):
             lines.append(f"{key} = {val(getattr(self, key))}")
         for f in fields(self):
             sub = getattr(self, f.name)
@@ -105,7 +109,7 @@ class PaperSettings:
         if not data:
             return out
         for key, value in data.items():
-            if key in ("rest_rpm", "rest_vibration_g", "reopen_correction_ut"):
+            if key in ("rest_rpm", "rest_vibration_g", "reopen_correction_ut", "accel_bias_ms2"):
                 setattr(out, key, float(value))
                 continue
             if key == "use_kf3":
@@ -364,7 +368,7 @@ class PaperPipeline:
         inc1, azi1, gtf1 = angles_from_quat(rows.q)
         hm = np.einsum("nji,j->ni", dcm_from_quat(rows.q), self.m_n)
         mtf1 = np.mod(np.arctan2(hm[:, 0], hm[:, 1]), TWO_PI)
-        sig = angle_sigmas(rows.q, rows.p, self.m_n)
+        sig = angle_sigmas(rows.q, rows.p, self.m_n, tilt_floor_rad=s.accel_bias_ms2 / self.ref.gravity)
         # KF2: along-hole acceleration a = g cos I − acc_z (eq. 13 in our signs)
         a_ax = self.ref.gravity * np.cos(inc1) - rows.acc_c[:, 2]
         rest = (np.abs(rows.gyr[:, 2]) * 60.0 / TWO_PI < s.rest_rpm) & (

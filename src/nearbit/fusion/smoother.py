@@ -103,7 +103,7 @@ def process_offline(stream: SensorStream, reference: ReferenceField, accel_offse
     inc, azi, gtf = angles_from_quat(q)
     hm = np.einsum("nji,j->ni", dcm_from_quat(q), pipe.m_n)
     mtf = np.mod(np.arctan2(hm[:, 0], hm[:, 1]), TWO_PI)
-    sig = angle_sigmas(q, p, pipe.m_n)
+    sig = angle_sigmas(q, p, pipe.m_n, tilt_floor_rad=s.accel_bias_ms2 / reference.gravity)
     vertical = inc < np.radians(s.toolface.vertical_inc_deg)
     along = along_field(inc, azi - np.radians(reference.declination_deg), np.radians(reference.dip_deg),
                         s.toolface.along_field_deg)

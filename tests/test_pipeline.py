@@ -447,7 +447,11 @@ def test_toml_config_changes_behaviour(cli, tmp_path, interference_csv, method):
     assert (a.extra["mag_corrected"] == 1).any() and (b.extra["mag_corrected"] == 1).any()
     assert np.nanmax(np.abs(ox_a - ox_b)) > 1e-3
     assert np.nanmax(err_deg(a.gtf, b.gtf)) > 1e-3
-    api = nearbit.process(stream, method=method, accel_offset_m=OFFSET,
+    # the CLI's reference (--field-ut/--dip-deg): the dip's σ is the method's default
+    import dataclasses
+
+    ref = dataclasses.replace(stream.reference, dip_sigma_deg=None)
+    api = nearbit.process(stream, method=method, accel_offset_m=OFFSET, reference=ref,
                           config={method: {"magnetic": {"method": "minmax"}}})
     np.testing.assert_allclose(api.extra["mag_offset_x_ut"], ox_a, atol=1e-6)
     np.testing.assert_allclose(api.gtf, a.gtf, atol=1e-6, equal_nan=True)

@@ -5,6 +5,7 @@ A user's mistake (a file that is not a stream, a bad option value) is one line o
 """
 from __future__ import annotations
 
+import dataclasses
 import functools
 import json
 import sys
@@ -143,10 +144,13 @@ def simulate(scenario, out_dir, duration_s, seed, fmt):
               help="nearbit (default, the project's best, real time) | nearbit-offline (memory data) | paper | direct")
 @click.option("--config", "config_path", type=click.Path(dir_okay=False), default=None,
               help="method settings, TOML with a [paper] or [nearbit] table")
+@click.option("--dip-sigma-deg", type=float, default=None,
+              help="how well the reference dip is known, 1σ degrees (default: the method's, 0.15; "
+                   "0 for a simulated run's exact reference)")
 @with_unit_options
 @report_user_errors
 def process(sensors, output, field_ut, dip_deg, declination_deg, lat, lon, date_text, alt_m, model, gravity_ms2,
-            accel_offset_m, method, config_path, **units):
+            accel_offset_m, method, config_path, dip_sigma_deg, **units):
     """Survey angles for every sample of SENSORS (IO-CONTRACT.md).
 
     The reference field is --field-ut/--dip-deg [--declination-deg], or a site and date
@@ -162,6 +166,10 @@ def process(sensors, output, field_ut, dip_deg, declination_deg, lat, lon, date_
         raise UserError(f"{output}: the result is written as .csv or .parquet (RESULT.json goes beside it)")
     reference = reference_from_options(field_ut, dip_deg, declination_deg, lat, lon, date_text, alt_m, model,
                                        gravity_ms2)
+    if dip_sigma_deg is not None:
+        if not (np.isfinite(dip_sigma_deg) and 0.0 <= dip_sigma_deg <= 10.0):
+            raise UserError(f"--dip-sigma-deg {dip_sigma_deg:g}: must be within 0-10°")
+        reference = dataclasses.replace(reference, dip_sigma_deg=float(dip_sigma_deg))
     offset = parse_pair(accel_offset_m, "--accel-offset-m")
     config = None
     if config_path:

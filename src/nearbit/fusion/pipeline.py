@@ -285,6 +285,9 @@ class PaperPipeline:
         self.magnetic = MagneticInterferenceCorrector(reference.total_ut, self.s.magnetic)
         self.rotation = RotationCompensator(self.s.rotation)
         self.assist = FluxgateAssistedAccel(self.s.accel_assist)
+        if reference.dip_sigma_deg is not None:
+            # how well the reference dip is known is the reference's to say
+            self.s.kf1.mag_dip_sigma_deg = float(reference.dip_sigma_deg)
         self.kf1 = AttitudeEKF(self.m_n, reference.gravity, self.s.kf1)
         self.kf2 = DepthFilter(self.s.kf2)
         self.stations = StationDriver(self.s.kf3)

@@ -87,6 +87,7 @@ def process_offline(stream: SensorStream, reference: ReferenceField, accel_offse
 
     # M2 as a pre-filter in each direction (it is causal: run it backward for the backward pass)
     acc_f = FluxgateAssistedAccel(s.accel_assist).batch(acc_c, mag_c, gyr, t)
+    s = pipe.s  # the pipeline's copy (the reference's dip σ applied)
     fwd = AttitudeEKF(pipe.m_n, reference.gravity, s.kf1)
     q_f, p_f, st_f, _ = fwd.batch(t, gyr, acc_f, mag_c, acc_raw=acc_c, gap=gap)
     # backward: reversed time, negated gyro; a gap flagged on row k (step k−1 → k) belongs to

@@ -326,7 +326,8 @@ def simulate(sc: Scenario, duration_s: float | None = None) -> tuple[SensorStrea
     elif sc.md_channel == "stops":
         md_channel = np.where(is_static, md, np.nan)
 
-    reference = ReferenceField(sc.total_ut, sc.dip_deg, sc.declination_deg, g)
+    # the simulated Earth field is the reference exactly (the disturbances are not in it)
+    reference = ReferenceField(sc.total_ut, sc.dip_deg, sc.declination_deg, g, dip_sigma_deg=0.0)
     stream = SensorStream(time=t, acc=acc, mag=mag, gyr=gyr, md=md_channel, reference=reference,
                           source=f"simulated:{sc.name}")
     truth = Truth(

@@ -36,12 +36,15 @@ def flag_reasons(flags):
 @dataclass(frozen=True)
 class ReferenceField:
     """The geomagnetic reference of a run: total field F (µT), dip θ (°, down positive),
-    declination D (°, east positive), gravity g (m/s²)."""
+    declination D (°, east positive), gravity g (m/s²); dip_sigma_deg: how well the dip is
+    known (1σ, °; None: the method's default, KF1's mag_dip_sigma_deg; 0: exactly, as a
+    simulator's reference is)."""
 
     total_ut: float
     dip_deg: float
     declination_deg: float = 0.0
     gravity: float = G_STANDARD
+    dip_sigma_deg: Optional[float] = None
 
     def ned_ut(self) -> np.ndarray:
         """m_n = F·(cos θ cos D, cos θ sin D, sin θ) in µT."""
@@ -54,6 +57,7 @@ class ReferenceField:
             "dip_deg": self.dip_deg,
             "declination_deg": self.declination_deg,
             "gravity": self.gravity,
+            **({} if self.dip_sigma_deg is None else {"dip_sigma_deg": self.dip_sigma_deg}),
         }
 
 

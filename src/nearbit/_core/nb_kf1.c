@@ -408,7 +408,7 @@ static void open_heading_toolface(nb_kf1_state *st, double s2) {
     }
 }
 
-/* _finish_alignment: TRIAD on the means (field first if the mean field passes QC, else gravity
+/* _finish_alignment: TRIAD on the means (field first if the mean field's total passes QC, else gravity
  * first with heading and toolface opened), an honest initial covariance; the row's status */
 static int finish_alignment(nb_kf1_state *st, double t) {
     const nb_kf1_settings *s = &st->s;
@@ -429,14 +429,9 @@ static int finish_alignment(nb_kf1_state *st, double t) {
     bn = sqrt(b0[0] * b0[0] + b0[1] * b0[1] + b0[2] * b0[2]);
     gnorm = sqrt(g0[0] * g0[0] + g0[1] * g0[1] + g0[2] * g0[2]);
     if (bn > 0.0 && gnorm > 0.0) {
-        double mh[3], sin_dip, cos_dip, ddip_db, tol_b, tol_d;
-        for (i = 0; i < 3; ++i) mh[i] = b0[i] / bn;
-        sin_dip = py_min(1.0, py_max(-1.0, (mh[0] * g0[0] + mh[1] * g0[1] + mh[2] * g0[2]) / gnorm));
-        cos_dip = py_max(sqrt(1.0 - sin_dip * sin_dip), 1e-3);
-        ddip_db = fabs(g0[2] / gnorm - sin_dip * mh[2]) / bn / cos_dip;
-        tol_b = s->mag_total_tol_ut + 2.0 * fabs(mh[2]) * s->axial_mag_bias_ut;
-        tol_d = s->mag_dip_tol_deg * NB_DEG + 2.0 * (s_att + ddip_db * s->axial_mag_bias_ut);
-        field_ok = fabs(bn - F) <= tol_b && fabs(asin(sin_dip) - asin(st->m_n[2] / F)) <= tol_d;
+        /* the total field only: the dip would read the averaged gravity's tilt (see Python) */
+        double tol_b = s->mag_total_tol_ut + 2.0 * fabs(b0[2] / bn) * s->axial_mag_bias_ut;
+        field_ok = fabs(bn - F) <= tol_b;
     }
     gn[0] = 0.0; gn[1] = 0.0; gn[2] = st->g;
     if (field_ok)

@@ -320,11 +320,13 @@ class AttitudeEKF:
 
     def _finish_alignment(self, t):
         """TRIAD on the averaged readings, field first (exact) when the averaged field passes
-        the total-field and dip tests against the reference (the tilt tolerance widened by
-        twice the attitude σ the filter starts with); gravity first otherwise (the field then
+        the total-field test against the reference; gravity first otherwise (the field then
         fixes only the rotation about the vertical), with heading and toolface opened to 30°
         and the fluxgates held off for mag_return_s: an alignment inside a disturbance must
-        not hand its tilt to the field. Returns the row's status."""
+        not hand its tilt to the field. (No dip test here: it reads the averaged gravity's
+        tilt, degrees off under heavy vibration, and a false alarm costs the alignment its
+        exact field: at 2 g and 50 Hz the RMS inclination error went from 3.4° to 5.6°.)
+        Returns the row's status."""
         n = self._n_align
         g0 = self._sum_g / n
         b0 = self._sum_b / n
@@ -340,13 +342,8 @@ class AttitudeEKF:
         field_ok = False
         if bn > 0.0 and gn > 0.0:
             mh = b0 / bn
-            sin_dip = min(1.0, max(-1.0, float(mh @ g0) / gn))
-            cos_dip = max(np.sqrt(1.0 - sin_dip * sin_dip), 1e-3)
-            ddip_db = abs(g0[2] / gn - sin_dip * mh[2]) / bn / cos_dip
             tol_b = s.mag_total_tol_ut + 2.0 * abs(mh[2]) * s.axial_mag_bias_ut
-            tol_d = s.mag_dip_tol_deg * DEG + 2.0 * (s_att + ddip_db * s.axial_mag_bias_ut)
-            field_ok = (abs(bn - F) <= tol_b
-                        and abs(np.arcsin(sin_dip) - np.arcsin(self.m_n[2] / F)) <= tol_d)
+            field_ok = abs(bn - F) <= tol_b
         c0 = triad(b0, g0, self.m_n, self.g_n) if field_ok else triad(g0, b0, self.g_n, self.m_n)
         q0 = quat_from_dcm(c0)
         self.q = _qnorm(_qmul(q0, self._q_rel))

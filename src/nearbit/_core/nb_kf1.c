@@ -839,18 +839,21 @@ static void mag_update(nb_kf1_state *st, const double mag[3]) {
     st->dip_error += dx[7];
 }
 
-/* _measure: accelerometer update, then the fluxgates' if they pass mag_check; the status */
+/* _measure: the fluxgates' update if they pass mag_check, then the accelerometers'; the status */
 static int measure(nb_kf1_state *st, double t, const double acc[3], const double mag[3], const double acc_raw[3],
                    int use_acc, int use_mag) {
-    int used = use_acc ? accel_update(st, acc, acc_raw) : 0;
+    int used;
     if (use_mag) {
         if (mag_check(st, t, mag)) {
             mag_update(st, mag);
+            if (use_acc) accel_update(st, acc, acc_raw);
             return NB_KF1_OK;
         }
         st->n_mag_rejected += 1;
+        if (use_acc) accel_update(st, acc, acc_raw);
         return NB_KF1_MAG_DISTURBED;
     }
+    used = use_acc ? accel_update(st, acc, acc_raw) : 0;
     return used ? NB_KF1_OK : NB_KF1_PREDICTED;
 }
 

@@ -1,6 +1,7 @@
 """M4 / KF1: the quaternion attitude EKF (seed §2.1, eq. 5-12).
 
-State: the attitude quaternion q (tool to NED, Hamilton, scalar first) and the gyro bias b.
+State: the attitude quaternion q (tool to NED, Hamilton, scalar first), the gyro bias b, the
+axial fluxgate bias and the error of the reference dip.
 Propagation by the three gyros, q̇ = ½ q ⊗ (0, ω − b); update with the fluxgate and
 accelerometer readings predicted through C_bnᵀ:
 
@@ -13,10 +14,11 @@ Deviations from the printed equations, each for a reason given in SEED-NOTES.md:
   q(k) = q(k−1) ⊗ Exp(ω̄ t_s), ω̄ the mean of the two gyro samples bounding the step.
 * eq. (7): C_bnᵀ (navigation to tool) predicts the readings; the stray "0" row is dropped.
 * The filter is the multiplicative (error-state) form of the quaternion EKF: the covariance is
-  kept on the 3-vector attitude error δθ (q_true = q ⊗ Exp(δθ)) plus the gyro-bias error, 6×6
-  in all. A 4×4 covariance on q itself is singular along the norm and drifts off the unit
-  sphere; the error-state form keeps q normalised and P positive (Joseph update).
-  H = [[ĥ_m×], 0; [ĥ_g×], 0] since C_trueᵀ v = ĥ + ĥ × δθ. The error transition over a step
+  kept on the 3-vector attitude error δθ (q_true = q ⊗ Exp(δθ)) plus the gyro-bias error, the
+  axial fluxgate bias and the dip error, 8×8 in all. A 4×4 covariance on q itself is singular
+  along the norm and drifts off the unit sphere; the error-state form keeps q normalised and P
+  positive (Joseph update). H_m = [[ĥ_m×], 0, e_z, C_bnᵀ ∂m_n/∂θ], H_g = [[ĥ_g×], 0, 0, 0]
+  since C_trueᵀ v = ĥ + ĥ × δθ. The error transition over a step
   is the exact rotation Exp(−[ω̄ t_s ×]), not I − [ω×] t_s (the trap of a spinning tool).
 * eq. (9)-(12) are aerospace roll/yaw formulas; angles come from C_bn by the ISCWSA read-back
   of CONVENTIONS.md. MTF is that of the field predicted by the estimate, atan2(ĥ_mx, ĥ_my).
@@ -24,6 +26,13 @@ Deviations from the printed equations, each for a reason given in SEED-NOTES.md:
   measured on the fly: an exponentially weighted mean square of the accelerometer innovation
   per axis (time constant ``vibration_tc_s``), so 0.1 g and 3 g of vibration are both weighted
   right without tuning. Lateral shocks beyond ``gate_sigma`` are not used.
+* Beyond the seed, the fluxgates are used only while they read the reference field
+  (:meth:`AttitudeEKF._mag_check`: total field, dip and innovation tests; a rejected reading
+  leaves heading and toolface to the gyro and the row says ``mag_disturbed``), and even then
+  they sharpen inclination no further than the reference dip is known: the dip's error is an
+  eighth error state with prior ``mag_dip_sigma_deg`` (or the reference's own
+  ``dip_sigma_deg``). The fluxgates update first, then the accelerometers, each a Joseph
+  update linearised about the estimate the previous one left.
 * The filter starts from an alignment, not from a guess: over the first ``align_s`` seconds
   the readings are de-rotated into the first sample's frame with the gyro and averaged, and
   the attitude is solved from the mean field (exact) and mean gravity (TRIAD, field first).

@@ -89,15 +89,22 @@ def process_offline(stream: SensorStream, reference: ReferenceField, accel_offse
     acc_f = FluxgateAssistedAccel(s.accel_assist).batch(acc_c, mag_c, gyr, t)
     s = pipe.s  # the pipeline's copy (the reference's dip σ applied)
     fwd = AttitudeEKF(pipe.m_n, reference.gravity, s.kf1)
-    q_f, p_f, st_f, _ = fwd.batch(t, gyr, acc_f, mag_c, acc_raw=acc_c, gap=gap)
+    # a change of the interference correction reopens KF1 as online (heading, toolface, the
+    # axial bias, the disturbance tests); rows before the first fit already carry it
+    _, reopen = pipe._mag_state(corr, valid, gyr[:, 2])
+    q_f, p_f, st_f, _ = fwd.batch(t, gyr, acc_f, mag_c, acc_raw=acc_c, gap=gap, reopen=reopen)
     # backward: reversed time, negated gyro; a gap flagged on row k (step k−1 → k) belongs to
     # row k−1 in reverse order
     r = slice(None, None, -1)
     gap_b = np.zeros_like(gap)
     gap_b[:-1] = gap[1:]
+    # likewise a correction that changed at row k changed between k − 1 and k
+    reopen_b = np.zeros_like(reopen)
+    reopen_b[:-1] = reopen[1:]
     bwd = AttitudeEKF(pipe.m_n, reference.gravity, s.kf1)
     acc_b = FluxgateAssistedAccel(s.accel_assist).batch(acc_c[r], mag_c[r], -gyr[r], -t[r])
-    q_b, p_b, st_b, _ = bwd.batch(-t[r], -gyr[r], acc_b, mag_c[r], acc_raw=acc_c[r], gap=gap_b[r])
+    q_b, p_b, st_b, _ = bwd.batch(-t[r], -gyr[r], acc_b, mag_c[r], acc_raw=acc_c[r], gap=gap_b[r],
+                                  reopen=reopen_b[r])
     q_b, p_b, st_b = q_b[r], p_b[r], st_b[r]
 
     q, p = fuse_two_filters(q_f, p_f, q_b, p_b)

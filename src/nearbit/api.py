@@ -30,6 +30,7 @@ def process(
     if isinstance(config, dict):
         _check_tables(config, method)
     stream = _flag_nonfinite(stream)
+    stream = flag_gross_errors(stream, reference)
     if method == "direct":
         return process_direct_method(stream, reference)
     if method == "paper":
@@ -90,3 +91,47 @@ def _flag_nonfinite(stream: SensorStream) -> SensorStream:
     if not (bad & ((stream.flags & FLAG_NAN) == 0)).any():
         return stream
     return dataclasses.replace(stream, flags=(stream.flags | np.where(bad, FLAG_NAN, 0)).astype(np.uint8))
+
+
+#: readings no motion of a downhole tool explains (whatever the sensors' own ranges):
+#: |acc| beyond this many g (shocks of a drilling BHA stay below ~50 g), |mag| beyond this
+#: many times the reference total field (an external disturbance of casing or a magnetised
+#: string is tens of µT), |ω| beyond this on any gyro axis (3440 °/s, 570 rpm), and a triad
+#: reading exactly zero on all three axes (a dead sensor)
+GROSS_ACC_G = 60.0
+GROSS_MAG_FACTOR = 4.0
+GROSS_GYRO_RAD_S = 60.0
+
+
+def flag_gross_errors(stream: SensorStream, reference: ReferenceField) -> SensorStream:
+    """Keep physically impossible readings out of every method (issue: one gross sample must
+    not spoil the rest of a stream): the implausible sensor's triad is set to NaN on that row
+    (the other sensors carry on) and the row is flagged ``outlier``. Smaller errors are the
+    filters' to judge (KF1's accelerometer gate, its fluxgate disturbance tests)."""
+    import dataclasses
+
+    import numpy as np
+
+    from .streams.stream import FLAG_OUTLIER
+
+    def norm(v):
+        with np.errstate(over="ignore", invalid="ignore"):
+            return np.sqrt(np.sum(np.square(v, dtype=float), axis=1))
+
+    g = reference.gravity
+    # NaN and inf are the reader's ('nan_reading'); finite values beyond belief are ours
+    fin = [np.isfinite(v).all(axis=1) for v in (stream.acc, stream.mag, stream.gyr)]
+    with np.errstate(invalid="ignore", over="ignore"):
+        bad_acc = fin[0] & ((norm(stream.acc) > GROSS_ACC_G * g) | np.all(stream.acc == 0.0, axis=1))
+        bad_mag = fin[1] & ((norm(stream.mag) > GROSS_MAG_FACTOR * reference.total_ut)
+                            | np.all(stream.mag == 0.0, axis=1))
+        bad_gyr = fin[2] & np.any(np.abs(stream.gyr) > GROSS_GYRO_RAD_S, axis=1)
+    bad = bad_acc | bad_mag | bad_gyr
+    if not bad.any():
+        return stream
+    acc, mag, gyr = stream.acc.copy(), stream.mag.copy(), stream.gyr.copy()
+    acc[bad_acc] = np.nan
+    mag[bad_mag] = np.nan
+    gyr[bad_gyr] = np.nan
+    flags = (stream.flags | np.where(bad, FLAG_OUTLIER, 0)).astype(np.uint8)
+    return dataclasses.replace(stream, acc=acc, mag=mag, gyr=gyr, flags=flags)

@@ -16,7 +16,9 @@ FLAG_NAN = 1  #: a NaN or inf reading in a sensor channel
 FLAG_SATURATED = 2  #: a reading at the sensor's range
 FLAG_GAP = 4  #: the time step before this row is longer than 1.5 nominal steps
 
-FLAG_NAMES = {FLAG_NAN: "nan_reading", FLAG_SATURATED: "saturated", FLAG_GAP: "time_gap"}
+FLAG_OUTLIER = 8  #: a reading no motion of a tool explains (set by the method, not the reader)
+FLAG_NAMES = {FLAG_NAN: "nan_reading", FLAG_SATURATED: "saturated", FLAG_GAP: "time_gap",
+              FLAG_OUTLIER: "outlier"}
 
 G_STANDARD = 9.80665  #: m/s², standard gravity
 

@@ -17,13 +17,12 @@ import numpy as np
 from ..config import ConfigError
 from ..sim.scenario import ScenarioError
 from ..streams.io import StreamError
-from .options import reference_from_options, reference_options
+from .errors import UserError
+from .options import RANGES, check_range, reference_from_options, reference_options
 
 EXIT_USAGE = 2
 
 
-class UserError(Exception):
-    """A mistake of the user's, reported in one line."""
 
 
 def report_user_errors(fn):
@@ -50,6 +49,9 @@ def parse_pair(text, name):
         raise UserError(f"{name} takes two numbers separated by a comma, got '{text}'") from None
     if len(parts) != 2 or not all(np.isfinite(parts)):
         raise UserError(f"{name} takes two numbers separated by a comma, got '{text}'")
+    if name in RANGES:
+        for x in parts:
+            check_range(name, x)
     return tuple(parts)
 
 
@@ -77,6 +79,10 @@ def with_unit_options(fn):
 
 def load_stream(path, accel_unit, mag_unit, gyro_unit, depth_unit, accel_range_g, mag_range_ut,
                 gyro_range_dps, reference=None):
+    for name, v in (("--accel-range-g", accel_range_g), ("--mag-range-ut", mag_range_ut),
+                    ("--gyro-range-dps", gyro_range_dps)):
+        if v is not None:
+            check_range(name, v)
     from ..streams.io import G_STANDARD, SensorRanges, Units, read_stream
 
     stream, report = read_stream(
@@ -213,6 +219,7 @@ def settings(method):
 @report_user_errors
 def evaluate(result, truth, settle_s, as_json):
     """Error statistics of RESULT against TRUTH per angle (the seed's section 3)."""
+    check_range("--settle-s", settle_s)
     from ..evaluation.metrics import evaluate as run_eval, format_table, to_json
     from ..streams.io import read_table
     from ..streams.results import read_result

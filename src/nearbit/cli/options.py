@@ -2,6 +2,9 @@
 from __future__ import annotations
 
 import click
+import numpy as np
+
+from .errors import UserError
 
 
 
@@ -27,12 +30,47 @@ def reference_options(fn):
     return fn
 
 
+#: the range every numeric option must lie in: (low, high, low is allowed, high is allowed);
+#: checked where the value is parsed, with one line naming the option
+RANGES = {
+    "--field-ut": (20.0, 70.0, True, True),  # the Earth's field, µT (an nT value is 1000 times)
+    "--dip-deg": (-90.0, 90.0, True, True),
+    "--declination-deg": (-180.0, 180.0, True, True),
+    "--gravity": (9.7, 9.9, True, True),  # m/s², anywhere a tool can be
+    "--alt-m": (-20000.0, 20000.0, True, True),
+    "--accel-range-g": (0.0, 1000.0, False, True),
+    "--mag-range-ut": (0.0, 10000.0, False, True),
+    "--gyro-range-dps": (0.0, 100000.0, False, True),
+    "--accel-offset-m": (-0.5, 0.5, True, True),  # radial offset of the block, within a collar
+    "--settle-s": (0.0, 1e9, True, True),
+    "--window-s": (0.0, 1e6, False, True),
+    "--min-stop-s": (0.0, 1e6, False, True),
+    "--convergence-deg": (-10.0, 10.0, True, True),  # grid convergence within a UTM zone is < 4°
+}
+
+
+def check_range(name, value):
+    """value if it is finite and within RANGES[name], else a one-line UserError."""
+
+    lo, hi, lo_in, hi_in = RANGES[name]
+    v = float(value)
+    ok = np.isfinite(v) and (v >= lo if lo_in else v > lo) and (v <= hi if hi_in else v < hi)
+    if not ok:
+        left = "[" if lo_in else "("
+        right = "]" if hi_in else ")"
+        raise UserError(f"{name} {value:g}: must be a finite number in {left}{lo:g}, {hi:g}{right}")
+    return v
+
+
 def reference_from_options(field_ut, dip_deg, declination_deg, lat, lon, date_text, alt_m, model, gravity_ms2, required=True):
     """ReferenceField from explicit values or a site; raises UserError when neither is given."""
     from ..streams.stream import ReferenceField
     from ..survey.geomag import GeomagError, reference_from_location
-    from .main import UserError  # noqa: F811 (import at call time: main imports us)
 
+    check_range("--gravity", gravity_ms2)
+    check_range("--alt-m", alt_m)
+    if declination_deg is not None:
+        check_range("--declination-deg", declination_deg)
     site = [lat is not None, lon is not None, date_text is not None]
     explicit = [field_ut is not None, dip_deg is not None]
     if any(site):
@@ -48,10 +86,9 @@ def reference_from_options(field_ut, dip_deg, declination_deg, lat, lon, date_te
             ref = ReferenceField(ref.total_ut, ref.dip_deg, declination_deg, gravity_ms2)
         return ref
     if all(explicit):
-        if not (1.0 <= field_ut <= 100.0):
+        if not (np.isfinite(field_ut) and 20.0 <= field_ut <= 70.0):
             raise UserError(f"--field-ut {field_ut:g}: an Earth field is 20-70 µT (is it in nT?)")
-        if not (-90.0 <= dip_deg <= 90.0):
-            raise UserError(f"--dip-deg {dip_deg:g}: dip must be within ±90°")
+        check_range("--dip-deg", dip_deg)
         return ReferenceField(field_ut, dip_deg, 0.0 if declination_deg is None else declination_deg, gravity_ms2)
     if any(explicit):
         raise UserError("give both --field-ut and --dip-deg")

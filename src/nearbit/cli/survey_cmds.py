@@ -16,7 +16,7 @@ from .options import reference_options as _reference_options
 
 
 def _parse_numbers(text, name, counts):
-    from .main import UserError
+    from .errors import UserError
 
     try:
         parts = [float(x) for x in str(text).split(",")]
@@ -123,6 +123,11 @@ def register(cli) -> None:
         linearly in time between them; each station averages the rows within ±step/2.
         On a stations file: stations are resampled along the minimum-curvature arcs.
         """
+        from .options import check_range
+
+        check_range("--min-stop-s", min_stop_s)
+        if convergence_deg is not None:
+            check_range("--convergence-deg", convergence_deg)
         from ..streams.io import StreamError
         from ..survey.stations import Stations, read_stations
         from ..survey.trajectory import TieIn, minimum_curvature
@@ -243,6 +248,10 @@ def register(cli) -> None:
         Reference: --field-ut and --dip-deg, or --lat, --lon and --date (IGRF-14/WMM).
         Defaults: 3 mg, 300 nT, 0.45°.
         """
+        from .options import check_range
+
+        check_range("--window-s", window_s)
+        check_range("--min-stop-s", min_stop_s)
         from ..streams.io import StreamError, read_table
         from ..survey.qc import QCTolerances, find_static_stops, qc_readings, qc_stops, qc_stream, qc_values
 

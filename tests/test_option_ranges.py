@@ -1,0 +1,55 @@
+"""Every numeric option is range-checked where it is parsed: exit 2, one stderr line naming
+the option and the range, no result written (the classes silently accepted before)."""
+from __future__ import annotations
+
+import pytest
+
+from nearbit.cli.options import RANGES
+from nearbit.sim import load_scenario, simulate
+from nearbit.streams.io import write_stream
+
+REF = ("--field-ut", "53.74", "--dip-deg", "55.8")
+
+
+@pytest.fixture(scope="module")
+def sensors(tmp_path_factory):
+    stream, _ = simulate(load_scenario("interference"), 5.0)
+    path = tmp_path_factory.mktemp("ranges") / "s.csv"
+    write_stream(stream, path)
+    return path
+
+
+@pytest.mark.parametrize("args,option", [
+    (("--field-ut", "95", "--dip-deg", "55"), "--field-ut"),
+    (("--field-ut", "nan", "--dip-deg", "55"), "--field-ut"),
+    (REF + ("--declination-deg", "nan"), "--declination-deg"),
+    (REF + ("--declination-deg", "1000"), "--declination-deg"),
+    (REF + ("--gravity", "-9.8"), "--gravity"),
+    (REF + ("--gravity", "0"), "--gravity"),
+    (REF + ("--gravity", "1e6"), "--gravity"),
+    (REF + ("--accel-offset-m", "1e9,0"), "--accel-offset-m"),
+    (REF + ("--accel-range-g", "0"), "--accel-range-g"),
+    (REF + ("--accel-range-g", "-2"), "--accel-range-g"),
+    (REF + ("--gyro-range-dps", "nan"), "--gyro-range-dps"),
+    (REF + ("--dip-sigma-deg", "-1"), "--dip-sigma-deg"),
+])
+def test_process_refuses_out_of_range_options(cli, sensors, tmp_path, args, option):
+    out = tmp_path / "r.csv"
+    p = cli("process", sensors, "-o", out, *args)
+    assert p.returncode == 2
+    lines = p.stderr.strip().splitlines()
+    assert len(lines) == 1 and option in lines[0] and "Traceback" not in p.stderr, p.stderr
+    assert not out.exists()
+
+
+def test_other_commands_refuse_out_of_range_options(cli, sensors, tmp_path):
+    for args, option in ((("qc", sensors, *REF, "--window-s", "0"), "--window-s"),
+                         (("qc", sensors, *REF, "--window-s", "nan"), "--window-s"),
+                         (("qc", sensors, *REF, "--min-stop-s", "0"), "--min-stop-s")):
+        p = cli(*args)
+        assert p.returncode == 2 and len(p.stderr.strip().splitlines()) == 1 and option in p.stderr, p.stderr
+
+
+def test_every_range_is_finite_and_ordered():
+    for name, (lo, hi, _, _) in RANGES.items():
+        assert name.startswith("--") and lo < hi

@@ -33,6 +33,11 @@ def report_user_errors(fn):
         except (StreamError, ScenarioError, ConfigError, UserError) as exc:
             click.echo(f"nearbit: {exc}", err=True)
             sys.exit(EXIT_USAGE)
+        except UnicodeDecodeError as exc:
+            # a reader without its own check met a file that is not UTF-8 text
+            click.echo(f"nearbit: an input file is not UTF-8 text (byte 0x{exc.object[exc.start]:02x} at "
+                       f"offset {exc.start}); save it as UTF-8", err=True)
+            sys.exit(EXIT_USAGE)
         except BrokenPipeError:  # pragma: no cover - `nearbit ... | head`
             sys.exit(0)
     return wrapper

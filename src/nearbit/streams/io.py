@@ -77,7 +77,44 @@ class SensorRanges:
     gyro: Optional[float] = None
 
 
+def require_text(path) -> None:
+    """Refuse, in one line naming the file and where, a file that is not UTF-8 text: gzip,
+    UTF-16, a latin-1 byte, binary (the readers would otherwise fail deep inside with a
+    traceback). Reads the file once in 1 MiB chunks (nothing kept)."""
+    import codecs
+
+    path = Path(path)
+    decoder = codecs.getincrementaldecoder("utf-8")()
+    lines = 0
+    with open(path, "rb") as fh:
+        head = fh.read(2)
+        if head == b"\x1f\x8b":
+            raise StreamError(f"{path}: a gzip-compressed file, not text (decompress it first)")
+        if head in (b"\xff\xfe", b"\xfe\xff"):
+            raise StreamError(f"{path}: UTF-16 text; save it as UTF-8")
+        fh.seek(0)
+        while True:
+            chunk = fh.read(1 << 20)
+            final = not chunk
+            if b"\x00" in chunk:
+                k = chunk.index(b"\x00")
+                raise StreamError(f"{path}: line {lines + chunk.count(b'%c' % 10, 0, k) + 1}: a NUL byte "
+                                  f"(a binary file, not text)")
+            try:
+                decoder.decode(chunk, final)
+            except UnicodeDecodeError as exc:
+                # exc.start counts in the bytes the decoder held back plus this chunk
+                k = max(0, min(len(chunk), exc.start - (len(exc.object) - len(chunk))))
+                bad = exc.object[exc.start]
+                raise StreamError(f"{path}: line {lines + chunk.count(b'%c' % 10, 0, k) + 1}: byte 0x{bad:02x} "
+                                  f"is not UTF-8 (save the file as UTF-8)") from None
+            if final:
+                return
+            lines += chunk.count(b"\n")
+
+
 def _read_header(path: Path) -> list:
+    require_text(path)
     with open(path, newline="", encoding="utf-8-sig") as fh:
         first = fh.readline()
     if not first.strip():

@@ -106,7 +106,10 @@ def read_las_stations(path) -> Stations:
     row, if present, are the file's tie-in."""
     import lasio
 
+    from ..streams.io import require_text
+
     path = Path(path)
+    require_text(path)
     try:
         las = lasio.read(str(path), ignore_header_errors=False)
     except Exception as exc:  # lasio raises many kinds; one line for the user

@@ -1,0 +1,60 @@
+"""A file that is not UTF-8 text, given to any command: exit 2 and one line naming the file
+(and the line, where there is one); no traceback (before: UnicodeDecodeError everywhere)."""
+from __future__ import annotations
+
+import gzip
+
+import pytest
+
+from nearbit.sim import load_scenario, simulate
+from nearbit.streams.io import write_stream
+
+REF = ("--field-ut", "53.74", "--dip-deg", "55.8")
+
+
+@pytest.fixture(scope="module")
+def good(tmp_path_factory):
+    stream, _ = simulate(load_scenario("interference"), 3.0)
+    path = tmp_path_factory.mktemp("text") / "good.csv"
+    write_stream(stream, path)
+    return path
+
+
+def _damaged(good, tmp_path, kind):
+    data = good.read_bytes()
+    path = tmp_path / f"{kind}.csv"
+    if kind == "gzip":
+        path.write_bytes(gzip.compress(data))
+    elif kind == "utf16":
+        path.write_bytes(data.decode().encode("utf-16"))
+    elif kind == "binary":
+        path.write_bytes(bytes(range(256)) * 8)
+    elif kind == "latin1_header":
+        path.write_bytes(data.replace(b"acc_x", b"acc_x\xe9", 1))
+    elif kind == "latin1_late":
+        path.write_bytes(data + b"9.5,\xe9\n")
+    return path, data.count(b"\n") + 1
+
+
+COMMANDS = {
+    "process": lambda p, tmp: ("process", p, "-o", tmp / "r.csv", *REF),
+    "qc": lambda p, tmp: ("qc", p, *REF),
+    "axial": lambda p, tmp: ("axial", p, "-o", tmp / "a.csv", *REF),
+    "survey": lambda p, tmp: ("survey", p, "-o", tmp / "s.csv", "--md-step", "1"),
+    "evaluate": lambda p, tmp: ("evaluate", p, p),
+}
+
+
+@pytest.mark.parametrize("kind", ["gzip", "utf16", "binary", "latin1_header", "latin1_late"])
+@pytest.mark.parametrize("command", sorted(COMMANDS))
+def test_not_utf8_text_is_one_line(cli, good, tmp_path, kind, command):
+    path, last_line = _damaged(good, tmp_path, kind)
+    p = cli(*COMMANDS[command](path, tmp_path))
+    assert p.returncode == 2, p.stderr
+    lines = p.stderr.strip().splitlines()
+    assert len(lines) == 1 and "Traceback" not in p.stderr, p.stderr
+    assert str(path.name) in lines[0]
+    if kind == "latin1_late":
+        assert f"line {last_line}" in lines[0]
+    if kind == "gzip":
+        assert "gzip" in lines[0]

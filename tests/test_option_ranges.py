@@ -53,3 +53,38 @@ def test_other_commands_refuse_out_of_range_options(cli, sensors, tmp_path):
 def test_every_range_is_finite_and_ordered():
     for name, (lo, hi, _, _) in RANGES.items():
         assert name.startswith("--") and lo < hi
+
+
+@pytest.mark.parametrize("command", ["process", "survey", "qc", "axial"])
+def test_output_equal_to_the_input_is_refused_and_the_input_kept(cli, sensors, tmp_path, command):
+    import shutil
+
+    src = tmp_path / "in.csv"
+    shutil.copy(sensors, src)
+    before = src.read_bytes()
+    args = {"process": ("process", src, "-o", src, *REF), "survey": ("survey", src, "-o", src, "--md-step", "1"),
+            "qc": ("qc", src, *REF, "-o", src), "axial": ("axial", src, "-o", src, *REF)}[command]
+    p = cli(*args)
+    assert p.returncode == 2 and len(p.stderr.strip().splitlines()) == 1 and "overwrite the input" in p.stderr
+    assert src.read_bytes() == before
+
+
+@pytest.mark.parametrize("text,needle", [
+    ('[nearbit]\nrest_rpm = "x"\n', "is not a number"),
+    ("nearbit = 3\n", "must be a table"),
+    ("[nearbit]\nrest_rpm = -5\n", ">= 0"),
+    ("[nearbit]\nrest_rpm = nan\n", ">= 0"),
+    ("[nearbit]\nrest_rpm = true\n", "is not a number"),
+])
+def test_bad_config_values_are_one_line(cli, sensors, tmp_path, text, needle):
+    cfg = tmp_path / "c.toml"
+    cfg.write_text(text)
+    p = cli("process", sensors, "-o", tmp_path / "r.csv", *REF, "--config", cfg)
+    assert p.returncode == 2 and len(p.stderr.strip().splitlines()) == 1 and needle in p.stderr, p.stderr
+
+
+def test_binary_config_is_one_line(cli, sensors, tmp_path):
+    cfg = tmp_path / "c.toml"
+    cfg.write_bytes(bytes(range(128, 256)))
+    p = cli("process", sensors, "-o", tmp_path / "r.csv", *REF, "--config", cfg)
+    assert p.returncode == 2 and len(p.stderr.strip().splitlines()) == 1 and "UTF-8" in p.stderr

@@ -18,7 +18,7 @@ from ..config import ConfigError
 from ..sim.scenario import ScenarioError
 from ..streams.io import StreamError
 from .errors import UserError
-from .options import RANGES, check_range, reference_from_options, reference_options
+from .options import RANGES, check_not_input, check_range, reference_from_options, reference_options
 
 EXIT_USAGE = 2
 
@@ -175,6 +175,7 @@ def process(sensors, output, field_ut, dip_deg, declination_deg, lat, lon, date_
         raise UserError(f"--method: unknown method '{method}' (choose from {', '.join(api.METHODS)})")
     if Path(output).suffix.lower() not in (".csv", ".parquet", ".pq"):
         raise UserError(f"{output}: the result is written as .csv or .parquet (RESULT.json goes beside it)")
+    check_not_input(output, sensors, config_path)
     reference = reference_from_options(field_ut, dip_deg, declination_deg, lat, lon, date_text, alt_m, model,
                                        gravity_ms2)
     if dip_sigma_deg is not None:

@@ -97,3 +97,15 @@ def reference_from_options(field_ut, dip_deg, declination_deg, lat, lon, date_te
     return None
 
 
+
+
+def check_not_input(output, *inputs) -> None:
+    """The output must not be (or replace the JSON beside) one of the inputs: writing it
+    would destroy the data it is computed from."""
+    from pathlib import Path
+
+    out = Path(output).resolve()
+    outs = {out, out.with_suffix(".json")}
+    for x in inputs:
+        if x is not None and Path(x).resolve() in outs:
+            raise UserError(f"{output}: the output would overwrite the input {x}; choose another name")

@@ -128,6 +128,11 @@ def register(cli) -> None:
         check_range("--min-stop-s", min_stop_s)
         if convergence_deg is not None:
             check_range("--convergence-deg", convergence_deg)
+        from .options import check_not_input
+
+        check_not_input(output, input_path)
+        if log_las:
+            check_not_input(log_las, input_path)
         from ..streams.io import StreamError
         from ..survey.stations import Stations, read_stations
         from ..survey.trajectory import TieIn, minimum_curvature
@@ -252,6 +257,10 @@ def register(cli) -> None:
 
         check_range("--window-s", window_s)
         check_range("--min-stop-s", min_stop_s)
+        if output:
+            from .options import check_not_input
+
+            check_not_input(output, input_path)
         from ..streams.io import StreamError, read_table
         from ..survey.qc import QCTolerances, find_static_stops, qc_readings, qc_stops, qc_stream, qc_values
 
@@ -368,6 +377,9 @@ def register(cli) -> None:
         east-west: samples with sin I·|sin A| above --geometry-limit are flagged
         'short_collar_geometry' in status.
         """
+        from .options import check_not_input
+
+        check_not_input(output, sensors)
         from ..survey.axial import correct_stream
 
         ref = _reference(field_ut, dip_deg, declination_deg, lat, lon, date_text, alt_m, model, gravity_ms2)

@@ -110,6 +110,11 @@ class PaperSettings:
             return out
         for key, value in data.items():
             if key in ("rest_rpm", "rest_vibration_g", "reopen_correction_ut", "accel_bias_ms2"):
+                if not _same_kind(0.0, value):
+                    raise ConfigError(f"{where}.{key}: {value!r} is not a number")
+                problem = _range_problem(key, value)
+                if problem:
+                    raise ConfigError(f"{where}.{key}: {value!r} {problem}")
                 setattr(out, key, float(value))
                 continue
             if key == "use_kf3":

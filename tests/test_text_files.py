@@ -58,3 +58,32 @@ def test_not_utf8_text_is_one_line(cli, good, tmp_path, kind, command):
         assert f"line {last_line}" in lines[0]
     if kind == "gzip":
         assert "gzip" in lines[0]
+
+
+@pytest.mark.parametrize("damage,extra,needle", [
+    ("ms", (), "milliseconds"),
+    ("dps", (), "--gyro-unit deg/s"),
+    ("none", ("--gyro-unit", "deg/s"), "drop --gyro-unit deg/s"),
+    ("sign", (), "opposite to the fluxgates"),
+])
+def test_time_and_gyro_units_recognised_from_the_rotation(cli, good, tmp_path, damage, extra, needle):
+    # the fluxgates' phase turns back by ω_z·dt a sample: a time base in ms, a gyro in deg/s
+    # (or the reverse), or a flipped gyr_z show in their ratio, not in any reading's size
+    import numpy as np
+
+    from nearbit.streams.io import read_table, write_table
+
+    cols = read_table(good)
+    if damage == "ms":
+        cols["time_s"] = cols["time_s"] * 1000.0
+    elif damage == "dps":
+        for c in ("gyr_x", "gyr_y", "gyr_z"):
+            cols[c] = np.degrees(cols[c])
+    elif damage == "sign":
+        cols["gyr_z"] = -cols["gyr_z"]
+    path = tmp_path / "units.csv"
+    write_table(cols, path)
+    p = cli("process", path, "-o", tmp_path / "r.csv", *REF, *extra)
+    assert p.returncode == 2 and len(p.stderr.strip().splitlines()) == 1 and needle in p.stderr, p.stderr
+    ok = cli("process", good, "-o", tmp_path / "r2.csv", *REF)
+    assert ok.returncode == 0, ok.stderr

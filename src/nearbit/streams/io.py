@@ -337,6 +337,7 @@ def _build_stream(path, cols, units, ranges, reference, report, check_units, lin
 
     if check_units:
         _check_unit_sizes(path, acc, mag, units)
+        _check_rotation_units(path, t, mag, gyr, units)
 
     flags = np.zeros(n, dtype=np.uint8)
     bad = ~np.isfinite(np.hstack([acc, mag, gyr])).all(axis=1)
@@ -385,6 +386,42 @@ def _build_stream(path, cols, units, ranges, reference, report, check_units, lin
         source=str(path), units={"acc": units.accel, "mag": units.mag, "gyr": units.gyro, "md": units.depth},
     )
     return stream, report
+
+
+def _check_rotation_units(path, t, mag, gyr, units):
+    """While the tool turns, the fluxgates' radial phase turns back by ω_z·dt each sample:
+    their ratio tells a time base in milliseconds (1/1000), a gyro in deg/s read as rad/s
+    (1/57.3) or the reverse (57.3), which no reading's size shows. Quiet where the tool does
+    not turn (nothing to compare)."""
+    if len(t) < 3:
+        return
+    dt = np.diff(t)
+    w = 0.5 * (gyr[1:, 2] + gyr[:-1, 2])
+    with np.errstate(invalid="ignore"):
+        phi = np.arctan2(mag[:, 1], mag[:, 0])
+        radial = np.hypot(mag[:, 0], mag[:, 1])
+        dphi = np.mod(np.diff(phi) + np.pi, 2 * np.pi) - np.pi
+        step = -w * dt
+        # rows where the fluxgates see the tool turn (0.1-140° a sample)
+        use = (np.isfinite(dphi) & np.isfinite(step) & (radial[1:] > 2.0) & (radial[:-1] > 2.0)
+               & (np.abs(dphi) > 0.002) & (np.abs(dphi) < 2.5) & (np.abs(step) > 1e-12))
+    if use.sum() < 50:
+        return
+    r = float(np.median(dphi[use] / step[use]))
+    if 0.5 <= r <= 2.0:
+        return
+    rate = f"the fluxgates turn {r:.3g} times the gyro's angle per sample"
+    if 0.0005 <= r <= 0.002:
+        raise StreamError(f"{path}: column 'time_s' looks like milliseconds ({rate}); convert it to seconds")
+    if 0.01 <= r <= 0.03:
+        hint = "pass --gyro-unit deg/s" if units.gyro == "rad/s" else "check --gyro-unit"
+        raise StreamError(f"{path}: columns gyr_x, gyr_y, gyr_z look like deg/s ({rate}); {hint}")
+    if 35.0 <= r <= 90.0:
+        hint = "drop --gyro-unit deg/s" if units.gyro == "deg/s" else "check --gyro-unit"
+        raise StreamError(f"{path}: columns gyr_x, gyr_y, gyr_z look like rad/s already ({rate}); {hint}")
+    if -2.0 <= r <= -0.5:
+        raise StreamError(f"{path}: column gyr_z turns opposite to the fluxgates ({rate}); check the "
+                          f"sign convention (gyr_z: the body rate about the downhole tool axis)")
 
 
 def _check_unit_sizes(path, acc, mag, units):

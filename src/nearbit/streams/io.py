@@ -27,8 +27,9 @@ MAG_UNITS = {"uT": 1.0, "nT": 1e-3, "gauss": 100.0}
 GYRO_UNITS = {"rad/s": 1.0, "deg/s": np.pi / 180.0}
 DEPTH_UNITS = {"m": 1.0, "ft": 0.3048}
 
-#: a step longer than this many nominal periods is a gap
-GAP_FACTOR = 1.5
+#: a step longer than this many nominal periods is a gap: two samples or more lost (one lost
+#: sample, or timestamps jittered by up to a full period, stay within it)
+GAP_FACTOR = 2.5
 #: with a full-scale range given, a reading within this fraction of it is saturated: an ADC's
 #: top code sits up to one LSB below the nominal range (a 12-bit ±FS converter: 5e-4 FS)
 SATURATION_REL_TOL = 1e-3

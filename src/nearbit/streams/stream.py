@@ -14,7 +14,7 @@ import numpy as np
 #: per-row flag bits
 FLAG_NAN = 1  #: a NaN or inf reading in a sensor channel
 FLAG_SATURATED = 2  #: a reading at the sensor's range
-FLAG_GAP = 4  #: the time step before this row is longer than 1.5 nominal steps
+FLAG_GAP = 4  #: the time step before this row is longer than 2.5 nominal steps (two samples or more lost)
 
 FLAG_OUTLIER = 8  #: a reading no motion of a tool explains (set by the method, not the reader)
 FLAG_NAMES = {FLAG_NAN: "nan_reading", FLAG_SATURATED: "saturated", FLAG_GAP: "time_gap",

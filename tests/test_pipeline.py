@@ -341,9 +341,9 @@ def _warnings(stderr: str):
 
 
 @pytest.mark.parametrize("method", ["paper", "nearbit"])
-def test_cli_bad_samples_one_warning_line_each(cli, tmp_path, method):
-    # one file with NaN rows, saturated rows and a gap: exit 0, exactly one warning line per
-    # kind that counts them, every row in RESULT.csv with a status naming its flag
+def test_cli_bad_samples_one_warning_line(cli, tmp_path, method):
+    # one file with NaN rows, saturated rows and a gap: exit 0, exactly one warning line that
+    # counts every kind, every row in RESULT.csv with a status naming its flag
     stream, _ = sim(bad(duration_s=12.0))
     stream.acc[300:305] = np.nan
     stream.acc[500:503, 0] = 7.0 * G  # beyond the ±6 g range given below
@@ -356,10 +356,9 @@ def test_cli_bad_samples_one_warning_line_each(cli, tmp_path, method):
     r = _process_cli(cli, path, out, "--accel-range-g", 6.0, method=method)
     assert r.returncode == 0, r.stderr
     lines = _warnings(r.stderr)
-    assert len(lines) == 3, lines
-    assert sum("5 row(s) with NaN" in ln for ln in lines) == 1
-    assert sum("3 row(s) with saturated" in ln for ln in lines) == 1
-    assert sum("1 time gap(s)" in ln for ln in lines) == 1
+    assert len(lines) == 1, lines
+    assert "5 row(s) with NaN" in lines[0] and "3 row(s) with saturated" in lines[0]
+    assert "1 time gap(s)" in lines[0]
     res = read_result(out)
     assert_rows_accounted(res, src)
     st = list(res.status)

@@ -347,7 +347,7 @@ def test_time_gap_rows_kept_and_flagged(base, write_csv, cli, tmp_path):
     assert (res["status"][np.arange(len(kept)) != 100] == "ok").all()
 
 
-def test_several_kinds_of_bad_samples_one_warning_each(base, write_csv):
+def test_several_kinds_of_bad_samples_one_warning_line(base, write_csv):
     header, rows = base
 
     def fn(h, rs):
@@ -359,7 +359,10 @@ def test_several_kinds_of_bad_samples_one_warning_each(base, write_csv):
     path = write_csv("mixed.csv", h2, r2)
     stream, report = read_stream(path)
     assert (report.n_nan, report.n_saturated, report.n_gap) == (1, 3, 1)
-    assert len(report.warnings) == 3
+    # one line that counts every kind
+    assert len(report.warnings) == 1
+    w = report.warnings[0]
+    assert "1 row(s) with NaN" in w and "3 row(s) with saturated" in w and "1 time gap(s)" in w
     from nearbit.streams import flag_reasons
     reasons = flag_reasons(stream.flags)
     assert reasons[3] == "nan_reading" and reasons[8] == "saturated" and reasons[150] == "time_gap"

@@ -87,3 +87,25 @@ def test_time_and_gyro_units_recognised_from_the_rotation(cli, good, tmp_path, d
     assert p.returncode == 2 and len(p.stderr.strip().splitlines()) == 1 and needle in p.stderr, p.stderr
     ok = cli("process", good, "-o", tmp_path / "r2.csv", *REF)
     assert ok.returncode == 0, ok.stderr
+
+
+@pytest.mark.parametrize("sep,name", [(";", "semicolon"), ("\t", "tab")])
+def test_other_separators_are_named(cli, good, tmp_path, sep, name):
+    path = tmp_path / "sep.csv"
+    path.write_text(good.read_text().replace(",", sep))
+    p = cli("process", path, "-o", tmp_path / "r.csv", *REF)
+    assert p.returncode == 2 and len(p.stderr.strip().splitlines()) == 1 and f"{name}-separated" in p.stderr
+
+
+@pytest.mark.parametrize("args,needle", [
+    (("process", "FOLDER", "-o", "r.csv", *REF), "is a directory"),
+    (("process", "GOOD", "-o", "r.csv", "--field-ut", "abc", "--dip-deg", "55"), "not a valid float"),
+    (("process",), "Missing argument"),
+    (("frobnicate",), "No such command"),
+])
+def test_command_line_mistakes_are_one_line(cli, good, tmp_path, args, needle):
+    args = [str(tmp_path) if a == "FOLDER" else str(good) if a == "GOOD" else
+            str(tmp_path / a) if a == "r.csv" else a for a in args]
+    p = cli(*args)
+    assert p.returncode == 2 and len(p.stderr.strip().splitlines()) == 1 and needle in p.stderr, p.stderr
+    assert p.stderr.startswith("nearbit: ")

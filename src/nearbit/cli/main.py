@@ -263,7 +263,25 @@ survey_cmds.register(cli)
 
 
 def main(argv=None):
-    cli.main(args=argv, prog_name="nearbit")
+    """The `nearbit` command. A mistake in the command line (an unknown option, a value of
+    the wrong kind, a folder given as a file) is one line and exit 2, like every other user
+    error, not click's usage screen (`nearbit COMMAND --help` shows that)."""
+    no_args = getattr(click.exceptions, "NoArgsIsHelpError", ())  # click >= 8.2
+    try:
+        cli.main(args=argv, prog_name="nearbit", standalone_mode=False)
+    except no_args as exc:  # bare `nearbit`: the help
+        click.echo(exc.ctx.get_help() if exc.ctx is not None else exc.format_message())
+        sys.exit(0)
+    except click.UsageError as exc:
+        sub = exc.ctx.command_path.split(" ", 1)[1:] if exc.ctx is not None else []
+        where = f"{sub[0]}: " if sub else ""
+        click.echo(f"nearbit: {where}{exc.format_message()}", err=True)
+        sys.exit(EXIT_USAGE)
+    except click.exceptions.Abort:
+        click.echo("nearbit: aborted", err=True)
+        sys.exit(1)
+    except click.exceptions.Exit as exc:
+        sys.exit(exc.exit_code)
 
 
 if __name__ == "__main__":  # pragma: no cover

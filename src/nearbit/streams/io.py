@@ -130,6 +130,10 @@ def _check_columns(path: Path, names: list, report: ReadReport) -> None:
             raise StreamError(f"{path}: duplicate column '{name}' (column {i + 1} of the header)")
         seen.add(name)
     missing = [c for c in REQUIRED_COLUMNS if c not in seen]
+    if missing and len(names) == 1:
+        for sep, name in ((";", "semicolon"), ("\t", "tab"), ("|", "bar"), (" ", "space")):
+            if sep in names[0]:
+                raise StreamError(f"{path}: the header is {name}-separated; nearbit reads comma-separated CSV")
     if missing:
         raise StreamError(f"{path}: missing column{'s' if len(missing) > 1 else ''} {', '.join(missing)}")
     extra = [c for c in names if c not in REQUIRED_COLUMNS + OPTIONAL_COLUMNS]
@@ -364,24 +368,25 @@ def _build_stream(path, cols, units, ranges, reference, report, check_units, lin
         gap = np.zeros(n, bool)
 
     report.n_nan, report.n_saturated, report.n_gap = int(bad.sum()), int(sat.sum()), int(gap.sum())
+    # one warning line for every kind of flagged row
+    parts = []
     if report.n_nan:
         i = int(np.flatnonzero(bad)[0])
-        report.warnings.append(
-            f"{path}: {report.n_nan} row(s) with NaN or inf readings, first at line {line(i)} "
-            f"(t = {t[i]:.6g} s); kept and flagged 'nan_reading'")
+        parts.append(f"{report.n_nan} row(s) with NaN or inf readings, first at line {line(i)} "
+                     f"(t = {t[i]:.6g} s), flagged 'nan_reading'")
     if report.n_saturated:
         i = int(np.flatnonzero(sat)[0])
-        report.warnings.append(
-            f"{path}: {report.n_saturated} row(s) with saturated readings, first at line {line(i)} "
-            f"(t = {t[i]:.6g} s); kept and flagged 'saturated'")
+        parts.append(f"{report.n_saturated} row(s) with saturated readings, first at line {line(i)} "
+                     f"(t = {t[i]:.6g} s), flagged 'saturated'")
     if report.n_gap:
         idx = np.flatnonzero(gap)
         i = int(idx[0])
         longest = float(dt[idx - 1].max())
-        report.warnings.append(
-            f"{path}: {report.n_gap} time gap(s), first at line {line(i)} "
-            f"({t[i - 1]:.6g} s to {t[i]:.6g} s, {t[i] - t[i - 1]:.6g} s), longest {longest:.6g} s; "
-            f"rows flagged 'time_gap'")
+        parts.append(f"{report.n_gap} time gap(s), first at line {line(i)} "
+                     f"({t[i - 1]:.6g} s to {t[i]:.6g} s, {t[i] - t[i - 1]:.6g} s), longest {longest:.6g} s, "
+                     f"rows flagged 'time_gap'")
+    if parts:
+        report.warnings.append(f"{path}: " + "; ".join(parts) + "; all kept")
     stream = SensorStream(
         time=t, acc=acc, mag=mag, gyr=gyr, md=md, flags=flags, reference=reference,
         source=str(path), units={"acc": units.accel, "mag": units.mag, "gyr": units.gyro, "md": units.depth},

@@ -88,3 +88,37 @@ def test_binary_config_is_one_line(cli, sensors, tmp_path):
     cfg.write_bytes(bytes(range(128, 256)))
     p = cli("process", sensors, "-o", tmp_path / "r.csv", *REF, "--config", cfg)
     assert p.returncode == 2 and len(p.stderr.strip().splitlines()) == 1 and "UTF-8" in p.stderr
+
+
+def test_a_folder_in_the_way_of_the_json_is_refused_before_any_work(cli, sensors, tmp_path):
+    (tmp_path / "r.json").mkdir()
+    p = cli("process", sensors, "-o", tmp_path / "r.csv", *REF)
+    assert p.returncode == 2 and "folder is in the way" in p.stderr and len(p.stderr.strip().splitlines()) == 1
+    assert sorted(x.name for x in tmp_path.iterdir()) == ["r.json"]
+
+
+def test_result_and_json_are_both_or_neither(tmp_path, monkeypatch):
+    import json as _json
+
+    from nearbit.cli import main as climain
+    from nearbit.cli.errors import UserError
+
+    class Result:
+        def write(self, path):
+            path = str(path)
+            with open(path, "w") as fh:
+                fh.write("time_s\n0\n")
+
+    out = tmp_path / "r.csv"
+    climain._write_result_and_json(Result(), out, {"a": 1})
+    assert _json.loads((tmp_path / "r.json").read_text()) == {"a": 1} and out.exists()
+
+    def broken(*args, **kwargs):
+        raise OSError(28, "No space left on device")
+
+    out2 = tmp_path / "s.csv"
+    monkeypatch.setattr(climain.os, "replace", broken)
+    with pytest.raises(UserError, match="cannot write"):
+        climain._write_result_and_json(Result(), out2, {"a": 1})
+    left = sorted(x.name for x in tmp_path.iterdir())
+    assert left == ["r.csv", "r.json"], left  # no s.csv without its JSON, no hidden temporary

@@ -8,6 +8,7 @@ from __future__ import annotations
 import dataclasses
 import functools
 import json
+import os
 import sys
 from pathlib import Path
 
@@ -176,6 +177,9 @@ def process(sensors, output, field_ut, dip_deg, declination_deg, lat, lon, date_
     if Path(output).suffix.lower() not in (".csv", ".parquet", ".pq"):
         raise UserError(f"{output}: the result is written as .csv or .parquet (RESULT.json goes beside it)")
     check_not_input(output, sensors, config_path)
+    json_path = Path(output).with_suffix(".json")
+    if json_path.is_dir() or Path(output).is_dir():
+        raise UserError(f"{json_path if json_path.is_dir() else output}: a folder is in the way of the result")
     reference = reference_from_options(field_ut, dip_deg, declination_deg, lat, lon, date_text, alt_m, model,
                                        gravity_ms2)
     if dip_sigma_deg is not None:
@@ -193,7 +197,6 @@ def process(sensors, output, field_ut, dip_deg, declination_deg, lat, lon, date_
         result = api.process(stream, method=method, reference=reference, accel_offset_m=offset, config=config)
     except ConfigError as exc:
         raise UserError(f"{config_path}: {exc}") from None
-    result.write(output)
     meta = {
         "method": method, "input": str(sensors), "rows": len(result),
         "reference": reference.as_dict(), "accel_offset_m": list(offset),
@@ -201,9 +204,30 @@ def process(sensors, output, field_ut, dip_deg, declination_deg, lat, lon, date_
         "status_counts": {str(k): int(v) for k, v in zip(*np.unique(result.status.astype(str), return_counts=True))},
         "settings_changed": config or {},  # the --config tables; everything else is the method's default
     }
-    Path(output).with_suffix(".json").write_text(json.dumps(meta, indent=2) + "\n")
+    _write_result_and_json(result, output, meta)
     n_no = int(np.sum(~np.isfinite(result.inc)))
     click.echo(f"{method}: {len(result)} rows -> {output}" + (f" ({n_no} without an estimate, see status)" if n_no else ""))
+
+
+def _write_result_and_json(result, output, meta) -> None:
+    """RESULT and RESULT.json both or neither: each is written to a hidden temporary and
+    renamed; if the second fails (or a signal stops the run) the first is removed again."""
+    json_path = Path(output).with_suffix(".json")
+    tmp = json_path.with_name(f".{json_path.name}.partial")
+    done = False
+    try:
+        result.write(output)
+        try:
+            tmp.write_text(json.dumps(meta, indent=2) + "\n")
+            os.replace(tmp, json_path)
+        except OSError as exc:
+            raise UserError(f"{json_path}: cannot write: {exc.strerror or exc}") from None
+        done = True
+    finally:
+        if tmp.exists():
+            tmp.unlink()
+        if not done and Path(output).exists():
+            Path(output).unlink()
 
 
 @cli.command()
@@ -266,6 +290,15 @@ def main(argv=None):
     """The `nearbit` command. A mistake in the command line (an unknown option, a value of
     the wrong kind, a folder given as a file) is one line and exit 2, like every other user
     error, not click's usage screen (`nearbit COMMAND --help` shows that)."""
+    import signal
+    import warnings
+
+    # a stopped run cleans up after itself: SIGTERM unwinds like an exit, so the writers'
+    # finally blocks remove their hidden temporaries and no half result is left
+    signal.signal(signal.SIGTERM, lambda signum, frame: sys.exit(128 + signum))
+    # NaN rows are reported in the status column, not as numpy's warnings on stderr
+    warnings.filterwarnings("ignore", category=RuntimeWarning, module=r"numpy(\..*)?")
+    np.seterr(all="ignore")
     no_args = getattr(click.exceptions, "NoArgsIsHelpError", ())  # click >= 8.2
     try:
         cli.main(args=argv, prog_name="nearbit", standalone_mode=False)

@@ -98,3 +98,15 @@ def clean_stream(tmp_path_factory):
     path = tmp_path_factory.mktemp("clean") / "sensors.csv"
     write_stream(stream, path)
     return path, stream, truth
+
+
+@pytest.fixture(scope="session")
+def short_sensors_csv(tmp_path_factory):
+    """A valid sensors CSV: the first 5 s of the shipped interference scenario (rotating)."""
+    from nearbit.sim import load_scenario, simulate
+    from nearbit.streams.io import write_stream
+
+    stream, _ = simulate(load_scenario("interference"), 5.0)
+    path = tmp_path_factory.mktemp("short") / "sensors.csv"
+    write_stream(stream, path)
+    return path

@@ -5,18 +5,13 @@ from __future__ import annotations
 import pytest
 
 from nearbit.cli.options import RANGES
-from nearbit.sim import load_scenario, simulate
-from nearbit.streams.io import write_stream
 
 REF = ("--field-ut", "53.74", "--dip-deg", "55.8")
 
 
 @pytest.fixture(scope="module")
-def sensors(tmp_path_factory):
-    stream, _ = simulate(load_scenario("interference"), 5.0)
-    path = tmp_path_factory.mktemp("ranges") / "s.csv"
-    write_stream(stream, path)
-    return path
+def sensors(short_sensors_csv):
+    return short_sensors_csv
 
 
 @pytest.mark.parametrize("args,option", [

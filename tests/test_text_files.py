@@ -6,18 +6,12 @@ import gzip
 
 import pytest
 
-from nearbit.sim import load_scenario, simulate
-from nearbit.streams.io import write_stream
-
 REF = ("--field-ut", "53.74", "--dip-deg", "55.8")
 
 
 @pytest.fixture(scope="module")
-def good(tmp_path_factory):
-    stream, _ = simulate(load_scenario("interference"), 3.0)
-    path = tmp_path_factory.mktemp("text") / "good.csv"
-    write_stream(stream, path)
-    return path
+def good(short_sensors_csv):
+    return short_sensors_csv
 
 
 def _damaged(good, tmp_path, kind):

@@ -110,8 +110,16 @@ def read_las_stations(path) -> Stations:
 
     path = Path(path)
     require_text(path)
+    import logging
+
+    # lasio logs what it cannot convert; the checks below say it in one line
+    logging.getLogger("lasio").setLevel(logging.CRITICAL)
+    import warnings
+
     try:
-        las = lasio.read(str(path), ignore_header_errors=False)
+        with warnings.catch_warnings():  # numpy's "empty input" and the like: ours below
+            warnings.simplefilter("ignore")
+            las = lasio.read(str(path), ignore_header_errors=False)
     except Exception as exc:  # lasio raises many kinds; one line for the user
         raise StreamError(f"{path}: not a readable LAS file: {str(exc).splitlines()[0] if str(exc) else type(exc).__name__}") from None
     mn = {c.mnemonic.upper(): c for c in las.curves}
@@ -139,19 +147,32 @@ def read_las_stations(path) -> Stations:
         u = (c.unit or "deg").strip().lower()
         if u not in ("deg", "dega", "degrees", ""):
             raise StreamError(f"{path}: ~Curve '{c.mnemonic}': unit '{c.unit}', expected degrees")
-    md = np.asarray(index.data, float) * scale
+    def numbers(c):
+        try:
+            return np.asarray(c.data, float)
+        except (TypeError, ValueError):
+            raise StreamError(f"{path}: ~ASCII section: curve '{c.mnemonic}' has a value that is not a number") from None
+
+    md = numbers(index) * scale
+    if md.size == 0:
+        raise StreamError(f"{path}: ~ASCII section: no data rows")
+    inc_deg, azi_deg = numbers(inc), numbers(azi)
+    for c, x, hi in ((inc, inc_deg, 180.0), (azi, azi_deg, 360.0)):
+        bad = np.isfinite(x) & ((x < 0) | (x > hi))
+        if bad.any():
+            i = int(np.flatnonzero(bad)[0])
+            raise StreamError(f"{path}: ~ASCII row {i + 1}, curve '{c.mnemonic}': {x[i]:g}° is outside 0..{hi:g}")
     tie = None
     tv = curve("TVD")
     ns = curve("NS", "DISPNS", "+N/-S", "N/S", "NORTH")
     ew = curve("EW", "DISPEW", "+E/-W", "E/W", "EAST")
     if tv is not None and ns is not None and ew is not None:
-        v = [float(np.asarray(c.data, float)[0]) * LENGTH_SCALE.get((c.unit or unit).strip().lower(), scale)
+        v = [float(numbers(c)[0]) * LENGTH_SCALE.get((c.unit or unit).strip().lower(), scale)
              for c in (tv, ns, ew)]
         if all(np.isfinite(v)):
             tie = TieIn(float(md[0]), *v)
     extra = {}
     for name, c in (("gtf_deg", curve("GTF")), ("mtf_deg", curve("MTF"))):
         if c is not None:
-            extra[name] = np.asarray(c.data, float)
-    return Stations(md, np.radians(np.asarray(inc.data, float)), np.radians(np.asarray(azi.data, float)),
-                    extra, tie, str(path))
+            extra[name] = numbers(c)
+    return Stations(md, np.radians(inc_deg), np.radians(azi_deg), extra, tie, str(path))

@@ -284,6 +284,13 @@ def read_trajectory(path) -> Stations:
             else:
                 cols[key].append(rd.value(val, tag, ACCEL_UNITS if kind == "acc" else MAGNETIC_UNITS, "a field"))
     arr = {k: np.array(v, float) for k, v in cols.items()}
+    for key, hi, what in (("inc", np.pi, "inclination"), ("azi", 2.0 * np.pi, "azimuth")):
+        x = arr[key]
+        bad = np.isfinite(x) & ((x < 0.0) | (x > hi * (1.0 + 1e-12)))
+        if bad.any():
+            i = int(np.flatnonzero(bad)[0])
+            raise StreamError(f"{path}: line {int(arr['line'][i])}: {what} {np.degrees(x[i]):g}° is outside "
+                              f"0..{np.degrees(hi):g}")
     extra = {k: v for k, v in arr.items() if k not in ("md", "inc", "azi", "line") and np.isfinite(v).any()}
     extra["line"] = arr["line"]
     tie = None

@@ -71,3 +71,17 @@ def test_burst_of_gross_samples(lab):
     assert all("outlier" in s for s in res.status[ROW:ROW + 20])
     after = np.arange(len(stream)) >= ROW + 20
     assert np.nanmax(np.abs(res.inc[after] - clean["nearbit"].inc[after])) < 0.05
+
+
+def test_short_collar_on_a_dead_magnetometer_says_so(lab):
+    # before: azimuth 0 reported 'ok' on an all-zero magnetometer
+    from nearbit.survey.axial import correct_stream
+
+    stream, _, _ = lab
+    bad = copy.deepcopy(stream)
+    bad.mag[100:200] = 0.0
+    res = correct_stream(bad, bad.reference)
+    assert all(s == "outlier" for s in res.status[100:200])
+    assert np.isnan(res.azi[100:200]).all()
+    ok = np.asarray(res.status) == "ok"
+    assert np.isfinite(res.inc[ok]).all() and np.isfinite(res.azi[ok]).all()

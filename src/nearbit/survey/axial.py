@@ -144,9 +144,17 @@ def correct_stream(stream, reference: ReferenceField, limit: float = GEOMETRY_LI
     from ..streams.results import SurveyResult
     from ..streams.stream import flag_reasons
 
-    sc = short_collar(stream.acc, stream.mag, reference, limit)
+    from ..api import flag_gross_errors
+
+    # a reading no tool explains (a dead, all-zero magnetometer) is no survey: flagged outlier
+    stream = flag_gross_errors(stream, reference)
+    with np.errstate(invalid="ignore", divide="ignore"):
+        sc = short_collar(stream.acc, stream.mag, reference, limit)
     status = flag_reasons(stream.flags) if stream.flags is not None else np.full(len(stream.time), "", dtype=object)
     status = np.where(sc.weak, np.where(status == "", "short_collar_geometry", status + "+short_collar_geometry"), status)
+    # a row says ok only with its angles
+    blank = ~(np.isfinite(sc.inclination) & np.isfinite(sc.azimuth_true))
+    status = np.where(blank & (status == ""), "no_estimate", status)
     status = np.where(status == "", "ok", status).astype(object)
     mtf = magnetic_toolface(stream.mag[:, 0], stream.mag[:, 1])
     return SurveyResult(

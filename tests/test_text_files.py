@@ -103,3 +103,26 @@ def test_command_line_mistakes_are_one_line(cli, good, tmp_path, args, needle):
     p = cli(*args)
     assert p.returncode == 2 and len(p.stderr.strip().splitlines()) == 1 and needle in p.stderr, p.stderr
     assert p.stderr.startswith("nearbit: ")
+
+
+@pytest.mark.parametrize("column,kind", [("time_s", "timestamp"), ("acc_x", "bool"), ("gyr_z", "string")])
+def test_parquet_columns_that_are_not_numbers(cli, good, tmp_path, column, kind):
+    import pyarrow as pa
+    import pyarrow.parquet as pq
+
+    from nearbit.streams.io import read_table
+
+    cols = read_table(good)
+    arrays = {k: pa.array(v) for k, v in cols.items()}
+    n = len(cols["time_s"])
+    if kind == "timestamp":
+        arrays[column] = pa.array((cols["time_s"] * 1e6).astype("int64"), type=pa.timestamp("us"))
+    elif kind == "bool":
+        arrays[column] = pa.array(cols[column] > 0)
+    else:
+        arrays[column] = pa.array([f"{x:.4f}" for x in cols[column]])
+    path = tmp_path / "s.parquet"
+    pq.write_table(pa.table(arrays), path)
+    assert n > 0
+    p = cli("process", path, "-o", tmp_path / "r.csv", *REF)
+    assert p.returncode == 2 and len(p.stderr.strip().splitlines()) == 1 and f"column '{column}'" in p.stderr, p.stderr

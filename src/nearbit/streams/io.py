@@ -239,6 +239,8 @@ def read_stream(
         raise StreamError(f"{path}: is a directory, not a stream file")
     report = ReadReport()
     if path.suffix.lower() in (".parquet", ".pq"):
+        import pyarrow as pa
+
         table = _table_from_parquet(path)
         names = list(table.column_names)
         _check_columns(path, names, report)
@@ -246,6 +248,11 @@ def read_stream(
         for c in REQUIRED_COLUMNS + OPTIONAL_COLUMNS:
             if c in names:
                 arr = table.column(c)
+                # a timestamp or a boolean casts to numbers, but not to seconds or readings
+                if not (pa.types.is_floating(arr.type) or pa.types.is_integer(arr.type)
+                        or pa.types.is_decimal(arr.type) or pa.types.is_null(arr.type)):
+                    raise StreamError(f"{path}: column '{c}' is {arr.type}, not a number"
+                                      + (" (time_s is seconds from any origin, as numbers)" if c == "time_s" else ""))
                 try:
                     cols[c] = arr.to_numpy(zero_copy_only=False).astype(float)
                 except (TypeError, ValueError):

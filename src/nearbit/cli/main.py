@@ -19,7 +19,7 @@ from ..config import ConfigError
 from ..sim.scenario import ScenarioError
 from ..streams.io import StreamError
 from .errors import UserError
-from .options import RANGES, check_not_input, check_range, reference_from_options, reference_options
+from .options import RANGES, check_not_input, check_range, in_range, reference_from_options, reference_options
 
 EXIT_USAGE = 2
 
@@ -71,9 +71,10 @@ unit_options = [
     click.option("--depth-unit", type=click.Choice(["m", "ft"]), default="m", show_default=True,
                  help="unit of md_m in the input"),
     click.option("--accel-range-g", type=float, default=None,
-                 help="accelerometer full scale (g); readings at it are saturated (default: detect clipping)"),
-    click.option("--mag-range-ut", type=float, default=None, help="fluxgate full scale (µT)"),
-    click.option("--gyro-range-dps", type=float, default=None, help="gyro full scale (deg/s)"),
+                 help="accelerometer full scale (g); readings at it are saturated (default: detect clipping), "
+                      f"{in_range('--accel-range-g')}"),
+    click.option("--mag-range-ut", type=float, default=None, help=f"fluxgate full scale (µT), {in_range('--mag-range-ut')}"),
+    click.option("--gyro-range-dps", type=float, default=None, help=f"gyro full scale (deg/s), {in_range('--gyro-range-dps')}"),
 ]
 
 
@@ -151,7 +152,7 @@ def simulate(scenario, out_dir, duration_s, seed, fmt):
 @click.argument("sensors", type=click.Path(dir_okay=False))
 @click.option("-o", "--output", required=True, type=click.Path(dir_okay=False), help="RESULT.csv (or .parquet)")
 @reference_options
-@click.option("--accel-offset-m", default="0,0", show_default=True, help="radial offset RX,RY of the accelerometers, m")
+@click.option("--accel-offset-m", default="0,0", show_default=True, help=f"radial offset RX,RY of the accelerometers, m, each {in_range('--accel-offset-m')}")
 @click.option("--method", default=None,
               help="nearbit (default, the project's best, real time) | nearbit-offline (memory data) | paper | direct")
 @click.option("--config", "config_path", type=click.Path(dir_okay=False), default=None,

@@ -8,28 +8,6 @@ from .errors import UserError
 
 
 
-def reference_options(fn):
-    """The reference-field options shared by process, qc and axial."""
-    opts = [
-        click.option("--field-ut", type=float, default=None, help="reference total field F, µT"),
-        click.option("--dip-deg", type=float, default=None, help="reference dip, degrees, down positive"),
-        click.option("--declination-deg", type=float, default=None,
-                     help="declination, degrees east positive (default 0, or the model's with --lat/--lon/--date)"),
-        click.option("--lat", type=float, default=None, help="site latitude, degrees north (with --lon, --date)"),
-        click.option("--lon", type=float, default=None, help="site longitude, degrees east"),
-        click.option("--date", "date_text", default=None, help="survey date YYYY-MM-DD"),
-        click.option("--alt-m", type=float, default=0.0, show_default=True,
-                     help="altitude above the ellipsoid, m (negative below), with --lat/--lon"),
-        click.option("--model", type=click.Choice(["igrf", "wmm"]), default="igrf", show_default=True,
-                     help="geomagnetic model for --lat/--lon/--date"),
-        click.option("--gravity", "gravity_ms2", type=float, default=9.80665, show_default=True,
-                     help="reference gravity, m/s²"),
-    ]
-    for opt in reversed(opts):
-        fn = opt(fn)
-    return fn
-
-
 #: the range every numeric option must lie in: (low, high, low is allowed, high is allowed);
 #: checked where the value is parsed, with one line naming the option
 RANGES = {
@@ -47,6 +25,35 @@ RANGES = {
     "--min-stop-s": (0.0, 1e6, False, True),
     "--convergence-deg": (-10.0, 10.0, True, True),  # grid convergence within a UTM zone is < 4°
 }
+
+
+def in_range(name) -> str:
+    """The accepted range of an option, for its --help."""
+    lo, hi, lo_in, hi_in = RANGES[name]
+    return f"{'[' if lo_in else '('}{lo:g}, {hi:g}{']' if hi_in else ')'}"
+
+
+def reference_options(fn):
+    """The reference-field options shared by process, qc and axial."""
+    opts = [
+        click.option("--field-ut", type=float, default=None, help=f"reference total field F, µT, {in_range('--field-ut')}"),
+        click.option("--dip-deg", type=float, default=None, help=f"reference dip, degrees, down positive, {in_range('--dip-deg')}"),
+        click.option("--declination-deg", type=float, default=None,
+                     help="declination, degrees east positive (default 0, or the model's with --lat/--lon/--date), "
+                          f"{in_range('--declination-deg')}"),
+        click.option("--lat", type=float, default=None, help="site latitude, degrees north (with --lon, --date)"),
+        click.option("--lon", type=float, default=None, help="site longitude, degrees east"),
+        click.option("--date", "date_text", default=None, help="survey date YYYY-MM-DD"),
+        click.option("--alt-m", type=float, default=0.0, show_default=True,
+                     help=f"altitude above the ellipsoid, m (negative below), with --lat/--lon, {in_range('--alt-m')}"),
+        click.option("--model", type=click.Choice(["igrf", "wmm"]), default="igrf", show_default=True,
+                     help="geomagnetic model for --lat/--lon/--date"),
+        click.option("--gravity", "gravity_ms2", type=float, default=9.80665, show_default=True,
+                     help=f"reference gravity, m/s², {in_range('--gravity')}"),
+    ]
+    for opt in reversed(opts):
+        fn = opt(fn)
+    return fn
 
 
 def check_range(name, value):

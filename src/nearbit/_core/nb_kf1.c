@@ -663,18 +663,23 @@ static void reacquire_heading(nb_kf1_state *st, const double mc[3], const double
     st->n_reacquired += 1;
 }
 
+/* _axial_observable: the tool axis lies out of the plane perpendicular to the magnetic
+ * meridian by at least axial_bias_min_obs */
+static int axial_observable(const nb_kf1_state *st, double c[3][3]) {
+    double hn = py_max(hypot(st->m_n[0], st->m_n[1]), 1e-12);
+    double hh0 = st->m_n[0] / hn, hh1 = st->m_n[1] / hn;
+    double dz = c[0][2] * -hh1 + c[1][2] * hh0; /* tool axis . magnetic east */
+    return sqrt(py_max(1.0 - dz * dz, 0.0)) >= st->s.axial_bias_min_obs;
+}
+
 /* _axial_step: the axial-bias change that makes the low-passed field the reference (NaN: none) */
 static double axial_step(const nb_kf1_state *st, const double avg[3], double c[3][3], double F, double tol_dip,
                          const double nu[3], double S[6][6]) {
     const nb_kf1_settings *s = &st->s;
-    double hn, hh0, hh1, dz, h2, z_new, db, sin_dip, dip, v[6], Sc[6][6], d2;
+    double h2, z_new, db, sin_dip, dip, v[6], Sc[6][6], d2;
     int i, j;
     if (s->axial_mag_bias_ut <= 0.0) return NAN;
-    hn = py_max(hypot(st->m_n[0], st->m_n[1]), 1e-12);
-    hh0 = st->m_n[0] / hn;
-    hh1 = st->m_n[1] / hn;
-    dz = c[0][2] * -hh1 + c[1][2] * hh0; /* tool axis . magnetic east */
-    if (sqrt(py_max(1.0 - dz * dz, 0.0)) < s->axial_bias_min_obs) return NAN;
+    if (!axial_observable(st, c)) return NAN;
     h2 = F * F - avg[0] * avg[0] - avg[1] * avg[1];
     if (!(h2 > 0.0)) return NAN;
     z_new = copysign(sqrt(h2), avg[2]);
@@ -784,7 +789,7 @@ static int mag_check(nb_kf1_state *st, double t, const double mag[3]) {
 static void mag_update(nb_kf1_state *st, const double mag[3]) {
     static const double sin_vertical = 0.052335956242943835; /* sin 3 deg */
     double c[3][3], gb[3], hm[3], H[6][NX], m_eff[3], proj[NX][NX], u2[3] = {0.0, 0.0, 0.0};
-    double Rd[6], z[6], dx[NX], ci, si, hh0, hh1, hn, em[3], dz, obs;
+    double Rd[6], z[6], dx[NX], ci, si;
     int i, j;
     dcm(st->q, c);
     for (i = 0; i < 3; ++i) gb[i] = c[2][i];
@@ -805,15 +810,7 @@ static void mag_update(nb_kf1_state *st, const double mag[3]) {
                 for (j = 0; j < 3; ++j) proj[i][j] += w * (u2[i] * u2[j]);
         }
     }
-    hn = py_max(hypot(st->m_n[0], st->m_n[1]), 1e-12);
-    hh0 = st->m_n[0] / hn;
-    hh1 = st->m_n[1] / hn;
-    em[0] = -hh1;
-    em[1] = hh0;
-    em[2] = 0.0;
-    dz = c[0][2] * em[0] + c[1][2] * em[1] + c[2][2] * em[2];
-    obs = sqrt(py_max(1.0 - dz * dz, 0.0));
-    if (obs < st->s.axial_bias_min_obs) proj[6][6] = 0.0;
+    if (!axial_observable(st, c)) proj[6][6] = 0.0;
     for (i = 0; i < 3; ++i) {
         Rd[i] = st->s.mag_noise_ut * st->s.mag_noise_ut;
         z[i] = mag[i] - hm[i];

@@ -551,6 +551,14 @@ class AttitudeEKF:
         self.n_reacquired += 1
         return True
 
+    def _axial_observable(self, c):
+        """Is the axial fluxgate bias observable at attitude C_bn = c? Where the tool axis
+        lies out of the plane perpendicular to the magnetic meridian by more than
+        axial_bias_min_obs (√(1 − (axis · magnetic east)²) = √(1 − sin²I sin²A_m))."""
+        hh = self.m_n[:2] / max(float(np.hypot(self.m_n[0], self.m_n[1])), 1e-12)
+        dz = float(c[0, 2] * -hh[1] + c[1, 2] * hh[0])  # tool axis · magnetic east
+        return bool(np.sqrt(max(1.0 - dz * dz, 0.0)) >= self.s.axial_bias_min_obs)
+
     def _axial_step(self, avg, c, F, tol_dip, nu, S):
         """The change of the axial fluxgate bias (µT) that makes the low-passed field the
         reference in total field and dip and the reading agree with the prediction, or NaN
@@ -561,9 +569,7 @@ class AttitudeEKF:
         s = self.s
         if s.axial_mag_bias_ut <= 0.0:
             return np.nan
-        hh = self.m_n[:2] / max(float(np.hypot(self.m_n[0], self.m_n[1])), 1e-12)
-        dz = float(c[0, 2] * -hh[1] + c[1, 2] * hh[0])  # tool axis · magnetic east
-        if np.sqrt(max(1.0 - dz * dz, 0.0)) < s.axial_bias_min_obs:
+        if not self._axial_observable(c):
             return np.nan
         h2 = F * F - avg[0] * avg[0] - avg[1] * avg[1]
         if not h2 > 0.0:
@@ -623,12 +629,7 @@ class AttitudeEKF:
             if si > 1e-9:
                 u2 = (np.array([0.0, 0.0, 1.0]) - ci * gb) / si
                 proj[:3, :3] += w * np.outer(u2, u2)
-        # the axial bias is observable where the axis is out of the plane ⟂ to the magnetic
-        # meridian
-        hh = self.m_n[:2] / max(float(np.hypot(self.m_n[0], self.m_n[1])), 1e-12)
-        east_mag = np.array([-hh[1], hh[0], 0.0])  # magnetic east, NED
-        obs = np.sqrt(max(1.0 - float(c[:, 2] @ east_mag) ** 2, 0.0))
-        if obs < self.s.axial_bias_min_obs:
+        if not self._axial_observable(c):
             proj[6, 6] = 0.0
         dx = self._kalman(H, np.eye(3) * self.s.mag_noise_ut**2, mag - hm, proj)
         if sharpen:

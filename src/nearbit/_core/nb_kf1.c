@@ -702,10 +702,12 @@ static double axial_step(const nb_kf1_state *st, const double avg[3], double c[3
     return (d2 <= s->mag_gate_sigma * s->mag_gate_sigma) ? db : NAN;
 }
 
-/* _mag_check: 1 when the reading is the reference field (see the Python docstring) */
-static int mag_check(nb_kf1_state *st, double t, const double mag[3]) {
+/* _mag_check: 1 when the reading is the reference field (see the Python docstring); c, hm, H
+ * then hold the linearisation at the current state, for mag_update */
+static int mag_check(nb_kf1_state *st, double t, const double mag[3], double c[3][3], double hm[3],
+                     double H[6][NX]) {
     const nb_kf1_settings *s = &st->s;
-    double c[3][3], gb[3], mc[3], mh[3], res[2], x[3], hm[3], H[6][NX], m_eff[3], S[6][6], Sw[6][6], nu[6], sol[6];
+    double gb[3], mc[3], mh[3], res[2], x[3], m_eff[3], S[6][6], Sw[6][6], nu[6], sol[6];
     double F, nb, sin_dip, lam, cos_dip, sig_bz, sig_tilt, ddip_db, tol_b, tol_d, xpx, d2, db;
     double *avg = st->mag_avg;
     int qc_ok, inno_ok, i, j, k;
@@ -763,6 +765,8 @@ static int mag_check(nb_kf1_state *st, double t, const double mag[3]) {
         /* QC has passed all along, the innovation failed all along: the heading is lost */
         reacquire_heading(st, mc, m_eff);
         st->t_inno_good = t;
+        dcm(st->q, c);
+        mag_model(st, c, hm, H, m_eff);
         return 1;
     }
     db = qc_ok ? NAN : axial_step(st, avg, c, F, s->mag_dip_tol_deg * NB_DEG + 2.0 * sig_tilt, nu, S);
@@ -782,18 +786,19 @@ static int mag_check(nb_kf1_state *st, double t, const double mag[3]) {
     st->t_qc_bad = st->t_axial_since = NAN;
     st->t_inno_good = t;
     st->n_reacquired += 1;
+    mag_model(st, c, hm, H, m_eff); /* the new bias moves the predicted reading */
     return 1;
 }
 
-/* _mag_update: fluxgate update of an accepted reading (see the Python docstring) */
-static void mag_update(nb_kf1_state *st, const double mag[3]) {
+/* _mag_update: fluxgate update of an accepted reading, linearised by mag_check (see the
+ * Python docstring) */
+static void mag_update(nb_kf1_state *st, const double mag[3], double c[3][3], const double hm[3],
+                       double H[6][NX]) {
     static const double sin_vertical = 0.052335956242943835; /* sin 3 deg */
-    double c[3][3], gb[3], hm[3], H[6][NX], m_eff[3], proj[NX][NX], u2[3] = {0.0, 0.0, 0.0};
+    double gb[3], proj[NX][NX], u2[3] = {0.0, 0.0, 0.0};
     double Rd[6], z[6], dx[NX], ci, si;
     int i, j;
-    dcm(st->q, c);
     for (i = 0; i < 3; ++i) gb[i] = c[2][i];
-    mag_model(st, c, hm, H, m_eff);
     for (i = 0; i < NX; ++i)
         for (j = 0; j < NX; ++j) proj[i][j] = (i == j) ? 1.0 : 0.0;
     ci = gb[2];
@@ -841,8 +846,9 @@ static int measure(nb_kf1_state *st, double t, const double acc[3], const double
                    int use_acc, int use_mag) {
     int used;
     if (use_mag) {
-        if (mag_check(st, t, mag)) {
-            mag_update(st, mag);
+        double c[3][3], hm[3], H[6][NX];
+        if (mag_check(st, t, mag, c, hm, H)) {
+            mag_update(st, mag, c, hm, H);
             if (use_acc) accel_update(st, acc, acc_raw);
             return NB_KF1_OK;
         }

@@ -456,7 +456,9 @@ class AttitudeEKF:
         return hm, H, m_eff
 
     def _mag_check(self, t, mag):
-        """Is this fluxgate reading the reference field? Three tests, any failure rejects it:
+        """Is this fluxgate reading the reference field? Returns the linearisation for
+        :meth:`_mag_update` (C_bn, predicted reading, Jacobian; computed once for both) when
+        it is, None when it is not. Three tests, any failure rejects it:
 
         * total field: |B − b_z e_z| − F within mag_total_tol_ut;
         * dip: the angle between the reading and the filter's gravity direction, less the
@@ -493,7 +495,7 @@ class AttitudeEKF:
         F = float(np.sqrt(self.m_n @ self.m_n))
         mc = np.array([mag[0], mag[1], mag[2] - self.mag_bias_z])
         if not np.linalg.norm(mc) > 0.0:
-            return False
+            return None
         # the tests read the low-passed field, de-rotated by the gyro into the current tool
         # frame (so the average is of one vector, and the current tilt reads its dip)
         lam = min(1.0, self._dt / s.mag_test_tc_s)
@@ -526,21 +528,22 @@ class AttitudeEKF:
         if inno_ok:
             self._t_inno_good = t
         if qc_ok and inno_ok:
-            return not (t - self._t_mag_bad < s.mag_return_s)  # NaN (never bad): False
+            # back to the fluxgates only once they have passed for mag_return_s (NaN: never bad)
+            return None if t - self._t_mag_bad < s.mag_return_s else (c, hm, H)
         self._t_mag_bad = t
         if qc_ok and not (t - self._t_qc_bad < s.mag_reacquire_s) and not (t - self._t_inno_good < s.mag_reacquire_s):
             # QC has passed all along, the innovation failed all along: the heading is lost
             self._reacquire_heading(mc, m_eff)
             self._t_inno_good = t
-            return True
+            return self._linearise()
         db = np.nan if qc_ok else self._axial_step(avg, c, F, s.mag_dip_tol_deg * DEG + 2.0 * sig_tilt, nu, S)
         if not np.isfinite(db):
             self._t_axial_since = np.nan
-            return False
+            return None
         if not np.isfinite(self._t_axial_since):
             self._t_axial_since = t
         if t - self._t_axial_since < s.axial_refit_s:
-            return False
+            return None
         # the string's magnetisation changed: take the new axial bias, with its prior σ
         self.mag_bias_z += db
         self.P[6, :] = 0.0
@@ -549,7 +552,13 @@ class AttitudeEKF:
         self._t_qc_bad = self._t_axial_since = np.nan
         self._t_inno_good = t
         self.n_reacquired += 1
-        return True
+        return self._linearise()
+
+    def _linearise(self):
+        """C_bn, the predicted fluxgate reading and its Jacobian at the current state."""
+        c = _dcm(self.q)
+        hm, H, _ = self._mag_model(c)
+        return c, hm, H
 
     def _axial_observable(self, c):
         """Is the axial fluxgate bias observable at attitude C_bn = c? Where the tool axis
@@ -599,8 +608,9 @@ class AttitudeEKF:
         self.P[:3, :3] += (self.s.reopen_deg * DEG) ** 2 * np.outer(gb, gb)
         self.n_reacquired += 1
 
-    def _mag_update(self, mag):
-        """Fluxgate update of a reading :meth:`_mag_check` accepted.
+    def _mag_update(self, mag, lin):
+        """Fluxgate update of a reading :meth:`_mag_check` accepted; lin: the linearisation
+        (C_bn, predicted reading, Jacobian) the check left, at the current state.
 
         The reading is the reference field (within survey QC and the filter's prediction),
         so it may sharpen inclination, but only as far as the reference dip is known: the
@@ -612,9 +622,8 @@ class AttitudeEKF:
         rotations (a rotation vector in their span would move inclination at second order).
         The axial fluxgate bias is corrected only where it is observable
         (axial_bias_min_obs); elsewhere it and the heading would trade."""
-        c = _dcm(self.q)
+        c, hm, H = lin
         gb = c[2]
-        hm, H, _ = self._mag_model(c)
         proj = self._proj
         proj[:] = self._eye
         ci = float(gb[2])
@@ -651,8 +660,9 @@ class AttitudeEKF:
         estimate; under 3 g at 50 Hz the other order left 12 % more inclination error).
         Returns 'ok', 'mag_disturbed' (the fluxgates were rejected) or 'predicted'."""
         if use_mag:
-            if self._mag_check(t, mag):
-                self._mag_update(mag)
+            lin = self._mag_check(t, mag)
+            if lin is not None:
+                self._mag_update(mag, lin)
                 if use_acc:
                     self._accel_update(acc, acc_raw)
                 return "ok"

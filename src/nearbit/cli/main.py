@@ -159,7 +159,7 @@ def simulate(scenario, out_dir, duration_s, seed, fmt):
               help="method settings, TOML with a [paper] or [nearbit] table")
 @click.option("--dip-sigma-deg", type=float, default=None,
               help="how well the reference dip is known, 1σ degrees (default: the method's, 0.15; "
-                   "0 for a simulated run's exact reference)")
+                   f"0 for a simulated run's exact reference), {in_range('--dip-sigma-deg')}")
 @with_unit_options
 @report_user_errors
 def process(sensors, output, field_ut, dip_deg, declination_deg, lat, lon, date_text, alt_m, model, gravity_ms2,
@@ -184,9 +184,7 @@ def process(sensors, output, field_ut, dip_deg, declination_deg, lat, lon, date_
     reference = reference_from_options(field_ut, dip_deg, declination_deg, lat, lon, date_text, alt_m, model,
                                        gravity_ms2)
     if dip_sigma_deg is not None:
-        if not (np.isfinite(dip_sigma_deg) and 0.0 <= dip_sigma_deg <= 10.0):
-            raise UserError(f"--dip-sigma-deg {dip_sigma_deg:g}: must be within 0-10°")
-        reference = dataclasses.replace(reference, dip_sigma_deg=float(dip_sigma_deg))
+        reference = dataclasses.replace(reference, dip_sigma_deg=check_range("--dip-sigma-deg", dip_sigma_deg))
     offset = parse_pair(accel_offset_m, "--accel-offset-m")
     config = None
     if config_path:

@@ -15,6 +15,7 @@ RANGES = {
     "--dip-deg": (-90.0, 90.0, True, True),
     "--declination-deg": (-180.0, 180.0, True, True),
     "--gravity": (9.7, 9.9, True, True),  # m/s², anywhere a tool can be
+    "--dip-sigma-deg": (0.0, 10.0, True, True),
     "--alt-m": (-20000.0, 20000.0, True, True),
     "--accel-range-g": (0.0, 1000.0, False, True),
     "--mag-range-ut": (0.0, 10000.0, False, True),

@@ -75,10 +75,11 @@ def test_end_to_end(runs, name):
         v = result[c][np.isfinite(result[c])]
         assert (v >= 0).all() and (v < 360).all()
     status = result["status"].astype(str)
-    assert set(status) <= {"ok", "near_vertical", "along_field", "near_vertical+along_field"}
-    inclined = truth["inc_deg"] >= 5.0
-    if inclined.any():
-        assert np.mean(status[inclined] == "ok") > 0.99
+    # the direct method on a rotating, vibrating tool: no row is a static survey, and says so
+    reasons = set("+".join(status).split("+"))
+    assert reasons <= {"ok", "near_vertical", "along_field", "not_at_rest", "qc_fail"}
+    moving = truth["rpm"] > 0.5 if "rpm" in truth else np.ones(n, bool)
+    assert all("not_at_rest" in s for s in status[moving])
     np.testing.assert_array_equal(~np.isfinite(result["gtf_deg"]), np.char.find(status, "near_vertical") >= 0)
     np.testing.assert_array_equal(~np.isfinite(result["mtf_deg"]), np.char.find(status, "along_field") >= 0)
     stats = json.loads(steps["evaluate"].stdout)

@@ -25,6 +25,7 @@ import nearbit
 from nearbit.fusion import kf1 as kf1_mod
 from nearbit.fusion.kf1 import HAVE_CORE, AttitudeEKF, AttitudeFilterSettings
 from nearbit.conventions.rotations import dcm_from_quat
+from nearbit.fusion.kf1 import angles_from_quat
 from nearbit.sim import scenario_from_dict, simulate
 
 needs_core = pytest.mark.skipif(not HAVE_CORE, reason="the compiled KF1 core (nearbit._core._kf1) is not built")
@@ -119,6 +120,11 @@ def _case(stream, kind):
         c = dcm_from_quat(_truth_q(stream))
         mag[300:] += np.einsum("nji,j->ni", c[300:], rz @ m_n - m_n)
         kw = dict(acc_raw=acc)
+    elif kind == "no_fluxgates":
+        # no fluxgate reading for the first 4 s: aligned on gravity alone (no heading), then
+        # the heading is acquired once the field has been the reference for mag_return_s
+        mag[:400] = np.nan
+        kw = dict(acc_raw=acc)
     elif kind == "never_trusted":
         # the fluxgates are never trusted: the alignment gives up waiting after align_wait_s
         kw = dict(mag_trusted=np.zeros(n, bool))
@@ -170,7 +176,7 @@ def test_have_core_is_exposed():
 @needs_core
 @pytest.mark.parametrize("axial_ut", [0.0, 2.0], ids=["axial_off", "axial_on"])
 @pytest.mark.parametrize("kind", ["plain", "dirty", "reversed", "never_trusted", "disturbed",
-                                  "disturbed_projected", "heading_jump"])
+                                  "disturbed_projected", "heading_jump", "no_fluxgates"])
 def test_c_batch_equals_python_reference(stream, kind, axial_ut, monkeypatch):
     s = AttitudeFilterSettings(axial_mag_bias_ut=axial_ut, align_wait_s=1.5,
                                mag_sharpens_inclination=kind != "disturbed_projected")
@@ -178,6 +184,8 @@ def test_c_batch_equals_python_reference(stream, kind, axial_ut, monkeypatch):
         # short re-acquisition times, so the 7.5 s stream reaches the heading and the axial
         # bias re-acquisitions
         s = AttitudeFilterSettings(**{**s.__dict__, "mag_reacquire_s": 0.5, "axial_refit_s": 0.3})
+    if kind == "no_fluxgates":
+        s = AttitudeFilterSettings(**{**s.__dict__, "align_max_s": 1.0})
     kind = kind.replace("_projected", "")
     args, kw = _case(stream, kind)
     py, e_py = _run(stream, s, args, kw, True, monkeypatch)
@@ -193,6 +201,16 @@ def test_c_batch_equals_python_reference(stream, kind, axial_ut, monkeypatch):
         assert "mag_disturbed" in status and e_py.n_mag_rejected > 50
         if axial_ut > 0:
             assert e_py.n_reacquired > 0
+    if kind == "no_fluxgates":
+        assert "no_heading" in status
+    if kind == "no_fluxgates" and axial_ut > 0:  # without the axial state the field never passes
+        first_ok = list(py[2]).index("ok")
+        assert set(py[2][:first_ok]) == {"warm_up", "no_heading"} and first_ok > 400
+        assert e_py.heading_known and e_c.heading_known
+        # after the acquisition the heading is the truth's (gravity and one field reading)
+        _, azi_est, _ = angles_from_quat(py[0][first_ok:first_ok + 1])
+        _, azi_true, _ = angles_from_quat(_truth_q(stream)[first_ok:first_ok + 1])
+        assert abs((np.degrees(azi_est - azi_true)[0] + 180) % 360 - 180) < 3.0
     if kind == "heading_jump" and axial_ut > 0:
         assert "mag_disturbed" in status and e_py.n_reacquired > 0
     assert e_c.n_mag_rejected == e_py.n_mag_rejected and e_c.n_reacquired == e_py.n_reacquired

@@ -37,9 +37,14 @@ def test_direct_gives_the_truth_on_noise_free_data(scenario):
     field = np.array([np.cos(f[0]) * np.cos(f[1]), np.cos(f[0]) * np.sin(f[1]), np.sin(f[0])])
     along = np.abs(axis @ field) > np.cos(np.radians(3.0))
     assert along.any() and not along.all()
-    np.testing.assert_array_equal(res.status == "along_field", along)
+    np.testing.assert_array_equal(np.char.find(res.status.astype(str), "along_field") >= 0, along)
     np.testing.assert_array_equal(np.isnan(res.mtf), along)
-    assert set(res.status) == {"ok", "along_field"}
+    # exact readings pass survey QC; where the tool turns they are no static survey (say so)
+    moving = np.any(np.abs(stream.gyr) >= 0.03, axis=1)
+    assert moving.any() and not moving.all()
+    np.testing.assert_array_equal(np.char.find(res.status.astype(str), "not_at_rest") >= 0, moving)
+    assert set(res.status) <= {"ok", "along_field", "not_at_rest", "along_field+not_at_rest"}
+    assert "qc_fail" not in "".join(res.status)
     for a in ("azi", "gtf", "mtf"):
         d = np.abs((getattr(res, a) - tc[f"{a}_deg"] + 180.0) % 360.0 - 180.0)
         assert np.nanmax(d) < 1e-9, a  # azimuth: magnetic + the declination of 7.25°
@@ -67,12 +72,19 @@ def test_direct_flags_and_status(clean_stream):
     acc[[3, 4], 0] = np.nan
     res = process_direct(SensorStream(s.time, acc, s.mag, s.gyr, flags=flags), s.reference)
     assert len(res) == len(s)
-    assert list(res.status[[3, 10, 20, 21]]) == ["nan_reading", "saturated", "time_gap", "nan_reading+time_gap"]
+    # the stream rotates: every usable row is also no static survey
+    assert list(res.status[[3, 10, 20, 21]]) == ["nan_reading", "saturated", "time_gap+not_at_rest",
+                                                 "nan_reading+time_gap"]
     for k in (3, 4, 10, 21):
         assert np.isnan([res.inc[k], res.azi[k], res.gtf[k], res.mtf[k]]).all()
     assert np.isfinite([res.inc[20], res.azi[20], res.gtf[20], res.mtf[20]]).all()
-    assert (res.status == "ok").sum() == len(s) - 5
-    ok = res.status == "ok"
+    # the spin-up starts from rest: its first rows are a static survey
+    moving = np.any(np.abs(s.gyr) >= 0.03, axis=1)
+    usable = np.ones(len(s), bool)
+    usable[[3, 4, 10, 21]] = False
+    np.testing.assert_array_equal(np.char.find(res.status.astype(str), "not_at_rest") >= 0, moving & usable)
+    assert (res.status[~moving] == "ok").sum() >= 3
+    ok = np.isin(res.status, ["ok", "not_at_rest"])
     assert (res.inc[ok] >= 0).all() and (res.inc[ok] <= 180).all()
     for a in (res.azi, res.gtf, res.mtf):
         assert (a[ok] >= 0).all() and (a[ok] < 360).all()

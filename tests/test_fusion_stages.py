@@ -498,6 +498,11 @@ def test_m7_reports_near_vertical_and_along_field_geometry():
                                             np.full(4, 0.3), dip, np.full(4, 0.7), s)
     assert vertical.tolist() == [True, True, True, False]
     assert np.isnan(gtf[:3]).all() and np.isfinite(gtf[3])
+    # an inclination within 3σ of zero is near vertical too: 1.5 ± 0.4° is, 1.5 ± 0.3° is not
+    for sigma, expect in ((0.4, True), (0.3, False)):
+        gtf, vertical, _ = dynamic_toolface(np.array([1.5 * DEG]), np.array([1.0]), np.array([0.3]), dip,
+                                            np.array([0.7]), s, inc_sigma=np.array([sigma * DEG]))
+        assert vertical[0] == expect and np.isnan(gtf[0]) == expect
     # along the field: axis at I = 90° − θ, A_mag = 0 (parallel) and I = 90° + θ, A = 180°
     # (antiparallel); 2.9° off still counts, 3.5° does not; GTF falls back to the given one
     inc = np.array([90.0 - 55.8, 90.0 + 55.8, 90.0 - 55.8 + 2.9, 90.0 - 55.8 + 3.5]) * DEG

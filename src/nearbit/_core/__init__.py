@@ -18,7 +18,7 @@ except ImportError:  # no compiler when installed: the pure-Python path serves
 HAVE_KF1 = _kf1 is not None
 
 #: status codes of the C core, indexed as the strings AttitudeEKF uses
-KF1_STATUS = np.array(["warm_up", "ok", "predicted", "mag_disturbed"], dtype=object)
+KF1_STATUS = np.array(["warm_up", "ok", "predicted", "mag_disturbed", "no_heading"], dtype=object)
 
 
 def _flags(x, n, what):

@@ -229,6 +229,8 @@ void nb_kf1_init(nb_kf1_state *st, const nb_kf1_settings *settings, const double
     st->mag_avg[0] = st->mag_avg[1] = st->mag_avg[2] = NAN;
     st->mag_avg_bz = 0.0;
     st->t_mag_bad = st->t_qc_bad = st->t_inno_good = st->t_axial_since = NAN;
+    st->t_heading_since = NAN;
+    st->heading_known = 1;
     for (i = 0; i < NX; ++i)
         for (j = 0; j < NX; ++j) st->P[i][j] = 0.0;
     st->aligned = 0;
@@ -238,11 +240,14 @@ void nb_kf1_init(nb_kf1_state *st, const nb_kf1_settings *settings, const double
     for (i = 0; i < 3; ++i) {
         st->sum_g[i] = 0.0;
         st->sum_b[i] = 0.0;
+        st->sum_ga[i] = 0.0;
         st->w_prev[i] = NAN;
         st->vib[i] = NAN;
     }
     st->sum_gg = 0.0;
     st->n_align = 0;
+    st->sum_gga = 0.0;
+    st->n_ga = 0;
     st->t0 = NAN;
     st->t_first = NAN;
     st->t_prev = NAN;
@@ -355,8 +360,11 @@ static void reset_alignment(nb_kf1_state *st) {
     for (i = 0; i < 3; ++i) {
         st->sum_g[i] = 0.0;
         st->sum_b[i] = 0.0;
+        st->sum_ga[i] = 0.0;
     }
     st->sum_gg = 0.0;
+    st->n_ga = 0;
+    st->sum_gga = 0.0;
     st->q_rel[0] = 1.0; st->q_rel[1] = 0.0; st->q_rel[2] = 0.0; st->q_rel[3] = 0.0;
 }
 
@@ -365,15 +373,22 @@ static void accumulate_alignment(nb_kf1_state *st, const double w[3], double dt,
                                  const double mag[3]) {
     double c[3][3];
     int i;
-    if (st->n_align > 0) rotate_by(st->q_rel, w[0] * dt, w[1] * dt, w[2] * dt);
-    if (finite3(acc) && finite3(mag)) {
+    if (st->n_ga > 0) rotate_by(st->q_rel, w[0] * dt, w[1] * dt, w[2] * dt);
+    if (finite3(acc)) {
+        double ga[3], aa = acc[0] * acc[0] + acc[1] * acc[1] + acc[2] * acc[2];
         dcm(st->q_rel, c);
-        for (i = 0; i < 3; ++i) {
-            st->sum_g[i] += c[i][0] * acc[0] + c[i][1] * acc[1] + c[i][2] * acc[2];
-            st->sum_b[i] += c[i][0] * mag[0] + c[i][1] * mag[1] + c[i][2] * mag[2];
+        for (i = 0; i < 3; ++i) ga[i] = c[i][0] * acc[0] + c[i][1] * acc[1] + c[i][2] * acc[2];
+        for (i = 0; i < 3; ++i) st->sum_ga[i] += ga[i];
+        st->sum_gga += aa;
+        st->n_ga += 1;
+        if (finite3(mag)) {
+            for (i = 0; i < 3; ++i) {
+                st->sum_g[i] += ga[i];
+                st->sum_b[i] += c[i][0] * mag[0] + c[i][1] * mag[1] + c[i][2] * mag[2];
+            }
+            st->sum_gg += aa;
+            st->n_align += 1;
         }
-        st->sum_gg += acc[0] * acc[0] + acc[1] * acc[1] + acc[2] * acc[2];
-        st->n_align += 1;
     }
 }
 
@@ -458,6 +473,47 @@ static int finish_alignment(nb_kf1_state *st, double t) {
     st->t_mag_bad = t;
     st->n_mag_rejected += 1;
     return NB_KF1_MAG_DISTURBED;
+}
+
+/* _finish_gravity_alignment: no usable fluxgate reading for align_wait_s: gravity alone, an
+ * arbitrary heading with its sigma opened to 180 degrees */
+static int finish_gravity_alignment(nb_kf1_state *st) {
+    const nb_kf1_settings *s = &st->s;
+    double n = (double)st->n_ga;
+    double g0[3], gn[3], ref[3], c0[3][3], c[3][3], q0[4], r[4], gb[3];
+    double var_total, sig, s_att, a, gnorm;
+    int i, j;
+    for (i = 0; i < 3; ++i) g0[i] = st->sum_ga[i] / n;
+    a = s->accel_noise_ms2;
+    var_total = py_max(st->sum_gga / n - (g0[0] * g0[0] + g0[1] * g0[1] + g0[2] * g0[2]), 3.0 * (a * a));
+    sig = sqrt(var_total / 3.0 / n) / st->g;
+    s_att = py_min(py_max(3.0 * sig, 2.0 * NB_DEG), 30.0 * NB_DEG);
+    /* any body vector not along gravity fixes the (arbitrary) rotation about it */
+    gnorm = sqrt(g0[0] * g0[0] + g0[1] * g0[1] + g0[2] * g0[2]);
+    ref[0] = 0.0; ref[1] = 0.0; ref[2] = 0.0;
+    if (fabs(g0[0]) < 0.9 * gnorm) ref[0] = 1.0; else ref[1] = 1.0;
+    gn[0] = 0.0; gn[1] = 0.0; gn[2] = st->g;
+    triad(g0, ref, gn, st->m_n, c0);
+    quat_from_dcm(c0, q0);
+    qmul(q0, st->q_rel, r);
+    qnorm(r, st->q);
+    for (i = 0; i < 3; ++i) st->vib[i] = var_total / 3.0;
+    for (i = 0; i < NX; ++i)
+        for (j = 0; j < NX; ++j) st->P[i][j] = 0.0;
+    st->P[0][0] = st->P[1][1] = st->P[2][2] = s_att * s_att;
+    a = s->gyro_bias_dps * NB_DEG;
+    st->P[3][3] = st->P[4][4] = st->P[5][5] = a * a;
+    st->P[6][6] = s->axial_mag_bias_ut * s->axial_mag_bias_ut;
+    a = s->mag_dip_sigma_deg * NB_DEG;
+    st->P[7][7] = a * a;
+    dcm(st->q, c);
+    for (i = 0; i < 3; ++i) gb[i] = c[2][i];
+    for (i = 0; i < 3; ++i)
+        for (j = 0; j < 3; ++j) st->P[i][j] += (NB_PI * NB_PI) * (gb[i] * gb[j]);
+    st->aligned = 1;
+    st->heading_known = 0;
+    st->t_heading_since = NAN;
+    return NB_KF1_NO_HEADING;
 }
 
 /* ------------------------------------------------------------------ update */
@@ -663,6 +719,71 @@ static void reacquire_heading(nb_kf1_state *st, const double mc[3], const double
     st->n_reacquired += 1;
 }
 
+/* _acquire_heading: heading unknown; once the field has passed QC (total field, dip against the
+ * filter's gravity) on every sample for mag_return_s, solve the heading from it; 1 when done */
+static int acquire_heading(nb_kf1_state *st, double t, const double mag[3]) {
+    const nb_kf1_settings *s = &st->s;
+    double c[3][3], gb[3], mc[3], mh[3], x[3], m_eff[3], dm[3], proj[3][3], T[3][NX];
+    double F, nb, sin_dip, cos_dip, xpx, sig_tilt, sig_bz, ddip_db;
+    int good = 0, i, j, k;
+    dcm(st->q, c);
+    for (i = 0; i < 3; ++i) gb[i] = c[2][i];
+    F = sqrt(st->m_n[0] * st->m_n[0] + st->m_n[1] * st->m_n[1] + st->m_n[2] * st->m_n[2]);
+    mc[0] = mag[0];
+    mc[1] = mag[1];
+    mc[2] = mag[2] - st->mag_bias_z;
+    nb = sqrt(mc[0] * mc[0] + mc[1] * mc[1] + mc[2] * mc[2]);
+    if (nb > 0.0) {
+        sin_dip = py_min(1.0, py_max(-1.0, (mc[0] * gb[0] + mc[1] * gb[1] + mc[2] * gb[2]) / nb));
+        for (i = 0; i < 3; ++i) mh[i] = mc[i] / nb;
+        cross3(mh, gb, x);
+        cos_dip = py_max(sqrt(1.0 - sin_dip * sin_dip), 1e-3);
+        xpx = 0.0;
+        for (i = 0; i < 3; ++i)
+            for (j = 0; j < 3; ++j) xpx += x[i] * st->P[i][j] * x[j];
+        sig_tilt = sqrt(py_max(xpx, 0.0)) / cos_dip;
+        sig_bz = sqrt(py_max(st->P[6][6], 0.0));
+        ddip_db = fabs(gb[2] - sin_dip * mh[2]) / nb / cos_dip; /* rad/uT */
+        good = fabs(nb - F) <= s->mag_total_tol_ut + 2.0 * fabs(mc[2] / nb) * sig_bz &&
+               fabs(asin(sin_dip) - asin(st->m_n[2] / F)) <=
+                   s->mag_dip_tol_deg * NB_DEG + 2.0 * (sig_tilt + ddip_db * sig_bz);
+    }
+    if (!good) {
+        st->t_heading_since = NAN;
+        return 0;
+    }
+    if (!isfinite(st->t_heading_since)) st->t_heading_since = t;
+    if (t - st->t_heading_since < s->mag_return_s) return 0;
+    /* drop the unknown rotation about the vertical from P (the vertical in the tool frame is
+     * kept), then solve the heading and give it reopen_deg */
+    for (i = 0; i < 3; ++i)
+        for (j = 0; j < 3; ++j) proj[i][j] = ((i == j) ? 1.0 : 0.0) - gb[i] * gb[j];
+    for (i = 0; i < 3; ++i)
+        for (j = 0; j < NX; ++j) {
+            double acc_ = 0.0;
+            for (k = 0; k < 3; ++k) acc_ += proj[i][k] * st->P[k][j];
+            T[i][j] = acc_;
+        }
+    for (i = 0; i < 3; ++i)
+        for (j = 0; j < 3; ++j) {
+            double acc_ = 0.0;
+            for (k = 0; k < 3; ++k) acc_ += T[i][k] * proj[k][j];
+            st->P[i][j] = acc_;
+        }
+    for (i = 0; i < 3; ++i)
+        for (j = 3; j < NX; ++j) {
+            st->P[i][j] = T[i][j];
+            st->P[j][i] = T[i][j];
+        }
+    field_nav(st, m_eff, dm);
+    reacquire_heading(st, mc, m_eff);
+    st->heading_known = 1;
+    st->mag_avg[0] = st->mag_avg[1] = st->mag_avg[2] = NAN;
+    st->t_mag_bad = st->t_qc_bad = st->t_axial_since = NAN;
+    st->t_inno_good = t;
+    return 1;
+}
+
 /* _axial_observable: the tool axis lies out of the plane perpendicular to the magnetic
  * meridian by at least axial_bias_min_obs */
 static int axial_observable(const nb_kf1_state *st, double c[3][3]) {
@@ -845,6 +966,11 @@ static void mag_update(nb_kf1_state *st, const double mag[3], double c[3][3], co
 static int measure(nb_kf1_state *st, double t, const double acc[3], const double mag[3], const double acc_raw[3],
                    int use_acc, int use_mag) {
     int used;
+    if (!st->heading_known) {
+        int got = use_mag && acquire_heading(st, t, mag);
+        if (use_acc) accel_update(st, acc, acc_raw);
+        return got ? NB_KF1_OK : NB_KF1_NO_HEADING;
+    }
     if (use_mag) {
         double c[3][3], hm[3], H[6][NX];
         if (mag_check(st, t, mag, c, hm, H)) {
@@ -901,6 +1027,12 @@ int nb_kf1_update(nb_kf1_state *st, double t, const double gyr[3], const double 
         if (t - st->t0 >= st->s.align_s && st->n_align >= 3 &&
             (t - st->t0 >= st->s.align_max_s || align_sigma(st) <= st->s.align_target_deg * NB_DEG)) {
             st->status = finish_alignment(st, t);
+            return 1;
+        }
+        /* gravity alone: the whole align_max_s of averaging (no fluxgate pins the attitude) */
+        if (st->n_align < 3 && st->n_ga >= 3 && t - st->t_first >= st->s.align_wait_s &&
+            t - st->t0 >= st->s.align_max_s) {
+            st->status = finish_gravity_alignment(st);
             return 1;
         }
         st->status = NB_KF1_WARM_UP;

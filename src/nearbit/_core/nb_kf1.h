@@ -32,6 +32,7 @@ extern "C" {
 #define NB_KF1_OK 1        /* 'ok': propagated and updated by at least one sensor triad */
 #define NB_KF1_PREDICTED 2 /* 'predicted': propagated only (no usable reading, or a shock) */
 #define NB_KF1_MAG_DISTURBED 3 /* 'mag_disturbed': the fluxgate reading was not the reference field */
+#define NB_KF1_NO_HEADING 4    /* 'no_heading': aligned on gravity alone, the heading not yet known */
 
 /* Sensor specification and tuning: the fields and defaults of AttitudeFilterSettings. */
 typedef struct {
@@ -78,7 +79,8 @@ typedef struct {
     double dip_error;         /* error of the reference dip, rad */
     double P[NB_KF1_NX][NB_KF1_NX]; /* error covariance */
     int32_t aligned;          /* an estimate exists */
-    int32_t status;           /* NB_KF1_WARM_UP / _OK / _PREDICTED / _MAG_DISTURBED */
+    int32_t status;           /* NB_KF1_WARM_UP / _OK / _PREDICTED / _MAG_DISTURBED / _NO_HEADING */
+    int32_t heading_known;    /* 0 after an alignment on gravity alone, until the fluxgates give it */
     int64_t n_gated;          /* accelerometer updates skipped as shocks */
     int64_t n_mag_rejected;   /* fluxgate readings rejected as disturbed */
     int64_t n_reacquired;     /* heading re-acquisitions */
@@ -89,12 +91,16 @@ typedef struct {
     double t_mag_bad;         /* last time a fluxgate test failed (NaN: never) */
     double t_qc_bad;          /* last time the total-field or dip test failed */
     double t_inno_good;       /* last time the innovation test passed */
+    double t_heading_since;   /* heading unknown: since when the field passes QC (NaN) */
     /* alignment accumulators */
     double q_rel[4];          /* current tool frame -> first sample's frame */
     double sum_g[3];
     double sum_b[3];
     double sum_gg;
     int64_t n_align;
+    double sum_ga[3];         /* gravity alone: rows with a usable accelerometer */
+    double sum_gga;
+    int64_t n_ga;
     double t0;                /* start of the alignment window (NaN: none yet) */
     double t_first;           /* first sample's time */
     double t_prev;            /* previous sample's time (NaN: none yet) */

@@ -2,6 +2,14 @@
 
 This is the seed's "NWD direct measurement" (§3, fig. 7), the baseline every fusion method is
 measured against: no filtering, no compensation. Azimuth is magnetic + declination.
+
+The formulas hold only for a reading of the tool at rest in the reference field, so each row is
+checked as a static survey is, and a row that fails keeps its angles and says why:
+``not_at_rest`` where the gyro shows the tool moving (an axis above ``REST_RATE_RAD_S``), and
+``qc_fail`` where the reading fails survey QC (``survey/qc.py``: |G| within 3 mg of g, |B|
+within 300 nT of F, dip within 0.45°). On a rotating, vibrating tool that is every row: its
+angles are not a survey (a vibration that happens to leave |G| near g still tilts the reading
+by degrees; at 0.5 g one row in 9,000 passed QC 19° off).
 """
 from __future__ import annotations
 
@@ -11,6 +19,10 @@ from ..conventions.formulas import survey_angles
 from ..streams.stream import FLAG_NAN, FLAG_SATURATED, ReferenceField, SensorStream, flag_reasons
 from ..streams.results import SurveyResult, join_status
 from .toolface import ToolfaceSettings, along_field
+
+
+#: a static survey is taken with the tool at rest: every gyro axis below this (rad/s, 1.7 °/s)
+REST_RATE_RAD_S = 0.03
 
 
 class DirectSurvey:
@@ -35,21 +47,34 @@ class DirectSurvey:
 
 def process_direct(stream: SensorStream, reference: ReferenceField,
                    settings: ToolfaceSettings = ToolfaceSettings()) -> SurveyResult:
-    """Run the direct method over a stream; rows with NaN or saturated readings get no angles.
+    """Run the direct method over a stream; rows with NaN or saturated readings get no angles,
+    rows that are no static survey say ``not_at_rest`` or ``qc_fail``.
     Where an angle is not defined it is reported, not computed (as for the fused methods):
     near vertical (sample inclination < ``vertical_inc_deg``) no azimuth or GTF, with the
     axis along the field no MTF."""
-    inc, azi, gtf, mtf = DirectSurvey(reference.declination_deg).batch(stream.acc, stream.mag)
+    from ..survey.qc import MG, QCTolerances
+
+    with np.errstate(invalid="ignore", over="ignore"):
+        s = survey_angles(stream.acc, stream.mag)
+    inc, gtf, mtf = s["inc"], s["gtf"], s["mtf"]
+    azi = np.mod(s["azi_mag"] + np.radians(reference.declination_deg), 2 * np.pi)
     unusable = (stream.flags & (FLAG_NAN | FLAG_SATURATED)) != 0
     vertical = inc < np.radians(settings.vertical_inc_deg)
-    along = along_field(inc, azi - np.radians(reference.declination_deg), np.radians(reference.dip_deg),
-                        settings.along_field_deg)
+    along = along_field(inc, s["azi_mag"], np.radians(reference.dip_deg), settings.along_field_deg)
+    tol = QCTolerances()
+    with np.errstate(invalid="ignore"):
+        moving = ~unusable & ~np.all(np.abs(stream.gyr) < REST_RATE_RAD_S, axis=1)  # NaN: not shown at rest
+        static = ((np.abs(s["gtotal"] - reference.gravity) <= tol.gravity_mg * MG)
+                  & (np.abs(s["btotal"] - reference.total_ut) * 1000.0 <= tol.total_field_nt)
+                  & (np.abs(np.degrees(s["dip"]) - reference.dip_deg) <= tol.dip_deg))
+    qc_fail = ~unusable & ~static
     deg = [np.where(unusable, np.nan, np.degrees(x)) for x in (inc, azi, gtf, mtf)]
     deg[1] = np.where(vertical, np.nan, deg[1])
     deg[2] = np.where(vertical, np.nan, deg[2])
     deg[3] = np.where(along, np.nan, deg[3])
     status = join_status(flag_reasons(stream.flags), np.where(vertical & ~unusable, "near_vertical", ""),
-                         np.where(along & ~unusable, "along_field", ""))
+                         np.where(along & ~unusable, "along_field", ""), np.where(moving, "not_at_rest", ""),
+                         np.where(qc_fail, "qc_fail", ""))
     return SurveyResult(
         time=stream.time, inc=deg[0], azi=deg[1], gtf=deg[2], mtf=deg[3], status=status,
         md=stream.md, method="direct", reference=reference,

@@ -79,7 +79,10 @@ class AttitudeFilterSettings:
     (σ_vib/(g·√N)), at most align_max_s: under heavy vibration at a low rate a 2 s average
     leaves the EKF tens of degrees off in its weak direction, which it then linearises
     about. align_wait_s: how long the alignment waits for a trusted fluxgate reading (the
-    interference correction's first fit) before aligning on what it has. gate_sigma:
+    interference correction's first fit) before aligning on what it has; when no usable
+    fluxgate reading came in that long (a dead or absent magnetometer) it aligns on gravity
+    alone, with the heading unknown (status ``no_heading``: inclination and gravity toolface,
+    no azimuth, until a reading of the reference field fixes the heading). gate_sigma:
     innovations beyond this many σ on any accelerometer axis are shocks. reopen_deg: 1σ the
     attitude covariance is reopened to when the fluxgate model changes under the filter
     (a new interference correction). axial_mag_bias_ut: 1σ prior of an axial (drill-string)
@@ -232,6 +235,12 @@ class AttitudeEKF:
         self._sum_b = np.zeros(3)
         self._sum_gg = 0.0
         self._n_align = 0
+        # gravity alone (rows with a usable accelerometer, with or without fluxgates)
+        self._sum_ga = np.zeros(3)
+        self._sum_gga = 0.0
+        self._n_ga = 0
+        self.heading_known = True
+        self._t_heading_since = np.nan
         self._t0 = np.nan
         self._t_prev = np.nan
         self._w_prev = np.full(3, np.nan)
@@ -310,15 +319,20 @@ class AttitudeEKF:
 
     # ------------------------------------------------------------------ alignment
     def _accumulate_alignment(self, w, dt, acc, mag):
-        if self._n_align > 0:
+        if self._n_ga > 0:
             vx, vy, vz = w * dt
             self._q_rel = _qnorm(_qmul(self._q_rel, _exp_quat(vx, vy, vz)))
-        if np.isfinite(acc).all() and np.isfinite(mag).all():
+        if np.isfinite(acc).all():
             c = _dcm(self._q_rel)  # current tool frame -> first sample's frame
-            self._sum_g += c @ acc
-            self._sum_b += c @ mag
-            self._sum_gg += float(acc @ acc)
-            self._n_align += 1
+            ga = c @ acc
+            self._sum_ga += ga
+            self._sum_gga += float(acc @ acc)
+            self._n_ga += 1
+            if np.isfinite(mag).all():
+                self._sum_g += ga
+                self._sum_b += c @ mag
+                self._sum_gg += float(acc @ acc)
+                self._n_align += 1
 
     def _align_sigma(self):
         """1σ (rad) the accumulated accelerometer average pins the attitude to."""
@@ -370,6 +384,78 @@ class AttitudeEKF:
         self._t_mag_bad = t
         self.n_mag_rejected += 1
         return "mag_disturbed"
+
+    def _finish_gravity_alignment(self):
+        """No usable fluxgate reading for align_wait_s: align on the averaged gravity alone.
+        Inclination and gravity toolface are as good as gravity makes them; the rotation about
+        the vertical is unknown (an arbitrary heading, its σ opened to 180°) and stays so,
+        carried by the gyro, until :meth:`_acquire_heading`. Returns 'no_heading'."""
+        n = self._n_ga
+        g0 = self._sum_ga / n
+        s = self.s
+        var_total = max(self._sum_gga / n - float(g0 @ g0), 3 * s.accel_noise_ms2**2)
+        sig = np.sqrt(var_total / 3.0 / n) / self.g
+        s_att = min(max(3.0 * sig, 2.0 * DEG), 30.0 * DEG)
+        # any body vector not along gravity fixes the (arbitrary) rotation about it
+        ref = np.array([1.0, 0.0, 0.0]) if abs(g0[0]) < 0.9 * float(np.sqrt(g0 @ g0)) else np.array([0.0, 1.0, 0.0])
+        q0 = quat_from_dcm(triad(g0, ref, self.g_n, self.m_n))
+        self.q = _qnorm(_qmul(np.asarray(q0, float), self._q_rel))
+        self._vib[:] = var_total / 3.0
+        self.P[:] = 0.0
+        self.P[0, 0] = self.P[1, 1] = self.P[2, 2] = s_att**2
+        sb = (s.gyro_bias_dps * DEG) ** 2
+        self.P[3, 3] = self.P[4, 4] = self.P[5, 5] = sb
+        self.P[6, 6] = s.axial_mag_bias_ut**2
+        self.P[7, 7] = (s.mag_dip_sigma_deg * DEG) ** 2
+        gb = _dcm(self.q)[2]
+        self.P[:3, :3] += np.pi**2 * np.outer(gb, gb)
+        self.aligned = True
+        self.heading_known = False
+        self._t_heading_since = np.nan
+        return "no_heading"
+
+    def _acquire_heading(self, t, mag):
+        """While the heading is unknown: once the fluxgates have read the reference field
+        (total field and dip against the filter's gravity, within the QC tolerances widened as
+        in :meth:`_mag_check`, on every sample) for mag_return_s, solve the heading from them (gravity kept exactly) and give
+        it reopen_deg of σ; the normal tests take over from there. Returns True when done."""
+        s = self.s
+        c = _dcm(self.q)
+        gb = c[2]
+        F = float(np.sqrt(self.m_n @ self.m_n))
+        mc = np.array([mag[0], mag[1], mag[2] - self.mag_bias_z])
+        nb = float(np.sqrt(mc @ mc))
+        good = False
+        if nb > 0.0:
+            sin_dip = min(1.0, max(-1.0, float(mc @ gb) / nb))
+            x = np.cross(mc / nb, gb)
+            cos_dip = max(np.sqrt(1.0 - sin_dip * sin_dip), 1e-3)
+            sig_tilt = np.sqrt(max(float(x @ self.P[:3, :3] @ x), 0.0)) / cos_dip
+            sig_bz = np.sqrt(max(self.P[6, 6], 0.0))
+            ddip_db = abs(gb[2] - sin_dip * mc[2] / nb) / nb / cos_dip  # rad/µT
+            good = (abs(nb - F) <= s.mag_total_tol_ut + 2.0 * abs(mc[2] / nb) * sig_bz
+                    and abs(np.arcsin(sin_dip) - np.arcsin(self.m_n[2] / F))
+                    <= s.mag_dip_tol_deg * DEG + 2.0 * (sig_tilt + ddip_db * sig_bz))
+        if not good:
+            self._t_heading_since = np.nan
+            return False
+        if not np.isfinite(self._t_heading_since):
+            self._t_heading_since = t
+        if t - self._t_heading_since < s.mag_return_s:
+            return False
+        # drop the unknown rotation about the vertical from P (gravity, hence the vertical in
+        # the tool frame, is kept), then solve the heading and give it reopen_deg
+        proj = np.eye(3) - np.outer(gb, gb)
+        self.P[:3, :3] = proj @ self.P[:3, :3] @ proj
+        self.P[:3, 3:] = proj @ self.P[:3, 3:]
+        self.P[3:, :3] = self.P[:3, 3:].T
+        m_eff, _ = self._field_nav()
+        self._reacquire_heading(mc, m_eff)
+        self.heading_known = True
+        self._mag_avg[:] = np.nan
+        self._t_mag_bad = self._t_qc_bad = self._t_axial_since = np.nan
+        self._t_inno_good = t
+        return True
 
     def _open_heading_toolface(self, s2):
         """Add s2 (rad²) to the attitude covariance about the vertical and about the tool axis
@@ -658,7 +744,16 @@ class AttitudeEKF:
         """The fluxgates' update if they pass :meth:`_mag_check`, then the accelerometers'
         (the precise sensor first: the noisy one is then linearised about the better
         estimate; under 3 g at 50 Hz the other order left 12 % more inclination error).
-        Returns 'ok', 'mag_disturbed' (the fluxgates were rejected) or 'predicted'."""
+        Returns 'ok', 'mag_disturbed' (the fluxgates were rejected) or 'predicted'; while the
+        heading is unknown 'no_heading' (accelerometers only) until the fluxgates give it."""
+        if not self.heading_known:
+            if not (use_mag and self._acquire_heading(t, mag)):
+                if use_acc:
+                    self._accel_update(acc, acc_raw)
+                return "no_heading"
+            if use_acc:
+                self._accel_update(acc, acc_raw)
+            return "ok"
         if use_mag:
             lin = self._mag_check(t, mag)
             if lin is not None:
@@ -712,6 +807,9 @@ class AttitudeEKF:
                 self._sum_g[:] = 0.0
                 self._sum_b[:] = 0.0
                 self._sum_gg = 0.0
+                self._n_ga = 0
+                self._sum_ga[:] = 0.0
+                self._sum_gga = 0.0
                 self._q_rel[:] = (1.0, 0.0, 0.0, 0.0)
                 self.status = "warm_up"
                 return False
@@ -720,6 +818,11 @@ class AttitudeEKF:
             if span >= self.s.align_s and self._n_align >= 3 and (
                     span >= self.s.align_max_s or self._align_sigma() <= self.s.align_target_deg * DEG):
                 self.status = self._finish_alignment(t)
+                return True
+            # gravity alone: the whole align_max_s of averaging (no fluxgate pins the attitude)
+            if (self._n_align < 3 and self._n_ga >= 3 and t - self._t_first >= self.s.align_wait_s
+                    and span >= self.s.align_max_s):
+                self.status = self._finish_gravity_alignment()
                 return True
             self.status = "warm_up"
             return False

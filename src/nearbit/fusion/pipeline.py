@@ -396,22 +396,35 @@ class PaperPipeline:
         if known.any():
             self._md_known_ever = True
         md_out = np.where(seen, md_est, np.nan)
-        # KF3 on stations, carried to every sample
+        # KF3 on stations, carried to every sample; a trajectory needs an azimuth, so rows
+        # without a heading give it no station and keep KF1's inclination
+        no_heading = rows.kf1_status == "no_heading"
         if not s.use_kf3:
             inc3, azi3 = inc1, azi1
-        elif step:
-            i3, a3 = self.stations.update(rows.t[0], md_out[0], inc1[0], azi1[0], sig[0, 0], sig[0, 1])
-            inc3, azi3 = np.array([i3]), np.array([a3])
         else:
-            inc3, azi3 = self.stations.batch(rows.t, md_out, inc1, azi1, sig[:, 0], sig[:, 1])
-        # M7
+            inc_k3 = np.where(no_heading, np.nan, inc1)
+            if step:
+                i3, a3 = self.stations.update(rows.t[0], md_out[0], inc_k3[0], azi1[0], sig[0, 0], sig[0, 1])
+                inc3, azi3 = np.array([i3]), np.array([a3])
+            else:
+                inc3, azi3 = self.stations.batch(rows.t, md_out, inc_k3, azi1, sig[:, 0], sig[:, 1])
+            inc3 = np.where(no_heading, inc1, inc3)
+        # M7 (no heading: gravity toolface straight from KF1, no azimuth, no magnetic toolface)
         dec = np.radians(self.ref.declination_deg)
         azi3_mag = np.mod(azi3 - dec, TWO_PI)
-        gtf, vertical, along = dynamic_toolface(inc3, azi3_mag, mtf1, np.radians(self.ref.dip_deg), gtf1, s.toolface)
-        mtf = np.where(along, np.nan, mtf1)
-        azi = np.where(vertical, np.nan, azi3)
+        gtf, vertical, along = dynamic_toolface(inc3, azi3_mag, mtf1, np.radians(self.ref.dip_deg), gtf1, s.toolface,
+                                                inc_sigma=sig[:, 0])
+        along &= ~no_heading  # unknown there (its test reads the azimuth)
+        gtf = np.where(no_heading & ~vertical, gtf1, gtf)
+        mtf = np.where(along | no_heading, np.nan, mtf1)
+        azi = np.where(vertical | no_heading, np.nan, azi3)
+        # KF3's trajectory model cannot follow a fast change of attitude: where its estimate
+        # leaves the attitude filter's by more than 3σ the row is not a survey ('trajectory_lag')
+        with np.errstate(invalid="ignore"):
+            lag = (np.abs(inc3 - inc1) > 3 * sig[:, 0]) | (
+                ~vertical & ~no_heading & (np.abs(np.mod(azi3 - azi1 + np.pi, TWO_PI) - np.pi) > 3 * sig[:, 1]))
         rows.out = dict(inc=inc3, azi=azi, gtf=gtf, mtf=mtf, md=md_out, rop=rop, sig=sig,
-                        inc1=inc1, azi1=azi1, gtf1=gtf1, vertical=vertical, along=along)
+                        inc1=inc1, azi1=azi1, gtf1=gtf1, vertical=vertical, along=along, lag=lag)
         return rows
 
 
@@ -457,6 +470,7 @@ class _Rows:
         return join_status(flag_reasons(self.flags), np.where(ok, "", k1),
                            np.where(self.out["vertical"] & ok, "near_vertical", ""),
                            np.where(self.out["along"] & ok, "along_field", ""),
+                           np.where(self.out["lag"] & ok, "trajectory_lag", ""),
                            np.where(self.mag_dead, "mag_dead_axis", ""))
 
     def columns_deg(self):

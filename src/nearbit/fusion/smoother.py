@@ -30,7 +30,7 @@ from ..streams.stream import FLAG_GAP, ReferenceField, SensorStream, flag_reason
 from .accel_assist import FluxgateAssistedAccel
 from .kf1 import AttitudeEKF, angle_sigmas
 from .pipeline import PaperPipeline, PaperSettings, _usable
-from .toolface import along_field
+from .toolface import along_field, near_vertical
 
 TWO_PI = 2.0 * np.pi
 
@@ -79,8 +79,13 @@ def process_offline(stream: SensorStream, reference: ReferenceField, accel_offse
         corr[early] = corr[k]
         valid[early] = True
     # a radial fluxgate found dead: KF1 must not use the fluxgates on those rows (as online)
-    dead = pipe.magnetic.dead_rows
+    dead = pipe.magnetic.dead_rows.copy()
     if dead.any():
+        first = int(np.argmax(dead))
+        if not valid[:first].any():
+            # no live fit before it was found: the axis was dead from the start (memory data
+            # know it), its first revolutions too
+            dead[:first] = True
         mag_c = np.where(dead[:, None], np.nan, mag_c)
     acc_c = pipe.rotation.batch(acc, gyr, t)
     gap = (stream.flags & FLAG_GAP) != 0
@@ -112,21 +117,26 @@ def process_offline(stream: SensorStream, reference: ReferenceField, accel_offse
     hm = np.einsum("nji,j->ni", dcm_from_quat(q), pipe.m_n)
     mtf = np.mod(np.arctan2(hm[:, 0], hm[:, 1]), TWO_PI)
     sig = angle_sigmas(q, p, pipe.m_n, tilt_floor_rad=s.accel_bias_ms2 / reference.gravity)
-    vertical = inc < np.radians(s.toolface.vertical_inc_deg)
+    vertical = near_vertical(inc, sig[:, 0], s.toolface.vertical_inc_deg)
     along = along_field(inc, azi - np.radians(reference.declination_deg), np.radians(reference.dip_deg),
                         s.toolface.along_field_deg)
     have = np.isfinite(q).all(axis=1)
+    # a heading exists where either pass has one (a pass aligned on gravity alone has none)
+    heading = (np.isfinite(q_f).all(axis=1) & (st_f != "no_heading")) | (np.isfinite(q_b).all(axis=1)
+                                                                        & (st_b != "no_heading"))
+    no_heading = have & ~heading
+    along &= ~no_heading
 
     # a fluxgate reading either pass rejected as disturbed gave that pass no heading: say so
     disturbed = (st_f == "mag_disturbed") | (st_b == "mag_disturbed")
     status = join_status(flag_reasons(stream.flags), np.where(~have, "no_estimate", ""),
-                         np.where(have & disturbed, "mag_disturbed", ""),
+                         np.where(have & disturbed, "mag_disturbed", ""), np.where(no_heading, "no_heading", ""),
                          np.where(have & vertical, "near_vertical", ""), np.where(have & along, "along_field", ""),
                          np.where(dead, "mag_dead_axis", ""))
     deg = np.degrees
     res = SurveyResult(
-        time=t, inc=deg(inc), azi=np.where(vertical, np.nan, deg(azi)), gtf=np.where(vertical, np.nan, deg(gtf)),
-        mtf=np.where(along, np.nan, deg(mtf)), status=status, md=_depth(pipe, stream, inc), method="nearbit-offline",
+        time=t, inc=deg(inc), azi=np.where(vertical | no_heading, np.nan, deg(azi)),
+        gtf=np.where(vertical, np.nan, deg(gtf)), mtf=np.where(along | no_heading, np.nan, deg(mtf)), status=status, md=_depth(pipe, stream, inc), method="nearbit-offline",
         reference=reference,
         extra={
             "inc_sigma_deg": deg(sig[:, 0]), "azi_sigma_deg": deg(sig[:, 1]), "gtf_sigma_deg": deg(sig[:, 2]),

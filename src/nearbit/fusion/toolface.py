@@ -12,7 +12,11 @@ Deviation: eq. (25) is printed with arctan (the quadrant is lost) and a −90° 
 authors' toolface reference; the form above is derived in our conventions and is exact.
 
 Geometries where an angle does not exist are reported, not computed:
-* near vertical (I < ``vertical_inc_deg``): azimuth and GTF are undefined; MTF is kept;
+* near vertical (I < ``vertical_inc_deg``, or I < 4σ of inclination): azimuth and GTF are
+  undefined; MTF is kept. The σ test is ours: with I within its own error of zero the
+  direction of the tilt is unknown and the linearised σ of azimuth (∝ 1/sin I) no longer
+  bounds it (at a true 0.4° an estimate of 1.7 ± 0.8° had its azimuth 75° off); 4σ, because a
+  tilt error that large is 1 row in 16,000 of a Gaussian;
 * tool axis near the field vector (angle < ``along_field_deg``): MTF and Δ are undefined;
   GTF is then taken from KF1's attitude (gravity) when the hole is inclined.
 """
@@ -31,6 +35,20 @@ class ToolfaceSettings:
     along_field_deg: float = 3.0
 
 
+#: inclination within this many of its own σ of zero: no azimuth or GTF
+VERTICAL_SIGMAS = 4.0
+
+
+def near_vertical(inc, inc_sigma, vertical_inc_deg):
+    """Rows where the hole is not measurably off vertical (rad in, bool out): I below
+    ``vertical_inc_deg`` or below VERTICAL_SIGMAS·σ_I (NaN σ: the threshold alone)."""
+    inc = np.asarray(inc, float)
+    lim = np.radians(vertical_inc_deg)
+    if inc_sigma is not None:
+        lim = np.fmax(lim, VERTICAL_SIGMAS * np.asarray(inc_sigma, float))
+    return inc < lim
+
+
 def along_field(inc, azi_mag, dip, along_field_deg):
     """Rows whose tool axis is within ``along_field_deg`` of the field vector (either way),
     where MTF and Δ are undefined: cos(axis, field) = sin I cos A cos θ + cos I sin θ."""
@@ -38,32 +56,34 @@ def along_field(inc, azi_mag, dip, along_field_deg):
     return np.abs(cos_axis_field) > np.cos(np.radians(along_field_deg))
 
 
-def dynamic_toolface(inc, azi_mag, mtf, dip, gtf_fallback, settings: ToolfaceSettings = ToolfaceSettings()):
+def dynamic_toolface(inc, azi_mag, mtf, dip, gtf_fallback, settings: ToolfaceSettings = ToolfaceSettings(),
+                     inc_sigma=None):
     """Vectorised M7 over arrays (rad). Returns (gtf, near_vertical, along_field) where gtf is
-    NaN where it is undefined."""
+    NaN where it is undefined; ``inc_sigma`` (rad) widens the near-vertical test."""
     inc = np.asarray(inc, float)
     azi_mag = np.asarray(azi_mag, float)
     delta = toolface_offset(inc, azi_mag, dip)
     gtf = wrap_2pi(np.asarray(mtf, float) + delta)
     along = along_field(inc, azi_mag, dip, settings.along_field_deg)
-    vertical = inc < np.radians(settings.vertical_inc_deg)
+    vertical = near_vertical(inc, inc_sigma, settings.vertical_inc_deg)
     gtf = np.where(along, gtf_fallback, gtf)
     gtf = np.where(vertical, np.nan, gtf)
     return gtf, vertical, along
 
 
 class DynamicToolface:
-    """Streaming M7: ``update(inc, azi_mag, mtf, gtf_fallback) -> gtf`` (rad, NaN where
-    undefined); ``batch`` is :func:`dynamic_toolface`."""
+    """Streaming M7: ``update(inc, azi_mag, mtf, gtf_fallback, inc_sigma=None) -> gtf`` (rad,
+    NaN where undefined); ``batch`` is :func:`dynamic_toolface`."""
 
     def __init__(self, dip_deg: float, settings: ToolfaceSettings = ToolfaceSettings()):
         self.dip = np.radians(dip_deg)
         self.s = settings
 
-    def update(self, inc, azi_mag, mtf, gtf_fallback):
+    def update(self, inc, azi_mag, mtf, gtf_fallback, inc_sigma=None):
         g, _, _ = dynamic_toolface(np.array([inc]), np.array([azi_mag]), np.array([mtf]), self.dip,
-                                   np.array([gtf_fallback]), self.s)
+                                   np.array([gtf_fallback]), self.s,
+                                   None if inc_sigma is None else np.array([inc_sigma]))
         return float(g[0])
 
-    def batch(self, inc, azi_mag, mtf, gtf_fallback):
-        return dynamic_toolface(inc, azi_mag, mtf, self.dip, gtf_fallback, self.s)
+    def batch(self, inc, azi_mag, mtf, gtf_fallback, inc_sigma=None):
+        return dynamic_toolface(inc, azi_mag, mtf, self.dip, gtf_fallback, self.s, inc_sigma)

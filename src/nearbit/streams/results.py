@@ -16,6 +16,35 @@ from .stream import ReferenceField
 
 ANGLE_COLUMNS = ("inc_deg", "azi_deg", "gtf_deg", "mtf_deg")
 
+#: every reason a row's ``status`` can give (joined by '+'), and what it means for the angles;
+#: the README's status table lists the same (a test checks it)
+STATUS_REASONS = {
+    "ok": "all four angles, from measurements that passed every test",
+    "warm_up": "the filter is not aligned yet (start of the run): no angles",
+    "predicted": "no usable accelerometer or fluxgate reading on this row: the attitude is carried by the gyro",
+    "mag_disturbed": "the fluxgate reading failed the reference-field or innovation test and was not used: "
+                     "inclination from the accelerometers, heading and toolfaces carried by the gyro",
+    "no_heading": "no usable fluxgate reading since the start (a dead or absent magnetometer): aligned on "
+                  "gravity alone; inclination and gravity toolface, no azimuth or magnetic toolface",
+    "near_vertical": "inclination below 1° or within 4σ of zero: no azimuth and no gravity toolface",
+    "along_field": "the tool axis within 3° of the field: no magnetic toolface",
+    "trajectory_lag": "paper method: KF3's trajectory estimate is more than 3σ from the attitude filter's "
+                      "(it lags a fast change of attitude); angles kept",
+    "mag_dead_axis": "a radial fluxgate does not vary while the tool turns: no fluxgate measurement",
+    "nan_reading": "a NaN or inf reading (reader): that sensor is not used on this row",
+    "saturated": "a reading at the sensor's full scale (reader): accelerometers and fluxgates not used on this row",
+    "time_gap": "samples lost before this row (a step over 2.5 nominal steps, reader): "
+                "the attitude is carried across with grown σ and the toolface re-phased on the fluxgates",
+    "outlier": "a reading no motion of a tool explains: that sensor is not used on this row",
+    "not_at_rest": "direct method: the gyro shows the tool moving (an axis above 1.7 °/s), so the reading is "
+                   "no static survey; angles kept",
+    "qc_fail": "direct method: the reading fails static-survey QC (Gtotal within 3 mg of g, Btotal within 300 nT "
+               "of F, dip within 0.45°), so the classic formulas do not hold on it; angles kept",
+    "no_estimate": "no estimate exists for this row (offline smoother, axial correction)",
+    "short_collar_geometry": "axial correction: the geometry does not determine the axial error (nearly "
+                             "east-west and horizontal)",
+}
+
 
 def join_status(*parts):
     """Per-row status from reason arrays ('' = none): the reasons joined by '+', 'ok' where

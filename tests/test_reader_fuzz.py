@@ -68,8 +68,8 @@ def test_damaged_csv_is_read_or_refused(valid_bytes, tmp_path_factory, data):
 
 @settings(max_examples=max(10, EXAMPLES // 3), deadline=None,
           suppress_health_check=[HealthCheck.function_scoped_fixture])
-@given(data=st.data())
-def test_damaged_csv_through_the_cli_is_a_result_or_one_line(valid_bytes, tmp_path_factory, capsys, data):
+@given(data=st.data(), command=st.sampled_from(["process", "axial"]))
+def test_damaged_csv_through_the_cli_is_a_result_or_one_line(valid_bytes, tmp_path_factory, capsys, data, command):
     from nearbit.cli.main import main
 
     buf = bytearray(valid_bytes)
@@ -87,7 +87,7 @@ def test_damaged_csv_through_the_cli_is_a_result_or_one_line(valid_bytes, tmp_pa
     old_err, old_term = np.geterr(), signal.getsignal(signal.SIGTERM)  # main() sets both
     try:
         with pytest.raises(SystemExit) as exc:
-            main(["process", str(src), "-o", str(d / "r.csv"), "--field-ut", "53.74", "--dip-deg", "55.8"])
+            main([command, str(src), "-o", str(d / "r.csv"), "--field-ut", "53.74", "--dip-deg", "55.8"])
             raise SystemExit(0)
     finally:
         np.seterr(**old_err)
@@ -98,5 +98,5 @@ def test_damaged_csv_through_the_cli_is_a_result_or_one_line(valid_bytes, tmp_pa
         assert len(err.strip().splitlines()) == 1 and err.startswith("nearbit: "), err
         assert not (d / "r.csv").exists()
     else:
-        assert (d / "r.csv").exists() and (d / "r.json").exists()
+        assert (d / "r.csv").exists() and ((d / "r.json").exists() or command == "axial")
         assert all(line.startswith("nearbit: warning:") for line in err.strip().splitlines() if line), err

@@ -26,26 +26,47 @@ EXIT_USAGE = 2
 
 
 
+#: warnings of the running command, printed when it ends: a run that is refused says only
+#: its one line (a warning about a file that is then refused would be a second)
+_PENDING_WARNINGS: list = []
+
+
+def _flush_warnings(keep: bool) -> None:
+    lines = list(_PENDING_WARNINGS) if keep else []
+    _PENDING_WARNINGS.clear()
+    for line in lines:
+        click.echo(f"nearbit: warning: {line}", err=True)
+
+
 def report_user_errors(fn):
     @functools.wraps(fn)
     def wrapper(*args, **kwargs):
+        _PENDING_WARNINGS.clear()
         try:
-            return fn(*args, **kwargs)
+            out = fn(*args, **kwargs)
         except (StreamError, ScenarioError, ConfigError, UserError) as exc:
+            _flush_warnings(False)
             click.echo(f"nearbit: {exc}", err=True)
             sys.exit(EXIT_USAGE)
+        except SystemExit as exc:
+            _flush_warnings(exc.code != EXIT_USAGE)
+            raise
         except UnicodeDecodeError as exc:
+            _flush_warnings(False)
             # a reader without its own check met a file that is not UTF-8 text
             click.echo(f"nearbit: an input file is not UTF-8 text (byte 0x{exc.object[exc.start]:02x} at "
                        f"offset {exc.start}); save it as UTF-8", err=True)
             sys.exit(EXIT_USAGE)
         except BrokenPipeError:  # pragma: no cover - `nearbit ... | head`
             sys.exit(0)
+        _flush_warnings(True)
+        return out
     return wrapper
 
 
 def warn(line: str) -> None:
-    click.echo(f"nearbit: warning: {line}", err=True)
+    """A warning line of the running command (printed when it ends, unless it is refused)."""
+    _PENDING_WARNINGS.append(line)
 
 
 def parse_pair(text, name):

@@ -143,14 +143,15 @@ def register(cli) -> None:
         if ext not in (".csv", ".las", ".xml", ".parquet"):
             raise UserError(f"{output}: unknown output format '{ext}' (use .csv, .las or .xml)")
         st = read_stations(input_path, md_step=md_step, at_stops=at_stops, min_stop_s=min_stop_s)
-        if st.meta.get("incomplete"):
-            warn(f"{input_path}: {st.meta['incomplete']} station(s) without inclination or azimuth skipped "
-                 f"(first at line {st.meta.get('first_incomplete_line', '?')})")
         if "stop_rule" in st.meta:
             warn(f"{input_path}: {len(st)} stop(s) found by rule: {st.meta['stop_rule']}")
         if st.meta.get("md_interpolated"):
             warn(f"{input_path}: md_m known at some rows only; interpolated linearly in time between them")
         st = st.sorted_checked()
+        if st.meta.get("skipped"):
+            where = (f"first at line {st.meta['first_incomplete_line']}" if "first_incomplete_line" in st.meta
+                     else f"first: {st.meta['first_skipped']}")
+            warn(f"{input_path}: {st.meta['skipped']} station(s) without inclination or azimuth left out ({where})")
         tie = st.tie_in
         if tie_in is not None:
             vals = _parse_numbers(tie_in, "--tie-in", (4, 6))

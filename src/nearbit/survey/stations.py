@@ -29,6 +29,8 @@ STOP_MAX_SPEED = 1e-3
 STOP_MIN_DURATION = 10.0
 #: |ω_z| below this (rad/s, 1 rpm) is 'not rotating' where a gyro column is present
 STOP_MAX_ROTATION = 2 * np.pi / 60.0
+#: a station this near vertical (°) may lack an azimuth (it has none): it is taken as 0
+VERTICAL_INC_DEG = 1.0
 
 
 @dataclass
@@ -60,14 +62,27 @@ class Stations:
         return None if v is None else np.asarray(v)
 
     def sorted_checked(self) -> "Stations":
-        """Stations with finite md/inc/azi, checked for strictly increasing md."""
-        bad = ~(np.isfinite(self.md) & np.isfinite(self.inc) & np.isfinite(self.azi))
+        """The stations a trajectory is computed on: each with md, inclination and azimuth, md
+        strictly increasing. A station without azimuth within VERTICAL_INC_DEG of vertical
+        gets azimuth 0 (it has none, and minimum curvature does not use it there). Other
+        incomplete stations are left out and counted in ``meta['skipped']`` (with
+        ``meta['first_skipped']`` naming the first) for the caller's warning line: vendor files
+        carry such stations (a tie-in with md only), and nothing may vanish without a word."""
+        inc_ok = np.isfinite(self.inc)
+        vertical = inc_ok & ~np.isfinite(self.azi) & (self.inc < np.radians(VERTICAL_INC_DEG))
+        azi = np.where(vertical, 0.0, self.azi)
+        bad = ~(np.isfinite(self.md) & inc_ok & np.isfinite(azi))
         if bad.all():
             raise StreamError(f"{self.source}: no station with md, inclination and azimuth all known")
         keep = ~bad
-        out = Stations(self.md[keep], self.inc[keep], self.azi[keep],
+        meta = dict(self.meta)
+        if bad.any():
+            i = int(np.flatnonzero(bad)[0])
+            meta["skipped"] = int(bad.sum())
+            meta["first_skipped"] = f"station {i + 1}, md {self.md[i]:g} m"
+        out = Stations(self.md[keep], self.inc[keep], azi[keep],
                        {k: np.asarray(v)[keep] for k, v in self.extra.items()},
-                       self.tie_in, self.source, self.azimuth_reference, dict(self.meta))
+                       self.tie_in, self.source, self.azimuth_reference, meta)
         d = np.diff(out.md)
         if (d <= 0).any():
             i = int(np.flatnonzero(d <= 0)[0])
@@ -117,8 +132,9 @@ def read_numeric_table(path, required=()) -> dict:
 
 def read_stations_csv(path) -> Stations:
     """A stations CSV (md_m, inc_deg, azi_deg [, gtf_deg, mtf_deg, tvd_m, north_m, east_m,
-    raw / QC columns]). Empty angle cells are allowed (dropped later); a missing column, a
-    non-numeric cell or an out-of-range angle is a one-line StreamError naming file, line
+    raw / QC columns]). Empty angle cells are read as unknown (:meth:`Stations.sorted_checked`
+    leaves such a station out and counts it, except an azimuth at vertical); a missing column,
+    a non-numeric cell or an out-of-range angle is a one-line StreamError naming file, line
     and column."""
     cols = read_numeric_table(path, required=("md_m", "inc_deg", "azi_deg"))
     _check_angles(path, cols, lambda i: i + 2)

@@ -26,16 +26,22 @@ EXIT_USAGE = 2
 
 
 
-#: warnings of the running command, printed when it ends: a run that is refused says only
-#: its one line (a warning about a file that is then refused would be a second)
+#: warnings of the running command, printed as one line when it ends: a run that is refused
+#: says only its one line (a warning about a file that is then refused would be a second)
 _PENDING_WARNINGS: list = []
 
 
+def one_line(text: str) -> str:
+    """A message as one line: a control character quoted from a damaged file (a newline in a
+    cell) is shown escaped, as Python would write it, instead of breaking the line."""
+    return "".join(c if c.isprintable() else repr(c)[1:-1] for c in text)
+
+
 def _flush_warnings(keep: bool) -> None:
-    lines = list(_PENDING_WARNINGS) if keep else []
+    lines = list(dict.fromkeys(_PENDING_WARNINGS)) if keep else []
     _PENDING_WARNINGS.clear()
-    for line in lines:
-        click.echo(f"nearbit: warning: {line}", err=True)
+    if lines:
+        click.echo(f"nearbit: warning: {one_line('; '.join(lines))}", err=True)
 
 
 def report_user_errors(fn):
@@ -46,7 +52,7 @@ def report_user_errors(fn):
             out = fn(*args, **kwargs)
         except (StreamError, ScenarioError, ConfigError, UserError) as exc:
             _flush_warnings(False)
-            click.echo(f"nearbit: {exc}", err=True)
+            click.echo(f"nearbit: {one_line(str(exc))}", err=True)
             sys.exit(EXIT_USAGE)
         except SystemExit as exc:
             _flush_warnings(exc.code != EXIT_USAGE)
@@ -328,7 +334,7 @@ def main(argv=None):
     except click.UsageError as exc:
         sub = exc.ctx.command_path.split(" ", 1)[1:] if exc.ctx is not None else []
         where = f"{sub[0]}: " if sub else ""
-        click.echo(f"nearbit: {where}{exc.format_message()}", err=True)
+        click.echo(f"nearbit: {where}{one_line(exc.format_message())}", err=True)
         sys.exit(EXIT_USAGE)
     except click.exceptions.Abort:
         click.echo("nearbit: aborted", err=True)

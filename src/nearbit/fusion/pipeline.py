@@ -58,6 +58,14 @@ class PaperSettings:
     #: and, through the tilt, of azimuth and toolface include it (b/g of tilt, not averaged
     #: away); 0.003 m/s² (0.3 mg) is a calibrated MWD accelerometer's
     accel_bias_ms2: float = 0.003
+    #: 1σ of the misalignment between the fluxgate and accelerometer triads that calibration
+    #: leaves (°). A tool-fixed misalignment about the axis biases the dip the tool sees, and
+    #: no rotation averages it: the fluxgates can pin inclination no better, so it adds to the
+    #: reference dip's σ in KF1's dip state. Without it, against an exactly known dip (the
+    #: simulator's), 0.1-0.2° of soft-iron cross-axis error held inclination 2-4σ off on
+    #: 240 s holds at 0.3 g; with it the lab's inclination errors do not change (0.148 →
+    #: 0.143° mean).
+    mag_misalignment_deg: float = 0.1
 
     def to_toml(self, table: str = "paper") -> str:
         """The settings as a TOML file that ``--config`` reads back (documents the defaults)."""
@@ -71,7 +79,8 @@ class PaperSettings:
             return repr(float(v)) if isinstance(v, float) else repr(v)
 
         lines = [f"[{table}]"]
-        for key in ("rest_rpm", "rest_vibration_g", "reopen_correction_ut", "use_kf3", "accel_bias_ms2"):
+        for key in ("rest_rpm", "rest_vibration_g", "reopen_correction_ut", "use_kf3", "accel_bias_ms2",
+                    "mag_misalignment_deg"):
             lines.append(f"{key} = {val(getattr(self, key))}")
         for f in fields(self):
             sub = getattr(self, f.name)
@@ -109,7 +118,7 @@ class PaperSettings:
         if not data:
             return out
         for key, value in data.items():
-            if key in ("rest_rpm", "rest_vibration_g", "reopen_correction_ut", "accel_bias_ms2"):
+            if key in ("rest_rpm", "rest_vibration_g", "reopen_correction_ut", "accel_bias_ms2", "mag_misalignment_deg"):
                 if not _same_kind(0.0, value):
                     raise ConfigError(f"{where}.{key}: {value!r} is not a number")
                 problem = _range_problem(key, value)
@@ -293,6 +302,8 @@ class PaperPipeline:
         if reference.dip_sigma_deg is not None:
             # how well the reference dip is known is the reference's to say
             self.s.kf1.mag_dip_sigma_deg = float(reference.dip_sigma_deg)
+        # the dip the fluxgates see is off by the triads' misalignment too
+        self.s.kf1.mag_dip_sigma_deg = float(np.hypot(self.s.kf1.mag_dip_sigma_deg, self.s.mag_misalignment_deg))
         self.kf1 = AttitudeEKF(self.m_n, reference.gravity, self.s.kf1)
         self.kf2 = DepthFilter(self.s.kf2)
         self.stations = StationDriver(self.s.kf3)

@@ -69,7 +69,7 @@ from typing import Callable, Optional
 import numpy as np
 
 sys.path.insert(0, os.path.dirname(os.path.abspath(__file__)))
-from _common import peak_rss_mb  # noqa: E402,F401  (the benchmarks' shared helpers)
+from _common import peak_rss_mb  # noqa: E402
 
 if sys.version_info >= (3, 11):
     import tomllib
@@ -144,6 +144,7 @@ class Base:
     dir: Path
     cols: dict  # sensors.csv columns, float arrays
     files: dict  # name -> bytes
+    warnings: set = field(default_factory=set)  # warning_shape() of what the valid runs warn
 
     def __getitem__(self, name) -> bytes:
         return self.files[name]
@@ -191,14 +192,18 @@ def build_base(d: Path) -> Base:
         ["survey", "res/RESULT.csv", "-o", "st/stations.csv", "--md-step", "1", "--quiet"],
         ["survey", "res/RESULT.csv", "-o", "st/stations.las", "--md-step", "1", "--quiet"],
         ["survey", "res/RESULT.csv", "-o", "st/stations.xml", "--md-step", "1", "--quiet"],
+        ["survey", "res/RESULT.csv", "-o", "st/stops.csv", "--at-stops", "--min-stop-s", "3", "--quiet"],
         ["qc", "sim/sensors.csv", *REF, "--min-stop-s", "3", "-o", "st/qc.csv"],
+        ["axial", "sim/sensors.csv", "-o", "ax/AX.csv", *REF],
         ["settings"],
         ["settings", "--method", "paper"],
     ]
+    warned = set()
     for args in steps:
         rc, out, err, _ = run_nearbit(args, d)
         if rc != 0:
             raise SystemExit(f"bad_inputs: the valid base run failed: nearbit {shlex.join(args)}\n{err}")
+        warned |= {warning_shape(ln) for ln in err.splitlines() if ln.startswith("nearbit: warning: ")}
         if args[0] == "settings":
             (d / ("settings_paper.toml" if "paper" in args else "settings.toml")).write_text(out)
     names = {
@@ -208,10 +213,29 @@ def build_base(d: Path) -> Base:
         "settings.toml": "settings.toml", "settings_paper.toml": "settings_paper.toml", "scenario.toml": "base.toml",
     }
     files = {k: (d / v).read_bytes() for k, v in names.items()}
+    # survey's own stations CSV carries time_s (and gtf/mtf), which makes it read as a
+    # per-sample RESULT; the stations cases start from its station columns only
+    files["stations_own.csv"] = files["stations.csv"]
+    with open(d / "st/stations.csv", newline="") as fh:
+        rows = list(csv.reader(fh))
+    keep = [i for i, h in enumerate(rows[0]) if h not in ("time_s", "samples")]
+    files["stations.csv"] = "".join(",".join(r[i] for i in keep) + "\n" for r in rows).encode()
+    # the same for qc's station report: its text columns (station, qc, reason) are no input
+    files["qc_own.csv"] = files["qc.csv"]
+    with open(d / "st/qc.csv", newline="") as fh:
+        rows = list(csv.reader(fh))
+    keep = [i for i, h in enumerate(rows[0]) if h not in ("station", "qc", "reason")]
+    files["qc.csv"] = "".join(",".join(r[i] for i in keep) + "\n" for r in rows).encode()
     table = pacsv.read_csv(d / "sim/sensors.csv")
     cols = {c: table.column(c).cast(pa.float64()).to_numpy(zero_copy_only=False).astype(float)
             for c in table.column_names}
-    return Base(d, cols, files)
+    return Base(d, cols, files, warned)
+
+
+def warning_shape(line: str) -> str:
+    """A warning without its paths and numbers, to tell a warning about the damage from one
+    the valid file gives too."""
+    return re.sub(r"\d+(\.\d+)?", "#", re.sub(r"\S*/\S*", "", line)).strip()
 
 
 # ---------------------------------------------------------------------------------------
@@ -301,6 +325,7 @@ class Case:
     times: Optional[np.ndarray] = None  # input times = result times
     flag: tuple = ()  # (row indices, reasons): rows whose status must carry one of the reasons
     setup: Optional[Callable] = None  # setup(folder) after the files are written
+    replaceable: tuple = ()  # files present before the run that the command may replace
     id: int = 0
 
     def command(self) -> str:
@@ -433,7 +458,7 @@ def build_cases(b: Base) -> list:
     C.survey(k, "survey: stations CSV gzip-compressed", gzip.compress(b["stations.csv"]), "csv", expect="refuse")
     C.survey(k, "survey: RESULT with NUL bytes", b["RESULT.csv"][:5000] + b"\x00\x00" + b["RESULT.csv"][5000:], "csv",
              ["--md-step", "1", "--quiet"], expect="refuse")
-    C.qc_stations(k, "qc: stations CSV with a latin-1 byte", b["qc.csv"].replace(b"stop 1", b"stop\xa01"),
+    C.qc_stations(k, "qc: stations CSV with a latin-1 byte", b["qc_own.csv"].replace(b"stop 1", b"stop\xa01"),
                   expect="refuse")
 
     # ------------------------------------------------------------------ CSV structure
@@ -503,8 +528,7 @@ def build_cases(b: Base) -> list:
     C.survey(k, "survey: stations CSV semicolon-separated",
              join_lines([r.replace(",", ";") for r in lines_of(b["stations.csv"])]), "csv", expect="refuse")
     sl = lines_of(b["stations.csv"])
-    sh = sl[0].split(",")
-    ai = sh.index('"azi_deg"')
+    ai = [h.strip('"') for h in sl[0].split(",")].index("azi_deg")
     C.survey(k, "survey: stations CSV without azi_deg",
              join_lines([",".join(x for j, x in enumerate(r.split(",")) if j != ai) for r in sl]), "csv", expect="refuse")
 
@@ -950,7 +974,7 @@ def build_cases(b: Base) -> list:
     c.files["out/RESULT.json"] = b"[nearbit]\n"
     c = C.process(k, "process -o a symlink to the input", out="out/link.csv", expect="refuse")
     c.setup = lambda d: (d / "out").mkdir() or os.symlink("../in/sensors.csv", d / "out/link.csv")
-    c = C.process(k, "process -o a hard link of the input", out="out/hard.csv")
+    c = C.process(k, "process -o a hard link of the input", out="out/hard.csv", replaceable=("out/hard.csv",))
     c.setup = lambda d: (d / "out").mkdir() or os.link(d / "in/sensors.csv", d / "out/hard.csv")
     C.process(k, "process: output folder missing (out/a/b/)", out="out/a/b/RESULT.csv")
     c = C.process(k, "process -o an existing folder", out="out/RESULT.csv", expect="refuse")
@@ -989,7 +1013,7 @@ def build_cases(b: Base) -> list:
     C.axial(k, "axial -o the input itself", out="in/sensors.csv", expect="refuse")
     c = C.axial(k, "axial -o an existing folder", out="out/AX.csv", expect="refuse")
     c.setup = lambda d: (d / "out/AX.csv").mkdir(parents=True)
-    C.axial(k, "axial -o AX.txt", out="out/AX.txt", expect="refuse")
+    C.axial(k, "axial -o AX.txt", out="out/AX.txt")
     c = C.simulate(k, "simulate --out an existing file", expect="refuse")
     c.files["out"] = b"not a folder\n"
     c = C.simulate(k, "simulate --out on a read-only file system (/proc)", expect="refuse")
@@ -1104,6 +1128,7 @@ def build_cases(b: Base) -> list:
         r[i + 1][sh.index(col)] = v
         return join_lines([",".join(x) for x in r])
 
+    C.survey(k, "survey's own stations CSV output (valid)", b["stations_own.csv"], "csv", expect="accept")
     C.survey(k, "inclination 190", st_cell(1, "inc_deg", "190"), "csv", expect="refuse")
     C.survey(k, "inclination -1", st_cell(1, "inc_deg", "-1"), "csv", expect="refuse")
     C.survey(k, "azimuth 400", st_cell(2, "azi_deg", "400"), "csv", expect="refuse")
@@ -1131,13 +1156,14 @@ def build_cases(b: Base) -> list:
     C.survey(k, "to LAS (valid)", b["stations.csv"], "csv", out="out/st.las", expect="accept")
     C.survey(k, "to WITSML (valid)", b["stations.csv"], "csv", out="out/st.xml", expect="accept")
     C.survey(k, "to .json", b["stations.csv"], "csv", out="out/st.json", expect="refuse")
+    C.qc_stations(k, "qc: qc's own -o station report as input (valid)", b["qc_own.csv"], expect="accept")
     ql = lines_of(b["qc.csv"])
-    qh = ql[0].split(",")
+    qh = [h.strip('"') for h in ql[0].split(",")]
     qr = ql[1].split(",")
-    qr[qh.index('"btotal_ut"')] = "1e308"
+    qr[qh.index("btotal_ut")] = "1e308"
     C.qc_stations(k, "qc: btotal_ut 1e308", join_lines([ql[0], ",".join(qr)]), expect="any")
     qr = ql[1].split(",")
-    qr[qh.index('"gtotal_ms2"')] = "heavy"
+    qr[qh.index("gtotal_ms2")] = "heavy"
     C.qc_stations(k, "qc: gtotal_ms2 'heavy'", join_lines([ql[0], ",".join(qr)]), expect="refuse")
     C.qc_stations(k, "qc: a stations file without QC columns", b["stations.csv"], expect="refuse")
 
@@ -1371,7 +1397,8 @@ def check_survey(case: Case, d: Path, stdout: str) -> list:
             md = np.asarray(st.md, float)
             inc, azi = np.degrees(st.inc), np.degrees(st.azi)
         except Exception as exc:
-            return [f"wrote {case.out}, which nearbit does not read back: {str(exc).splitlines()[0] if str(exc) else type(exc).__name__}"]
+            why = str(exc).splitlines()[0] if str(exc) else type(exc).__name__
+            return [f"wrote {case.out}, which nearbit does not read back: {why}"]
     else:
         cols = read_columns(p)
         if not all(c in cols for c in ("md_m", "inc_deg", "azi_deg")):
@@ -1515,11 +1542,11 @@ def run_case(case: Case, root: Path, base: Base, timeout: float, mem_gb: float) 
         case.setup(d)
     before = snapshot(d)
     rc, out, err, secs = run_nearbit(case.args, d, timeout, mem_gb)
-    kind, reasons, notes = classify(case, rc, out, err, d, before, timeout)
+    kind, reasons, notes = classify(case, rc, out, err, d, before, timeout, base)
     return Outcome(case, kind, reasons, rc, out, err, secs, notes)
 
 
-def classify(case, rc, out, err, d, before, timeout):
+def classify(case, rc, out, err, d, before, timeout, base):
     lines = [ln for ln in err.splitlines() if ln.strip()]
     notes = []
     if rc is None:
@@ -1530,6 +1557,8 @@ def classify(case, rc, out, err, d, before, timeout):
     problems = []
     after = snapshot(d)
     for f, h in before.items():
+        if f in case.replaceable:
+            continue
         if f not in after:
             problems.append(f"input {f} destroyed")
         elif after[f] != h:
@@ -1552,6 +1581,7 @@ def classify(case, rc, out, err, d, before, timeout):
         msg = lines[0][len("nearbit: "):]
         cands = [a for a in case.args if a.startswith("--")] + [a for a in case.args[1:] if not a.startswith("-")]
         cands += [Path(a).name for a in case.args[1:] if "/" in a]
+        cands += [str(Path(a).with_suffix(".json")) for a in case.args[1:] if "/" in a]
         if not any(c in msg for c in cands if c):
             notes.append(f"refusal names neither a file nor an option: {lines[0][:160]}")
         if case.expect == "accept":
@@ -1563,8 +1593,9 @@ def classify(case, rc, out, err, d, before, timeout):
         problems.append(f"exit 0 with stderr that is not a warning: {other[0][:120]}")
     if len(warns) > 1:
         problems.append(f"{len(warns)} warning lines (at most one)")
-    if case.expect == "refuse" and not warns:
-        problems.append("clearly invalid input accepted without a word")
+    if case.expect == "refuse" and not [w for w in warns if warning_shape(w) not in base.warnings]:
+        problems.append("clearly invalid input accepted without a word" + (" (only the warning the valid file gives too)"
+                                                                           if warns else ""))
     if case.check:
         try:
             problems += CHECKS[case.check](case, d, out)
@@ -1620,6 +1651,7 @@ def main(argv=None) -> int:
     ap.add_argument("--jobs", type=int, default=2)
     ap.add_argument("--timeout", type=float, default=120.0, help="seconds per case")
     ap.add_argument("--mem-gb", type=float, default=8.0, help="address-space limit per case (ulimit -v)")
+    ap.add_argument("-v", "--verbose", action="store_true", help="one line per case with its outcome")
     ap.add_argument("--keep", type=Path, default=None, help="keep the case folders here (else a temporary folder)")
     args = ap.parse_args(argv)
 
@@ -1639,10 +1671,15 @@ def main(argv=None) -> int:
         with ThreadPoolExecutor(max_workers=args.jobs) as ex:
             outcomes = list(ex.map(lambda c: run_case(c, root / "cases", base, args.timeout, args.mem_gb), cases))
         fails = [o for o in outcomes if o.kind in (TRACEBACK, DAMAGE)]
+        if args.verbose:
+            for o in outcomes:
+                first = next((ln for ln in o.stderr.splitlines() if ln.strip()), "")
+                print(f"{o.case.id:3d} {o.kind:<9} exit {o.rc}  [{o.case.cls}] {o.case.name}  | {first[:150]}")
         for o in fails:
             c = o.case
             print(f"\n{o.kind.upper()}  #{c.id} [{c.cls}] {c.name}")
-            print(f"  $ {c.command()}   (exit {o.rc}, {o.seconds:.1f} s{', folder ' + str(root / 'cases' / f'{c.id:03d}') if args.keep else ''})")
+            where = f", folder {root / 'cases' / f'{c.id:03d}'}" if args.keep else ""
+            print(f"  $ {c.command()}   (exit {o.rc}, {o.seconds:.1f} s{where})")
             for r in o.reasons:
                 print(f"  - {r}")
             err = [ln for ln in o.stderr.splitlines() if ln.strip()]
@@ -1660,7 +1697,8 @@ def main(argv=None) -> int:
         print(table(outcomes))
         slow = max(outcomes, key=lambda o: o.seconds) if outcomes else None
         print(f"\n{len(outcomes)} cases in {time.perf_counter() - t0:.0f} s"
-              + (f" (slowest #{slow.case.id}, {slow.seconds:.1f} s)" if slow else ""))
+              + (f" (slowest #{slow.case.id}, {slow.seconds:.1f} s)" if slow else "")
+              + f"; peak RSS of this script {peak_rss_mb():.0f} MiB")
         return 1 if fails else 0
     finally:
         if not args.keep:

@@ -43,7 +43,9 @@ def test_settings_of_another_method_or_out_of_range_are_refused(cli, clean_strea
         ("[paper.kf1]\nmag_noise_ut = 0.2\n", [], "does not apply to --method nearbit"),
         ("[nearbit.kf1]\ngate_sigma = 0\n", [], "gate_sigma: 0 must be > 0"),
         ("[nearbit.kf1]\nmag_noise_ut = -1.0\n", [], "must be a finite number >= 0"),
-        ("[nearbit.magnetic]\nwindow_max = 4\n", [], "at least 16"),
+        ("[nearbit.magnetic]\nwindow_max = 4\n", [], "16 to 1,000,000 samples"),
+        ("[nearbit.magnetic]\nwindow_max = 1000000000000\n", [], "16 to 1,000,000 samples"),
+        ("[nearbit.rotation]\noffset_m = [1e9, 0.0]\n", [], "given with --accel-offset-m"),
         ("[paper.kf1]\nmag_noise_ut = 0.2\n", ["--method", "direct"], "takes no settings"),
     ]
     for i, (text, extra, expect) in enumerate(cases):

@@ -113,7 +113,27 @@ def test_result_and_json_are_both_or_neither(tmp_path, monkeypatch):
 
     out2 = tmp_path / "s.csv"
     monkeypatch.setattr(climain.os, "replace", broken)
-    with pytest.raises(UserError, match="cannot write"):
+    from nearbit.streams.io import StreamError
+
+    with pytest.raises((UserError, StreamError), match="s.json: cannot write"):
         climain._write_result_and_json(Result(), out2, {"a": 1})
     left = sorted(x.name for x in tmp_path.iterdir())
     assert left == ["r.csv", "r.json"], left  # no s.csv without its JSON, no hidden temporary
+
+
+def test_a_stale_temporary_or_a_folder_in_its_place_is_not_in_the_way(tmp_path):
+    # before: a folder named like the old fixed temporary (.RESULT.json.partial) ended in a
+    # traceback; the temporaries' names are now unique
+    from nearbit.cli import main as climain
+
+    class Result:
+        def write(self, path):
+            from nearbit.streams.io import write_table
+
+            write_table({"time_s": [0.0]}, path)
+
+    (tmp_path / ".r.json.partial").mkdir()
+    (tmp_path / ".r.csv.partial").write_text("stale")
+    climain._write_result_and_json(Result(), tmp_path / "r.csv", {"a": 1})
+    assert (tmp_path / "r.csv").is_file() and (tmp_path / "r.json").is_file()
+    assert sorted(x.name for x in tmp_path.iterdir()) == [".r.csv.partial", ".r.json.partial", "r.csv", "r.json"]

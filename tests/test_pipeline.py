@@ -399,9 +399,9 @@ def test_from_dict_rejects_unknown_keys_naming_them():
 
 def test_from_dict_sets_known_keys_and_keeps_the_rest():
     s = PaperSettings.from_dict({"magnetic": {"method": "minmax", "revs_per_fit": 2.0},
-                                 "rotation": {"offset_m": [0.02, 0.0]}, "kf1": {"align_s": 3.0}, "rest_rpm": 4})
+                                 "rotation": {"rate_tracker_tc_s": 0.1}, "kf1": {"align_s": 3.0}, "rest_rpm": 4})
     assert s.magnetic.method == "minmax" and s.magnetic.revs_per_fit == 2.0
-    assert s.rotation.offset_m == (0.02, 0.0) and s.kf1.align_s == 3.0 and s.rest_rpm == 4.0
+    assert s.rotation.rate_tracker_tc_s == 0.1 and s.kf1.align_s == 3.0 and s.rest_rpm == 4.0
     d = PaperSettings()
     assert s.kf2 == d.kf2 and s.kf3 == d.kf3 and s.toolface == d.toolface and s.magnetic.radius == d.magnetic.radius
     nb = PaperSettings.from_dict({"kf1": {"align_s": 3.0}}, "[nearbit]", PaperSettings.nearbit())

@@ -264,11 +264,11 @@ def test_disturbance_tables_refuse_mistakes():
         ({"anomaly": [{"md_m": 10, "length_m": 2, "start_s": 1, "field_ned_ut": [1, 2, 3]}]}, "not both"),
         ({"anomaly": [{"md_m": 10, "length_m": 2, "edge_m": 1.5, "field_ned_ut": [1, 2, 3]}]},
          r"edge_m must be in \[0, length_m/2\]"),
-        ({"anomaly": [{"start_s": 1, "duration_s": 0, "field_ned_ut": [1, 2, 3]}]}, "duration_s must be > 0"),
+        ({"anomaly": [{"start_s": 1, "duration_s": 0, "field_ned_ut": [1, 2, 3]}]}, "duration_s = 0: must be > 0"),
         ({"anomaly": [{"md_m": 10, "length_m": 2, "field_ned_ut": [1, 2, 3], "strength": 2}]}, "unknown key strength"),
         ({"anomaly": {"md_m": 10}}, r"\[\[anomaly\]\] tables"),
         ({"magnetisation_step": [{"hard_iron_ut": [0, 0, 1]}]}, "time_s is required"),
-        ({"magnetisation_step": [{"time_s": 1, "hard_iron_ut": [0, 0, 1], "ramp_s": -1}]}, "ramp_s must be >= 0"),
+        ({"magnetisation_step": [{"time_s": 1, "hard_iron_ut": [0, 0, 1], "ramp_s": -1}]}, "ramp_s = -1: must be >= 0"),
         ({"magnetisation_step": [{"time_s": "1", "hard_iron_ut": [0, 0, 1]}]}, "time_s must be a finite number"),
         ({"anomalies": []}, r"unknown key anomalies \(use \[\[anomaly\]\] tables\)"),
     ]

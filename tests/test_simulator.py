@@ -312,7 +312,51 @@ def test_scenarios_load_and_refuse_mistakes():
     assert load_scenario("interference").duration_s == 90.0
     with pytest.raises(ScenarioError, match="unknown key.*rpmm"):
         scenario_from_dict({"sample_rate_hz": 10, "segment": [{"duration_s": 1, "rpmm": 3}]})
-    with pytest.raises(ScenarioError, match="duration_s must be > 0"):
+    with pytest.raises(ScenarioError, match="duration_s = 0: must be > 0"):
         scenario_from_dict({"sample_rate_hz": 10, "segment": [{"duration_s": 0}]})
     with pytest.raises(ScenarioError, match="no such scenario"):
         load_scenario("no-such-scenario")
+
+
+@pytest.mark.parametrize("patch, message", [
+    ({"sample_rate_hz": "fast"}, "sample_rate_hz must be a finite number"),
+    ({"sample_rate_hz": float("inf")}, "sample_rate_hz must be a finite number"),
+    ({"sample_rate_hz": 1e7}, "sample_rate_hz = 1e+07: must be > 0 and <= 100000"),
+    ({"seed": -1}, "seed = -1: must be >= 0"),
+    ({"seed": 1.5}, "seed = 1.5: must be a whole number"),
+    ({"seed": "abc"}, "seed must be a finite number"),
+    ({"segment": [{"duration_s": "long"}]}, "duration_s must be a finite number"),
+    ({"segment": [{"duration_s": 5, "vibration_g": [-1, 0, 0]}]}, "vibration_g = -1: must be >= 0"),
+    ({"segment": [{"duration_s": 5, "inclination_deg": 500}]}, "inclination_deg = 500: must be >= 0 and <= 180"),
+    ({"segment": [{"duration_s": 5, "static": 1}]}, "static = 1: must be true or false"),
+    ({"initial": {"inclination_deg": 500}}, "initial_inclination_deg = 500"),
+    ({"field": {"total_ut": 0}}, "total_ut = 0: must be > 0"),
+    ({"field": {"total_ut": -53.74}}, "total_ut = -53.74: must be > 0"),
+    ({"field": {"dip_deg": 200}}, "dip_deg = 200: must be >= -90 and <= 90"),
+    ({"sensors": {"gyro": {"noise_dps": "low"}}}, "noise_dps must be a finite number"),
+    ({"sensors": {"accel": {"noise_ms2": -0.005}}}, "noise_ms2 = -0.005: must be >= 0"),
+    ({"sensors": {"mag": {"noise_ut": float("nan")}}}, "noise_ut must be a finite number"),
+    ({"sensors": {"accel": {"range_g": 0}}}, "range_g = 0: must be > 0"),
+    ({"sensors": {"accel": {"lsb_ms2": 0}}}, "lsb_ms2 = 0: must be > 0"),
+    ({"sensors": {"mag": {"lsb_ut": -0.01}}}, "lsb_ut = -0.01: must be > 0"),
+    ({"sensors": {"mag": {"soft_iron": [[1, 0], [0, 1]]}}}, "soft_iron needs 3 x 3 numbers"),
+    ({"sensors": {"accel": {"offset_m": [0.01]}}}, "offset_m needs 2 numbers"),
+    ({"sensors": {"accel": {"bias_ms2": [0.01, "x", 0]}}}, "bias_ms2 must be a finite number"),
+])
+def test_scenario_values_of_the_wrong_kind_or_range_are_one_line(patch, message):
+    # before: tracebacks (a text rate, a 2 x 2 soft iron, a negative seed) or silent nonsense
+    # (a negative noise made the sensor noiseless, range_g = 0 clipped every reading to 0)
+    base = {"name": "t", "sample_rate_hz": 10.0, "segment": [{"duration_s": 5}]}
+    data = {**base, **patch}
+    with pytest.raises(ScenarioError) as exc:
+        scenario_from_dict(data)
+    assert message in str(exc.value) and "\n" not in str(exc.value)
+
+
+def test_a_run_too_long_to_simulate_is_refused_before_the_memory_runs_out():
+    from nearbit.sim.simulate import MAX_SAMPLES
+
+    sc = scenario_from_dict({"name": "long", "sample_rate_hz": 1000.0, "segment": [{"duration_s": 1e6}]})
+    with pytest.raises(ScenarioError, match="more than the simulator's"):
+        simulate(sc)
+    assert MAX_SAMPLES * 1e-3 < 1e6

@@ -156,6 +156,8 @@ def simulate(scenario, out_dir, duration_s, seed, fmt):
 
     sc = load_scenario(scenario)
     if seed is not None:
+        if not 0 <= seed < 2**63:
+            raise UserError(f"--seed: {seed} must be a whole number >= 0")
         sc.seed = seed
     stream, truth = run_sim(sc, duration_s)
     out = Path(out_dir)
@@ -238,21 +240,17 @@ def process(sensors, output, field_ut, dip_deg, declination_deg, lat, lon, date_
 def _write_result_and_json(result, output, meta) -> None:
     """RESULT and RESULT.json both or neither: each is written to a hidden temporary and
     renamed; if the second fails (or a signal stops the run) the first is removed again."""
+    from ..streams.io import atomic_path
+
     json_path = Path(output).with_suffix(".json")
-    tmp = json_path.with_name(f".{json_path.name}.partial")
     done = False
     try:
         result.write(output)
-        try:
+        with atomic_path(json_path) as tmp:
             tmp.write_text(json.dumps(meta, indent=2) + "\n")
-            os.replace(tmp, json_path)
-        except OSError as exc:
-            raise UserError(f"{json_path}: cannot write: {exc.strerror or exc}") from None
         done = True
     finally:
-        if tmp.exists():
-            tmp.unlink()
-        if not done and Path(output).exists():
+        if not done and Path(output).is_file():
             Path(output).unlink()
 
 

@@ -25,6 +25,15 @@ RANGES = {
     "--window-s": (0.0, 1e6, False, True),
     "--min-stop-s": (0.0, 1e6, False, True),
     "--convergence-deg": (-10.0, 10.0, True, True),  # grid convergence within a UTM zone is < 4°
+    "--lat": (-90.0, 90.0, True, True),
+    "--lon": (-180.0, 360.0, True, True),
+    "--central-meridian-deg": (-180.0, 360.0, True, True),
+    "--section-azimuth-deg": (-360.0, 360.0, True, True),
+    "--gravity-tol-mg": (0.0, 1000.0, False, True),  # QC limits: above these a test tests nothing
+    "--field-tol-nt": (0.0, 100000.0, False, True),
+    "--dip-tol-deg": (0.0, 90.0, False, True),
+    "--md-step": (0.0, 100000.0, False, True),
+    "--duration-s": (0.0, 1e7, False, True),
 }
 
 
@@ -42,8 +51,9 @@ def reference_options(fn):
         click.option("--declination-deg", type=float, default=None,
                      help="declination, degrees east positive (default 0, or the model's with --lat/--lon/--date), "
                           f"{in_range('--declination-deg')}"),
-        click.option("--lat", type=float, default=None, help="site latitude, degrees north (with --lon, --date)"),
-        click.option("--lon", type=float, default=None, help="site longitude, degrees east"),
+        click.option("--lat", type=float, default=None,
+                     help=f"site latitude, degrees north (with --lon, --date), {in_range('--lat')}"),
+        click.option("--lon", type=float, default=None, help=f"site longitude, degrees east, {in_range('--lon')}"),
         click.option("--date", "date_text", default=None, help="survey date YYYY-MM-DD"),
         click.option("--alt-m", type=float, default=0.0, show_default=True,
                      help=f"altitude above the ellipsoid, m (negative below), with --lat/--lon, {in_range('--alt-m')}"),
@@ -86,6 +96,8 @@ def reference_from_options(field_ut, dip_deg, declination_deg, lat, lon, date_te
             raise UserError("a site needs all of --lat, --lon and --date")
         if any(explicit):
             raise UserError("give either --field-ut/--dip-deg or --lat/--lon/--date, not both")
+        check_range("--lat", lat)
+        check_range("--lon", lon)
         try:
             ref = reference_from_location(lat, lon, date_text, alt_m, model, gravity_ms2)
         except GeomagError as exc:

@@ -11,6 +11,7 @@ from pathlib import Path
 import click
 import numpy as np
 
+from .options import check_range, in_range
 from .options import reference_from_options as _reference
 from .options import reference_options as _reference_options
 
@@ -44,15 +45,16 @@ def register(cli) -> None:
 
     # ------------------------------------------------------------------ field
     @cli.command("field")
-    @click.option("--lat", type=float, required=True, help="geodetic latitude, degrees north")
-    @click.option("--lon", type=float, required=True, help="longitude, degrees east")
+    @click.option("--lat", type=float, required=True, help=f"geodetic latitude, degrees north, {in_range('--lat')}")
+    @click.option("--lon", type=float, required=True, help=f"longitude, degrees east, {in_range('--lon')}")
     @click.option("--date", "date_text", required=True, help="date YYYY-MM-DD")
     @click.option("--alt-m", type=float, default=0.0, show_default=True,
-                  help="altitude above the WGS84 ellipsoid, m (negative below it)")
+                  help=f"altitude above the WGS84 ellipsoid, m (negative below it), {in_range('--alt-m')}")
     @click.option("--model", type=click.Choice(["igrf", "wmm"]), default="igrf", show_default=True,
                   help="igrf: IGRF-14 (1900-2029, ppigrf); wmm: WMM2020/WMM2025 (2020-2029, pygeomag)")
     @click.option("--central-meridian-deg", type=float, default=None,
-                  help="central meridian for the grid convergence (default: the UTM zone's)")
+                  help=f"central meridian for the grid convergence (default: the UTM zone's), "
+                       f"{in_range('--central-meridian-deg')}")
     @click.option("--json", "as_json", is_flag=True, help="print JSON (keys total_nt, total_ut, dip_deg, "
                   "declination_deg, north_nt, east_nt, down_nt, horizontal_nt, grid_convergence_deg, ...)")
     @report_user_errors
@@ -64,6 +66,11 @@ def register(cli) -> None:
         """
         from ..survey.geomag import GeomagError, field_at, grid_convergence_deg, utm_central_meridian
 
+        check_range("--lat", lat)
+        check_range("--lon", lon)
+        check_range("--alt-m", alt_m)
+        if central_meridian_deg is not None:
+            check_range("--central-meridian-deg", central_meridian_deg)
         try:
             f = field_at(lat, lon, date_text, alt_m, model)
         except GeomagError as exc:
@@ -88,14 +95,16 @@ def register(cli) -> None:
     @click.argument("input_path", metavar="INPUT", type=click.Path(dir_okay=False))
     @click.option("-o", "--output", required=True, type=click.Path(dir_okay=False),
                   help="stations and trajectory: .csv, .las (LAS 2.0) or .xml (WITSML 1.4.1.1)")
-    @click.option("--md-step", type=float, default=None, help="a station every M metres of measured depth")
+    @click.option("--md-step", type=float, default=None,
+                  help=f"a station every M metres of measured depth, {in_range('--md-step')}")
     @click.option("--at-stops", is_flag=True, help="a station at each static stop of a RESULT file")
     @click.option("--min-stop-s", type=float, default=10.0, show_default=True, help="shortest stop, s")
     @click.option("--tie-in", "tie_in", default=None,
                   help="MD,TVD,N,E of the station at MD (m), or MD,TVD,N,E,INC,AZI to add a tie-in station "
                        "above the first (default: the file's own tie-in, else the first station at 0,0,0)")
     @click.option("--section-azimuth-deg", type=float, default=None,
-                  help="vertical section azimuth, degrees (default: the file's, else 0)")
+                  help=f"vertical section azimuth, degrees (default: the file's, else 0), "
+                       f"{in_range('--section-azimuth-deg')}")
     @click.option("--convergence-deg", type=float, default=None,
                   help="grid convergence: output grid azimuths (true − convergence)")
     @click.option("--well", default="well", show_default=True, help="well name for LAS/WITSML headers")
@@ -126,6 +135,10 @@ def register(cli) -> None:
         from .options import check_range
 
         check_range("--min-stop-s", min_stop_s)
+        if md_step is not None:
+            check_range("--md-step", md_step)
+        if section_azimuth_deg is not None:
+            check_range("--section-azimuth-deg", section_azimuth_deg)
         if convergence_deg is not None:
             check_range("--convergence-deg", convergence_deg)
         from .options import check_not_input
@@ -133,6 +146,15 @@ def register(cli) -> None:
         check_not_input(output, input_path)
         if log_las:
             check_not_input(log_las, input_path)
+            if Path(log_las).resolve() == Path(output).resolve():
+                raise UserError(f"--log-las {log_las}: the same file as -o; give the dynamic log its own name")
+            from ..streams.io import StreamError as _StreamError
+            from ..streams.results import read_result
+
+            try:  # before anything is written: the log needs a per-sample RESULT
+                log_result = read_result(input_path)
+            except _StreamError:
+                raise UserError(f"--log-las: {input_path} is not a per-sample RESULT file") from None
         from ..streams.io import StreamError
         from ..survey.stations import Stations, read_stations
         from ..survey.trajectory import TieIn, minimum_curvature
@@ -205,14 +227,9 @@ def register(cli) -> None:
                     cols[k] = v.astype(float)
             write_table(cols, output, empty_where_nan=[k for k in cols if k != "md_m"])
         if log_las:
-            from ..streams.results import read_result
             from ..survey.las import write_las_dynamic
 
-            try:
-                res = read_result(input_path)
-            except StreamError:
-                raise UserError(f"--log-las: {input_path} is not a per-sample RESULT file") from None
-            write_las_dynamic(res, log_las, well=well)
+            write_las_dynamic(log_result, log_las, well=well)
         if not quiet:
             cols = traj.columns()
             keys = ["md_m", "inc_deg", "azi_deg", "tvd_m", "north_m", "east_m", "dls_deg_30m", "vsect_m"]
@@ -225,9 +242,12 @@ def register(cli) -> None:
     @cli.command("qc")
     @click.argument("input_path", metavar="INPUT", type=click.Path(dir_okay=False))
     @_reference_options
-    @click.option("--gravity-tol-mg", type=float, default=3.0, show_default=True, help="|Gtotal − g| limit, mg")
-    @click.option("--field-tol-nt", type=float, default=300.0, show_default=True, help="|Btotal − F| limit, nT")
-    @click.option("--dip-tol-deg", type=float, default=0.45, show_default=True, help="|dip − θ| limit, degrees")
+    @click.option("--gravity-tol-mg", type=float, default=3.0, show_default=True,
+                  help=f"|Gtotal − g| limit, mg, {in_range('--gravity-tol-mg')}")
+    @click.option("--field-tol-nt", type=float, default=300.0, show_default=True,
+                  help=f"|Btotal − F| limit, nT, {in_range('--field-tol-nt')}")
+    @click.option("--dip-tol-deg", type=float, default=0.45, show_default=True,
+                  help=f"|dip − θ| limit, degrees, {in_range('--dip-tol-deg')}")
     @click.option("--window-s", type=float, default=10.0, show_default=True,
                   help="window of the dynamic-stream QC, s")
     @click.option("--windows", "show_windows", is_flag=True, help="print the dynamic QC window by window")
@@ -258,6 +278,9 @@ def register(cli) -> None:
 
         check_range("--window-s", window_s)
         check_range("--min-stop-s", min_stop_s)
+        check_range("--gravity-tol-mg", gravity_tol_mg)
+        check_range("--field-tol-nt", field_tol_nt)
+        check_range("--dip-tol-deg", dip_tol_deg)
         if output:
             from .options import check_not_input
 

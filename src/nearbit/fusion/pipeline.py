@@ -91,6 +91,8 @@ class PaperSettings:
             if f.name == "rotation":
                 lines.append("# (offset_m is taken from --accel-offset-m)")
             for g in fields(sub):
+                if f.name == "rotation" and g.name == "offset_m":
+                    continue
                 v = getattr(sub, g.name)
                 lines.append(f"{g.name} = {val(v)}" if v is not None else f"# {g.name} = (unset)")
         return "\n".join(lines) + "\n"
@@ -136,6 +138,10 @@ class PaperSettings:
                 raise ConfigError(f"{where}: unknown setting '{key}'")
             names = {f.name for f in fields(sub)}
             for k, v in value.items():
+                if key == "rotation" and k == "offset_m":
+                    # one place for it: a value here would be overwritten without a word
+                    raise ConfigError(f"{where}.rotation.offset_m: the accelerometers' offset is given with "
+                                      "--accel-offset-m (or accel_offset_m in the API), not in the settings")
                 if k not in names:
                     raise ConfigError(f"{where}.{key}: unknown setting '{k}' (known: {', '.join(sorted(names))})")
                 v = tuple(v) if isinstance(v, list) else v
@@ -174,8 +180,12 @@ def _range_problem(name, value):
             return "must be a finite number >= 0"
         if (name.endswith("_s") and name != "align_wait_s" or name in _POSITIVE) and x <= 0:
             return "must be > 0"
-    if name == "window_max" and float(value) < 16:
-        return "must be at least 16 samples"
+    if name == "window_max" and not 16 <= float(value) <= 1_000_000:
+        return "must be 16 to 1,000,000 samples"
+    if name in ("window_max", "smoothing_fits") and not float(value).is_integer():
+        return "must be a whole number"
+    if name == "smoothing_fits" and float(value) > 1000:
+        return "must be at most 1000"
     return None
 
 

@@ -157,9 +157,97 @@ def _build(cls, data: dict, where: str):
     for k, v in data.items():
         kwargs[k] = tuple(tuple(x) if isinstance(x, list) else x for x in v) if isinstance(v, list) else v
     try:
-        return cls(**kwargs)
+        obj = cls(**kwargs)
     except TypeError as exc:
         raise ScenarioError(f"{where}: {exc}") from None
+    _check_kinds(obj, cls, set(data), where)
+    return obj
+
+
+def _check_kinds(obj, cls, given: set, where: str) -> None:
+    """Each given key has the kind of its default: a finite number where the default is a
+    number (a None default: a number or absent), a vector or matrix of as many finite numbers
+    as the default has, true/false, text; then the physical range its name implies
+    (RANGES)."""
+    from dataclasses import MISSING
+
+    for f in fields(cls):
+        if f.name not in given:
+            continue
+        v = getattr(obj, f.name)
+        kind = _FIELD_KIND.get((cls.__name__, f.name), f.default)
+        if kind is MISSING or kind is None or isinstance(kind, list):
+            continue  # tables of their own, checked where they are built
+        if isinstance(kind, bool):
+            if not isinstance(v, bool):
+                raise ScenarioError(f"{where}: {f.name} = {v!r}: must be true or false")
+        elif isinstance(kind, str):
+            if not isinstance(v, str):
+                raise ScenarioError(f"{where}: {f.name} = {v!r}: must be text")
+        elif isinstance(kind, tuple):
+            for x in _flat_numbers(v, kind, where, f.name):
+                _check_range(x, where, f.name)
+        else:
+            x = _number(v, where, f.name)
+            if isinstance(kind, int) and not x.is_integer():
+                raise ScenarioError(f"{where}: {f.name} = {v!r}: must be a whole number")
+            _check_range(x, where, f.name)
+
+
+def _flat_numbers(v, default: tuple, where: str, key: str) -> list:
+    """v as a flat list of finite numbers, shaped as ``default`` (a vector or a matrix)."""
+    shape = (len(default),) if not default or not isinstance(default[0], tuple) else (len(default), len(default[0]))
+    rows = v if isinstance(v, tuple) else None
+    if rows is None or len(rows) != shape[0]:
+        raise ScenarioError(f"{where}: {key} needs {' x '.join(str(n) for n in shape)} numbers")
+    out = []
+    for r in rows:
+        if len(shape) == 2:
+            if not isinstance(r, tuple) or len(r) != shape[1]:
+                raise ScenarioError(f"{where}: {key} needs {shape[0]} x {shape[1]} numbers")
+            out.extend(_number(x, where, key) for x in r)
+        else:
+            out.append(_number(r, where, key))
+    return out
+
+
+#: the kind of a field whose default is None or which has no default
+_FIELD_KIND = {
+    ("Segment", "duration_s"): 1.0, ("Segment", "inclination_deg"): 0.0, ("Segment", "azimuth_deg"): 0.0,
+    ("Segment", "ramp_s"): 0.0, ("Segment", "vibration_band_hz"): (0.0, 0.0),
+    ("Anomaly", "field_ned_ut"): (0.0,) * 3, ("Anomaly", "md_m"): 0.0, ("Anomaly", "length_m"): 0.0,
+    ("Anomaly", "start_s"): 0.0, ("Anomaly", "duration_s"): 0.0,
+    ("MagnetisationStep", "hard_iron_ut"): (0.0,) * 3, ("MagnetisationStep", "time_s"): 0.0,
+    ("Scenario", "name"): "", ("Scenario", "sample_rate_hz"): 1.0, ("Scenario", "align_mtf"): (0.0, 0.0),
+    ("AccelErrors", "range_g"): 1.0, ("AccelErrors", "lsb_ms2"): 1.0, ("MagErrors", "range_ut"): 1.0,
+    ("MagErrors", "lsb_ut"): 1.0, ("GyroErrors", "range_dps"): 1.0, ("GyroErrors", "lsb_dps"): 1.0,
+}
+#: (low, high, low inclusive) of numeric keys by name; others need only be finite
+RANGES = {
+    "sample_rate_hz": (0.0, 100_000.0, False), "duration_s": (0.0, 10_000_000.0, False),
+    "inclination_deg": (0.0, 180.0, True), "initial_inclination_deg": (0.0, 180.0, True),
+    "dip_deg": (-90.0, 90.0, True), "latitude_deg": (-90.0, 90.0, True), "declination_deg": (-180.0, 180.0, True),
+    "total_ut": (0.0, 1000.0, False), "gravity": (0.0, 100.0, False), "seed": (0.0, 2.0**63, True),
+    "ramp_s": (0.0, math.inf, True), "rpm_ramp_s": (0.0, math.inf, True), "stick_slip": (0.0, 1.0, True),
+    "vibration_g": (0.0, 1000.0, True), "vibration_band_hz": (0.0, math.inf, True),
+    "shock_rate_hz": (0.0, math.inf, True), "shock_g": (0.0, 10_000.0, True), "shock_ms": (0.0, math.inf, False),
+    "wobble_deg": (0.0, 90.0, True), "rop_m_per_h": (0.0, 10_000.0, True), "wobble_hz": (0.0, math.inf, False),
+    "stick_slip_period_s": (0.0, math.inf, False),
+    "noise_ms2": (0.0, math.inf, True), "noise_ut": (0.0, math.inf, True), "noise_dps": (0.0, math.inf, True),
+    "range_g": (0.0, math.inf, False), "range_ut": (0.0, math.inf, False), "range_dps": (0.0, math.inf, False),
+    "lsb_ms2": (0.0, math.inf, False), "lsb_ut": (0.0, math.inf, False), "lsb_dps": (0.0, math.inf, False),
+    "edge_m": (0.0, math.inf, True), "edge_s": (0.0, math.inf, True), "length_m": (0.0, math.inf, False),
+}
+
+
+def _check_range(x: float, where: str, key: str) -> None:
+    r = RANGES.get(key)
+    if r is None:
+        return
+    lo, hi, lo_incl = r
+    if not ((x >= lo if lo_incl else x > lo) and x <= hi):
+        low = f"{'>=' if lo_incl else '>'} {lo:g}"
+        raise ScenarioError(f"{where}: {key} = {x:g}: must be {low}" + ("" if math.isinf(hi) else f" and <= {hi:g}"))
 
 
 def scenario_from_dict(data: dict, source: str = "<dict>") -> Scenario:

@@ -172,6 +172,10 @@ def _segment_arrays(sc: Scenario):
     return starts, np.radians(inc), np.radians(azi), ramps, rpm_ramps
 
 
+#: the longest run simulate() makes in one piece (it holds about 1 KB per sample: 10 GB)
+MAX_SAMPLES = 10_000_000
+
+
 def simulate(sc: Scenario, duration_s: float | None = None) -> tuple[SensorStream, Truth]:
     """Simulate a scenario; returns the sensor stream and its truth (see module docstring)."""
     if duration_s is not None and not duration_s > 0:
@@ -179,6 +183,9 @@ def simulate(sc: Scenario, duration_s: float | None = None) -> tuple[SensorStrea
     rng = np.random.default_rng(sc.seed)
     fs = float(sc.sample_rate_hz)
     total = sc.duration_s if duration_s is None else min(duration_s, sc.duration_s)
+    if not total * fs <= MAX_SAMPLES:
+        raise ScenarioError(f"{sc.name}: {total:g} s at {fs:g} Hz is {total * fs:.3g} samples, more than the "
+                            f"simulator's {MAX_SAMPLES:.0e} (a shorter --duration-s, or a lower rate)")
     n = int(np.floor(total * fs + 1e-9))
     t = np.arange(n) / fs
     segs = sc.segments

@@ -8,8 +8,10 @@ kept, flagged per row (``SensorStream.flags``) and summarised in :class:`ReadRep
 """
 from __future__ import annotations
 
+import contextlib
 import csv
 import os
+import tempfile
 from dataclasses import dataclass, field
 from pathlib import Path
 from typing import Optional
@@ -120,7 +122,10 @@ def _read_header(path: Path) -> list:
         first = fh.readline()
     if not first.strip():
         raise StreamError(f"{path}: empty file (no header row)")
-    return [c.strip() for c in next(csv.reader([first]))]
+    try:
+        return [c.strip() for c in next(csv.reader([first]))]
+    except csv.Error as exc:
+        raise StreamError(f"{path}: line 1 (the header): {exc}") from None
 
 
 def _check_columns(path: Path, names: list, report: ReadReport) -> None:
@@ -147,20 +152,31 @@ def _first_bad_cell(path: Path, column: str, names: list) -> str:
     with open(path, newline="", encoding="utf-8-sig") as fh:
         reader = csv.reader(fh)
         next(reader)
-        for row in reader:
-            lineno = reader.line_num
-            if not row:  # a blank line (the parser skips it too)
-                continue
-            if col >= len(row):
-                return f"{path}: line {lineno}: missing value in column '{column}' (row too short)"
-            cell = row[col].strip()
-            if cell == "":
-                continue
-            try:
-                float(cell)
-            except ValueError:
-                return f"{path}: line {lineno}, column '{column}': non-numeric value '{cell[:40]}'"
+        try:
+            for row in reader:
+                lineno = reader.line_num
+                if not row:  # a blank line (the parser skips it too)
+                    continue
+                if col >= len(row):
+                    return f"{path}: line {lineno}: missing value in column '{column}' (row too short)"
+                cell = row[col].strip()
+                if cell == "":
+                    continue
+                try:
+                    float(cell)
+                except ValueError:
+                    return f"{path}: line {lineno}, column '{column}': non-numeric value '{cell[:40]}'"
+        except csv.Error as exc:
+            return _csv_error(path, reader, exc)
     return f"{path}: column '{column}' is not numeric"
+
+
+def _csv_error(path: Path, reader, exc: csv.Error) -> str:
+    """A line the csv module cannot split (an unclosed quote runs on to the end of the file)."""
+    text = str(exc)
+    if "field larger than field limit" in text:
+        text = "a quote (\") opened and never closed"
+    return f"{path}: line {reader.line_num}: {text}"
 
 
 def _table_from_csv(path: Path, names: list):
@@ -202,10 +218,13 @@ def _first_bad_row_length(path: Path, n_columns: int) -> str:
     with open(path, newline="", encoding="utf-8-sig") as fh:
         reader = csv.reader(fh)
         next(reader)
-        for row in reader:
-            if row and len(row) != n_columns:
-                return (f"{path}: line {reader.line_num}: {len(row)} fields, the header has "
-                        f"{n_columns} columns")
+        try:
+            for row in reader:
+                if row and len(row) != n_columns:
+                    return (f"{path}: line {reader.line_num}: {len(row)} fields, the header has "
+                            f"{n_columns} columns")
+        except csv.Error as exc:
+            return _csv_error(path, reader, exc)
     return f"{path}: rows do not all have the header's {n_columns} columns"
 
 
@@ -278,11 +297,12 @@ def _csv_line_of_row(path: Path, i: int) -> int:
         reader = csv.reader(fh)
         next(reader)
         k = -1
-        for row in reader:
-            if row:
-                k += 1
-                if k == i:
-                    return reader.line_num
+        with contextlib.suppress(csv.Error):  # the count is a courtesy: never fail on it
+            for row in reader:
+                if row:
+                    k += 1
+                    if k == i:
+                        return reader.line_num
     return i + 2
 
 
@@ -350,6 +370,7 @@ def _build_stream(path, cols, units, ranges, reference, report, check_units, lin
     if check_units:
         _check_unit_sizes(path, acc, mag, units)
         _check_rotation_units(path, t, mag, gyr, units)
+        _check_gravity_size(path, t, acc, gyr, units)
 
     flags = np.zeros(n, dtype=np.uint8)
     bad = ~np.isfinite(np.hstack([acc, mag, gyr])).all(axis=1)
@@ -420,9 +441,14 @@ def _check_rotation_units(path, t, mag, gyr, units):
                & (np.abs(dphi) > 0.002) & (np.abs(dphi) < 2.5) & (np.abs(step) > 1e-12))
     if use.sum() < 50:
         return
-    r = float(np.median(dphi[use] / step[use]))
+    ratio = dphi[use] / step[use]
+    r = float(np.median(ratio))
     if 0.5 <= r <= 2.0:
         return
+    with np.errstate(divide="ignore", invalid="ignore"):
+        agree = np.mean(np.abs(np.log(ratio / r)) < np.log(2.0)) if r != 0 else 0.0
+    if not agree >= 0.5:
+        return  # no one ratio (a tool at rest: the phase steps are the fluxgates' noise): nothing to tell
     rate = f"the fluxgates turn {r:.3g} times the gyro's angle per sample"
     if 0.0005 <= r <= 0.002:
         raise StreamError(f"{path}: column 'time_s' looks like milliseconds ({rate}); convert it to seconds")
@@ -431,10 +457,40 @@ def _check_rotation_units(path, t, mag, gyr, units):
         raise StreamError(f"{path}: columns gyr_x, gyr_y, gyr_z look like deg/s ({rate}); {hint}")
     if 35.0 <= r <= 90.0:
         hint = "drop --gyro-unit deg/s" if units.gyro == "deg/s" else "check --gyro-unit"
-        raise StreamError(f"{path}: columns gyr_x, gyr_y, gyr_z look like rad/s already ({rate}); {hint}")
+        raise StreamError(f"{path}: columns gyr_x, gyr_y, gyr_z look like rad/s already, or time_s is in "
+                          f"minutes ({rate}); {hint}")
     if -2.0 <= r <= -0.5:
         raise StreamError(f"{path}: column gyr_z turns opposite to the fluxgates ({rate}); check the "
                           f"sign convention (gyr_z: the body rate about the downhole tool axis)")
+    # any other ratio: a time base or a gyro unit nothing here names (µs, rpm, ...)
+    raise StreamError(f"{path}: the gyro and the fluxgates disagree on how fast the tool turns ({rate}): "
+                      f"time_s must be seconds and gyr_x, gyr_y, gyr_z rad/s (or --gyro-unit deg/s)")
+
+
+def _check_gravity_size(path, t, acc, gyr, units):
+    """The accelerometers' average over 2 s, carried through the tool's turning about its
+    axis by the gyro, is gravity whatever the vibration: its size tells a unit that the median
+    of single readings cannot (3 g of vibration per axis puts that near 5 g), e.g. ft/s²
+    (32.2 for gravity). Quiet on short files."""
+    ok = np.isfinite(acc).all(axis=1) & np.isfinite(gyr[:, 2])
+    if ok.sum() < 200:
+        return
+    tt, a, wz = t[ok], acc[ok], gyr[ok, 2]
+    theta = np.concatenate([[0.0], np.cumsum(0.5 * (wz[1:] + wz[:-1]) * np.diff(tt))])
+    c, s = np.cos(theta), np.sin(theta)
+    fixed = np.column_stack([c * a[:, 0] - s * a[:, 1], s * a[:, 0] + c * a[:, 1], a[:, 2]])
+    k = max(10, int(round(2.0 / float(np.median(np.diff(tt))))))
+    n_win = len(tt) // k
+    if n_win < 3:
+        return
+    means = fixed[: n_win * k].reshape(n_win, k, 3).mean(axis=1)
+    gm = float(np.median(np.sqrt(np.sum(means**2, axis=1))))
+    if gm > 20.0:
+        unit = "m/s²" if units.accel == "m/s2" else "after conversion"
+        hint = "; it looks like ft/s² (32.2): convert to m/s²" if 28.0 < gm < 37.0 else ""
+        raise StreamError(f"{path}: columns acc_x, acc_y, acc_z: gravity (the readings averaged over 2 s, "
+                          f"through the tool's turning) is {gm:.4g} {unit}, not near 9.81 m/s²{hint}; "
+                          f"check --accel-unit")
 
 
 def _check_unit_sizes(path, acc, mag, units):
@@ -498,18 +554,36 @@ def _write_table(columns: dict, path: Path, null_masks: Optional[dict] = None) -
             arrays[name] = pa.array(values)
     table = pa.table(arrays)
     path = Path(path)
-    tmp = path.with_name(f".{path.name}.partial")
-    try:
-        path.parent.mkdir(parents=True, exist_ok=True)
+    with atomic_path(path) as tmp:
         if path.suffix.lower() in (".parquet", ".pq"):
             pq.write_table(table, tmp)
         else:
             pacsv.write_csv(table, tmp, write_options=pacsv.WriteOptions(quoting_style="none"))
+
+
+@contextlib.contextmanager
+def atomic_path(path):
+    """Write ``path`` atomically: the block writes the hidden temporary it is given, which is
+    renamed onto ``path`` when the block ends and removed if it fails (a signal unwinds
+    through here too), so a failure never leaves a partial file that looks complete. The
+    temporary's name is unique: a stale one, or a folder of that name, is never in the way.
+    Any OSError (an unwritable folder, a directory in the way, a full disk) is one
+    StreamError line naming ``path``."""
+    path = Path(path)
+    try:
+        path.parent.mkdir(parents=True, exist_ok=True)
+        fd, name = tempfile.mkstemp(prefix=f".{path.name}.", suffix=".partial", dir=path.parent)
+        os.close(fd)
+    except OSError as exc:
+        raise StreamError(f"{path}: cannot write: {exc.strerror or exc}") from None
+    tmp = Path(name)
+    try:
+        yield tmp
         os.replace(tmp, path)
-    except OSError as exc:  # unwritable folder, a directory in the way, disk full: one line
+    except OSError as exc:
         raise StreamError(f"{path}: cannot write: {exc.strerror or exc}") from None
     finally:
-        if tmp.exists():
+        with contextlib.suppress(OSError):
             tmp.unlink()
 
 
@@ -535,8 +609,13 @@ def write_table(columns: dict, path, empty_where_nan=()) -> None:
     _write_table(columns, Path(path), masks)
 
 
+#: the text columns nearbit writes (a RESULT's status, a QC report's station, qc and reason):
+#: read as text, so that every file nearbit writes reads back
+TEXT_COLUMNS = ("status", "station", "qc", "reason", "label")
+
+
 def read_table(path, required=()) -> dict:
-    """Read a CSV/Parquet table of numbers (and a text 'status' column) into arrays."""
+    """Read a CSV/Parquet table of numbers (and the TEXT_COLUMNS as text) into arrays."""
     import pyarrow as pa
     import pyarrow.csv as pacsv
     import pyarrow.parquet as pq
@@ -556,7 +635,7 @@ def read_table(path, required=()) -> dict:
                 if c in seen:
                     raise StreamError(f"{path}: duplicate column '{c}' (column {i + 1} of the header)")
                 seen.add(c)
-            types = {c: (pa.string() if c == "status" else pa.float64()) for c in names}
+            types = {c: (pa.string() if c in TEXT_COLUMNS else pa.float64()) for c in names}
             table = pacsv.read_csv(path, convert_options=pacsv.ConvertOptions(
                 column_types=types, strings_can_be_null=True))
     except pa.ArrowInvalid as exc:

@@ -35,16 +35,10 @@ def _new_las(well: str, index_mnemonic: str):
 
 
 def _write(las, path):
-    path = Path(path)
-    path.parent.mkdir(parents=True, exist_ok=True)
-    tmp = path.with_name(f".{path.name}.partial")
-    try:
-        with open(tmp, "w", encoding="utf-8") as fh:
-            las.write(fh, version=2.0, fmt="%.6f")
-        tmp.replace(path)
-    finally:
-        if tmp.exists():
-            tmp.unlink()
+    from ..streams.io import atomic_path
+
+    with atomic_path(path) as tmp, open(tmp, "w", encoding="utf-8") as fh:
+        las.write(fh, version=2.0, fmt="%.6f")
 
 
 def write_las_dynamic(result, path, well: str = "") -> None:

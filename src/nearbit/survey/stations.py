@@ -103,6 +103,7 @@ def _check_angles(path, cols, line_of):
 def read_numeric_table(path, required=()) -> dict:
     """:func:`nearbit.streams.io.read_table`, with a parse error located to file, line and
     column (the reader's own message names only the column number)."""
+    import contextlib
     import csv
     import re
 
@@ -113,7 +114,7 @@ def read_numeric_table(path, required=()) -> dict:
         if not m or str(path).lower().endswith((".parquet", ".pq")):
             raise
         k = int(m.group(1))
-        with open(path, newline="", encoding="utf-8-sig") as fh:
+        with open(path, newline="", encoding="utf-8-sig") as fh, contextlib.suppress(csv.Error):
             rows = csv.reader(fh)
             header = [c.strip() for c in next(rows)]
             name = header[k] if k < len(header) else f"#{k + 1}"
@@ -153,7 +154,11 @@ def read_stations_csv(path) -> Stations:
 
 
 def is_result_table(cols) -> bool:
-    return "time_s" in cols and "gtf_deg" in cols and "mtf_deg" in cols
+    """A per-sample RESULT (IO-CONTRACT.md): time and both toolfaces, and a status column or
+    no measured depth; a stations file of ``nearbit survey`` has time_s and toolfaces too, but
+    md_m and no status."""
+    return ("time_s" in cols and "gtf_deg" in cols and "mtf_deg" in cols
+            and ("status" in cols or "md_m" not in cols))
 
 
 def _ok_rows(cols):

@@ -133,15 +133,10 @@ def write_trajectory(path, traj: Trajectory, stations: Stations, well: str = "we
                     else:
                         _sub(vd, tag, _num(v), "m/s2")
     ET.indent(root, space="  ")
-    path = Path(path)
-    path.parent.mkdir(parents=True, exist_ok=True)
-    tmp = path.with_name(f".{path.name}.partial")
-    try:
+    from ..streams.io import atomic_path
+
+    with atomic_path(path) as tmp:
         ET.ElementTree(root).write(tmp, encoding="utf-8", xml_declaration=True)
-        tmp.replace(path)
-    finally:
-        if tmp.exists():
-            tmp.unlink()
 
 
 def _uid(text):

@@ -143,8 +143,9 @@ def cli():
 @cli.command()
 @click.argument("scenario")
 @click.option("--out", "out_dir", required=True, type=click.Path(file_okay=False), help="output folder")
-@click.option("--duration-s", type=float, default=None, help="simulate only the first S seconds")
-@click.option("--seed", type=int, default=None, help="override the scenario's random seed")
+@click.option("--duration-s", type=float, default=None,
+              help=f"simulate only the first S seconds, {in_range('--duration-s')}")
+@click.option("--seed", type=int, default=None, help="override the scenario's random seed (a whole number >= 0)")
 @click.option("--format", "fmt", type=click.Choice(["csv", "parquet"]), default="csv", show_default=True)
 @report_user_errors
 def simulate(scenario, out_dir, duration_s, seed, fmt):
@@ -154,6 +155,8 @@ def simulate(scenario, out_dir, duration_s, seed, fmt):
     from ..sim.simulate import simulate as run_sim
     from ..streams.io import write_stream, write_table
 
+    if duration_s is not None:
+        check_range("--duration-s", duration_s)
     sc = load_scenario(scenario)
     if seed is not None:
         if not 0 <= seed < 2**63:

@@ -33,7 +33,7 @@ RANGES = {
     "--field-tol-nt": (0.0, 100000.0, False, True),
     "--dip-tol-deg": (0.0, 90.0, False, True),
     "--md-step": (0.0, 100000.0, False, True),
-    "--duration-s": (0.0, 1e7, False, True),
+    "--duration-s": (0.0, float("inf"), False, False),  # the first S s (longer: the whole run)
 }
 
 

@@ -169,5 +169,5 @@ def test_simulate_refuses_a_non_positive_duration(cli, tmp_path):
     for d in ("0", "-3"):
         p = cli("simulate", "lab", "--out", tmp_path / d, "--duration-s", d)
         assert p.returncode == 2 and "Traceback" not in p.stderr
-        assert p.stderr.strip() == f"nearbit: lab: duration {d} s: must be > 0"
+        assert p.stderr.strip() == f"nearbit: --duration-s {d}: must be a finite number in (0, inf)"
         assert not (tmp_path / d / "sensors.csv").exists()

@@ -1,4 +1,4 @@
-"""Shared, generic test helpers: a CLI runner, a CSV writer, a noise-free scenario builder.
+"""Shared, generic test helpers: CLI runners, a CSV writer, a noise-free scenario builder.
 
 Only helpers that several test modules use live here; the cases themselves stay in the
 modules that test them.
@@ -39,6 +39,32 @@ def run_cli(*args, cwd=None, timeout=120) -> subprocess.CompletedProcess:
         [sys.executable, "-m", "nearbit.cli.main", *[str(a) for a in args]],
         capture_output=True, text=True, cwd=cwd, timeout=timeout,
     )
+
+
+@pytest.fixture
+def cli_in_process(capsys):
+    """``run(argv) -> (exit code, stderr)``: the CLI's ``main`` in this process (fast, for
+    property tests that run it many times); numpy's error state and SIGTERM, which main()
+    sets, are restored after each run."""
+    import signal
+
+    import numpy as np
+
+    def run(argv):
+        from nearbit.cli.main import main
+
+        capsys.readouterr()
+        old_err, old_term = np.geterr(), signal.getsignal(signal.SIGTERM)
+        try:
+            with pytest.raises(SystemExit) as exc:
+                main([str(a) for a in argv])
+                raise SystemExit(0)
+        finally:
+            np.seterr(**old_err)
+            signal.signal(signal.SIGTERM, old_term)
+        return exc.value.code or 0, capsys.readouterr().err
+
+    return run
 
 
 @pytest.fixture(scope="session")

@@ -69,9 +69,8 @@ def test_damaged_csv_is_read_or_refused(valid_bytes, tmp_path_factory, data):
 @settings(max_examples=max(10, EXAMPLES // 3), deadline=None,
           suppress_health_check=[HealthCheck.function_scoped_fixture])
 @given(data=st.data(), command=st.sampled_from(["process", "axial"]))
-def test_damaged_csv_through_the_cli_is_a_result_or_one_line(valid_bytes, tmp_path_factory, capsys, data, command):
-    from nearbit.cli.main import main
-
+def test_damaged_csv_through_the_cli_is_a_result_or_one_line(valid_bytes, tmp_path_factory, cli_in_process, data,
+                                                             command):
     buf = bytearray(valid_bytes)
     for _ in range(data.draw(st.integers(1, 8))):
         i = data.draw(st.integers(0, len(buf) - 1))
@@ -79,22 +78,9 @@ def test_damaged_csv_through_the_cli_is_a_result_or_one_line(valid_bytes, tmp_pa
     d = tmp_path_factory.mktemp("fuzzcli")
     src = d / "s.csv"
     src.write_bytes(bytes(buf))
-    import signal
-
-    import numpy as np
-
-    capsys.readouterr()
-    old_err, old_term = np.geterr(), signal.getsignal(signal.SIGTERM)  # main() sets both
-    try:
-        with pytest.raises(SystemExit) as exc:
-            main([command, str(src), "-o", str(d / "r.csv"), "--field-ut", "53.74", "--dip-deg", "55.8"])
-            raise SystemExit(0)
-    finally:
-        np.seterr(**old_err)
-        signal.signal(signal.SIGTERM, old_term)
-    err = capsys.readouterr().err
-    assert exc.value.code in (0, 2, None), (exc.value.code, err)
-    if exc.value.code == 2:
+    code, err = cli_in_process([command, src, "-o", d / "r.csv", "--field-ut", "53.74", "--dip-deg", "55.8"])
+    assert code in (0, 2), (code, err)
+    if code == 2:
         assert len(err.strip().splitlines()) == 1 and err.startswith("nearbit: "), err
         assert not (d / "r.csv").exists()
     else:

@@ -5,7 +5,6 @@ line and exit 2. Bounded to stay fast (NEARBIT_FUZZ_EXAMPLES for a longer run)."
 from __future__ import annotations
 
 import os
-import signal
 
 import numpy as np
 import pytest
@@ -86,22 +85,6 @@ def test_damaged_survey_file_is_read_or_refused(survey_files, tmp_path_factory, 
     assert np.all((stations.inc >= 0) & (stations.inc <= np.pi))
 
 
-def _main(argv, capsys):
-    """Run the CLI in-process; returns (exit code, stderr)."""
-    from nearbit.cli.main import main
-
-    capsys.readouterr()
-    old_err, old_term = np.geterr(), signal.getsignal(signal.SIGTERM)  # main() sets both
-    try:
-        with pytest.raises(SystemExit) as exc:
-            main([str(a) for a in argv])
-            raise SystemExit(0)
-    finally:
-        np.seterr(**old_err)
-        signal.signal(signal.SIGTERM, old_term)
-    return exc.value.code or 0, capsys.readouterr().err
-
-
 def _one_line_or_result(code, err, out_paths):
     assert code in (0, 2), (code, err)
     assert "Traceback" not in err
@@ -116,16 +99,16 @@ def _one_line_or_result(code, err, out_paths):
 @CLI_FUZZ
 @given(data=st.data(), ext=st.sampled_from(["csv", "las", "xml"]),
        out_ext=st.sampled_from(["csv", "las", "xml"]))
-def test_damaged_survey_file_through_survey_and_qc(survey_files, tmp_path_factory, capsys, data, ext, out_ext):
+def test_damaged_survey_file_through_survey_and_qc(survey_files, tmp_path_factory, cli_in_process, data, ext, out_ext):
     d = tmp_path_factory.mktemp("survey_cli")
     src = d / f"in.{ext}"
     src.write_bytes(_damage(data, survey_files[ext]))
     before = src.read_bytes()
     out = d / f"out.{out_ext}"
-    code, err = _main(["survey", src, "-o", out], capsys)
+    code, err = cli_in_process(["survey", src, "-o", out])
     _one_line_or_result(code, err, [out])
     assert src.read_bytes() == before  # an input is never touched
-    code, err = _main(["qc", src, "--field-ut", "53.74", "--dip-deg", "55.8"], capsys)
+    code, err = cli_in_process(["qc", src, "--field-ut", "53.74", "--dip-deg", "55.8"])
     assert "Traceback" not in err and code in (0, 1, 2), (code, err)  # 1: QC failed (a verdict)
     if code == 2:
         assert len(err.strip().splitlines()) == 1 and err.startswith("nearbit: "), err
@@ -153,16 +136,16 @@ def _ref():
 
 @CLI_FUZZ
 @given(data=st.data())
-def test_damaged_result_through_evaluate_and_survey(result_bytes, short_sensors_csv, tmp_path_factory, capsys, data):
+def test_damaged_result_through_evaluate_and_survey(result_bytes, tmp_path_factory, cli_in_process, data):
     d = tmp_path_factory.mktemp("result_cli")
     src = d / "RESULT.csv"
     src.write_bytes(_damage(data, result_bytes))
     truth = d / "truth.csv"
     truth.write_bytes(result_bytes)  # a truth of the same rows (its angles are the columns read)
-    code, err = _main(["evaluate", src, truth, "--json"], capsys)
+    code, err = cli_in_process(["evaluate", src, truth, "--json"])
     assert "Traceback" not in err and code in (0, 2), (code, err)
     if code == 2:
         assert len(err.strip().splitlines()) == 1 and err.startswith("nearbit: "), err
     out = d / "stations.csv"
-    code, err = _main(["survey", src, "-o", out, "--md-step", "0.5"], capsys)
+    code, err = cli_in_process(["survey", src, "-o", out, "--md-step", "0.5"])
     _one_line_or_result(code, err, [out])

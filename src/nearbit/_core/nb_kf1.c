@@ -423,23 +423,44 @@ static void open_heading_toolface(nb_kf1_state *st, double s2) {
     }
 }
 
+/* _start: the common end of an alignment: C_bn = c0 at the window's first sample carried to
+ * now, the vibration estimate and the initial covariance */
+static void start(nb_kf1_state *st, double c0[3][3], const double g0[3], double sum_gg, double n) {
+    const nb_kf1_settings *s = &st->s;
+    double q0[4], r[4], var_total, sig, s_att, a;
+    int i, j;
+    /* per-axis vibration variance from the spread of |acc|^2 about g^2 */
+    a = s->accel_noise_ms2;
+    var_total = py_max(sum_gg / n - (g0[0] * g0[0] + g0[1] * g0[1] + g0[2] * g0[2]), 3.0 * (a * a));
+    sig = sqrt(var_total / 3.0 / n) / st->g;
+    s_att = py_min(py_max(3.0 * sig, 2.0 * NB_DEG), 30.0 * NB_DEG);
+    quat_from_dcm(c0, q0);
+    qmul(q0, st->q_rel, r);
+    qnorm(r, st->q);
+    for (i = 0; i < 3; ++i) st->vib[i] = var_total / 3.0;
+    for (i = 0; i < NX; ++i)
+        for (j = 0; j < NX; ++j) st->P[i][j] = 0.0;
+    st->P[0][0] = st->P[1][1] = st->P[2][2] = s_att * s_att;
+    a = s->gyro_bias_dps * NB_DEG;
+    st->P[3][3] = st->P[4][4] = st->P[5][5] = a * a;
+    st->P[6][6] = s->axial_mag_bias_ut * s->axial_mag_bias_ut;
+    a = s->mag_dip_sigma_deg * NB_DEG;
+    st->P[7][7] = a * a;
+    st->aligned = 1;
+}
+
 /* _finish_alignment: TRIAD on the means (field first if the mean field's total passes QC, else gravity
  * first with heading and toolface opened), an honest initial covariance; the row's status */
 static int finish_alignment(nb_kf1_state *st, double t) {
     const nb_kf1_settings *s = &st->s;
     double n = (double)st->n_align;
-    double g0[3], b0[3], gn[3], c0[3][3], q0[4], r[4];
-    double var_total, sig, s_att, sb, a, F, bn, gnorm;
-    int i, j, field_ok = 0;
+    double g0[3], b0[3], gn[3], c0[3][3];
+    double a, F, bn, gnorm;
+    int i, field_ok = 0;
     for (i = 0; i < 3; ++i) {
         g0[i] = st->sum_g[i] / n;
         b0[i] = st->sum_b[i] / n;
     }
-    /* per-axis vibration variance from the spread of |acc|^2 about g^2 */
-    a = s->accel_noise_ms2;
-    var_total = py_max(st->sum_gg / n - (g0[0] * g0[0] + g0[1] * g0[1] + g0[2] * g0[2]), 3.0 * (a * a));
-    sig = sqrt(var_total / 3.0 / n) / st->g;
-    s_att = py_min(py_max(3.0 * sig, 2.0 * NB_DEG), 30.0 * NB_DEG);
     F = sqrt(st->m_n[0] * st->m_n[0] + st->m_n[1] * st->m_n[1] + st->m_n[2] * st->m_n[2]);
     bn = sqrt(b0[0] * b0[0] + b0[1] * b0[1] + b0[2] * b0[2]);
     gnorm = sqrt(g0[0] * g0[0] + g0[1] * g0[1] + g0[2] * g0[2]);
@@ -453,20 +474,7 @@ static int finish_alignment(nb_kf1_state *st, double t) {
         triad(b0, g0, st->m_n, gn, c0);
     else
         triad(g0, b0, gn, st->m_n, c0);
-    quat_from_dcm(c0, q0);
-    qmul(q0, st->q_rel, r);
-    qnorm(r, st->q);
-    for (i = 0; i < 3; ++i) st->vib[i] = var_total / 3.0;
-    for (i = 0; i < NX; ++i)
-        for (j = 0; j < NX; ++j) st->P[i][j] = 0.0;
-    st->P[0][0] = st->P[1][1] = st->P[2][2] = s_att * s_att;
-    a = s->gyro_bias_dps * NB_DEG;
-    sb = a * a;
-    st->P[3][3] = st->P[4][4] = st->P[5][5] = sb;
-    st->P[6][6] = s->axial_mag_bias_ut * s->axial_mag_bias_ut;
-    a = s->mag_dip_sigma_deg * NB_DEG;
-    st->P[7][7] = a * a;
-    st->aligned = 1;
+    start(st, c0, g0, st->sum_gg, n);
     if (field_ok) return NB_KF1_OK;
     a = 30.0 * NB_DEG;
     open_heading_toolface(st, a * a);
@@ -478,39 +486,21 @@ static int finish_alignment(nb_kf1_state *st, double t) {
 /* _finish_gravity_alignment: no usable fluxgate reading for align_wait_s: gravity alone, an
  * arbitrary heading with its sigma opened to 180 degrees */
 static int finish_gravity_alignment(nb_kf1_state *st) {
-    const nb_kf1_settings *s = &st->s;
     double n = (double)st->n_ga;
-    double g0[3], gn[3], ref[3], c0[3][3], c[3][3], q0[4], r[4], gb[3];
-    double var_total, sig, s_att, a, gnorm;
+    double g0[3], gn[3], ref[3], c0[3][3], c[3][3], gb[3], gnorm;
     int i, j;
     for (i = 0; i < 3; ++i) g0[i] = st->sum_ga[i] / n;
-    a = s->accel_noise_ms2;
-    var_total = py_max(st->sum_gga / n - (g0[0] * g0[0] + g0[1] * g0[1] + g0[2] * g0[2]), 3.0 * (a * a));
-    sig = sqrt(var_total / 3.0 / n) / st->g;
-    s_att = py_min(py_max(3.0 * sig, 2.0 * NB_DEG), 30.0 * NB_DEG);
     /* any body vector not along gravity fixes the (arbitrary) rotation about it */
     gnorm = sqrt(g0[0] * g0[0] + g0[1] * g0[1] + g0[2] * g0[2]);
     ref[0] = 0.0; ref[1] = 0.0; ref[2] = 0.0;
     if (fabs(g0[0]) < 0.9 * gnorm) ref[0] = 1.0; else ref[1] = 1.0;
     gn[0] = 0.0; gn[1] = 0.0; gn[2] = st->g;
     triad(g0, ref, gn, st->m_n, c0);
-    quat_from_dcm(c0, q0);
-    qmul(q0, st->q_rel, r);
-    qnorm(r, st->q);
-    for (i = 0; i < 3; ++i) st->vib[i] = var_total / 3.0;
-    for (i = 0; i < NX; ++i)
-        for (j = 0; j < NX; ++j) st->P[i][j] = 0.0;
-    st->P[0][0] = st->P[1][1] = st->P[2][2] = s_att * s_att;
-    a = s->gyro_bias_dps * NB_DEG;
-    st->P[3][3] = st->P[4][4] = st->P[5][5] = a * a;
-    st->P[6][6] = s->axial_mag_bias_ut * s->axial_mag_bias_ut;
-    a = s->mag_dip_sigma_deg * NB_DEG;
-    st->P[7][7] = a * a;
+    start(st, c0, g0, st->sum_gga, n);
     dcm(st->q, c);
     for (i = 0; i < 3; ++i) gb[i] = c[2][i];
     for (i = 0; i < 3; ++i)
         for (j = 0; j < 3; ++j) st->P[i][j] += (NB_PI * NB_PI) * (gb[i] * gb[j]);
-    st->aligned = 1;
     st->heading_known = 0;
     st->t_heading_since = NAN;
     return NB_KF1_NO_HEADING;

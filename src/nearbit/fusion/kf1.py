@@ -354,11 +354,6 @@ class AttitudeEKF:
         g0 = self._sum_g / n
         b0 = self._sum_b / n
         s = self.s
-        # per-axis vibration variance from the spread of |acc|² about g²
-        var_total = max(self._sum_gg / n - float(g0 @ g0), 3 * s.accel_noise_ms2**2)
-        sig = np.sqrt(var_total / 3.0 / n) / self.g
-        # 3σ: the spread of the pre-filtered (M2) accelerometer understates the average's noise
-        s_att = min(max(3.0 * sig, 2.0 * DEG), 30.0 * DEG)
         F = float(np.sqrt(self.m_n @ self.m_n))
         bn = float(np.sqrt(b0 @ b0))
         gn = float(np.sqrt(g0 @ g0))
@@ -368,8 +363,25 @@ class AttitudeEKF:
             tol_b = s.mag_total_tol_ut + 2.0 * abs(mh[2]) * s.axial_mag_bias_ut
             field_ok = abs(bn - F) <= tol_b
         c0 = triad(b0, g0, self.m_n, self.g_n) if field_ok else triad(g0, b0, self.g_n, self.m_n)
-        q0 = quat_from_dcm(c0)
-        self.q = _qnorm(_qmul(q0, self._q_rel))
+        self._start(c0, g0, self._sum_gg, n)
+        if field_ok:
+            return "ok"
+        self._open_heading_toolface((30.0 * DEG) ** 2)
+        self._t_mag_bad = t
+        self.n_mag_rejected += 1
+        return "mag_disturbed"
+
+    def _start(self, c0, g0, sum_gg, n):
+        """The common end of an alignment: the attitude C_bn = c0 at the window's first
+        sample carried to now, the vibration estimate from the spread of |acc|² about |g0|²,
+        and the initial covariance (3σ of the average's tilt, within 2-30°: the spread of the
+        pre-filtered (M2) accelerometer understates the average's noise; the priors of the
+        other states)."""
+        s = self.s
+        var_total = max(sum_gg / n - float(g0 @ g0), 3 * s.accel_noise_ms2**2)
+        sig = np.sqrt(var_total / 3.0 / n) / self.g
+        s_att = min(max(3.0 * sig, 2.0 * DEG), 30.0 * DEG)
+        self.q = _qnorm(_qmul(np.asarray(quat_from_dcm(c0), float), self._q_rel))
         self._vib[:] = var_total / 3.0
         self.P[:] = 0.0
         self.P[0, 0] = self.P[1, 1] = self.P[2, 2] = s_att**2
@@ -378,12 +390,6 @@ class AttitudeEKF:
         self.P[6, 6] = s.axial_mag_bias_ut**2
         self.P[7, 7] = (s.mag_dip_sigma_deg * DEG) ** 2
         self.aligned = True
-        if field_ok:
-            return "ok"
-        self._open_heading_toolface((30.0 * DEG) ** 2)
-        self._t_mag_bad = t
-        self.n_mag_rejected += 1
-        return "mag_disturbed"
 
     def _finish_gravity_alignment(self):
         """No usable fluxgate reading for align_wait_s: align on the averaged gravity alone.
@@ -392,21 +398,9 @@ class AttitudeEKF:
         carried by the gyro, until :meth:`_acquire_heading`. Returns 'no_heading'."""
         n = self._n_ga
         g0 = self._sum_ga / n
-        s = self.s
-        var_total = max(self._sum_gga / n - float(g0 @ g0), 3 * s.accel_noise_ms2**2)
-        sig = np.sqrt(var_total / 3.0 / n) / self.g
-        s_att = min(max(3.0 * sig, 2.0 * DEG), 30.0 * DEG)
         # any body vector not along gravity fixes the (arbitrary) rotation about it
         ref = np.array([1.0, 0.0, 0.0]) if abs(g0[0]) < 0.9 * float(np.sqrt(g0 @ g0)) else np.array([0.0, 1.0, 0.0])
-        q0 = quat_from_dcm(triad(g0, ref, self.g_n, self.m_n))
-        self.q = _qnorm(_qmul(np.asarray(q0, float), self._q_rel))
-        self._vib[:] = var_total / 3.0
-        self.P[:] = 0.0
-        self.P[0, 0] = self.P[1, 1] = self.P[2, 2] = s_att**2
-        sb = (s.gyro_bias_dps * DEG) ** 2
-        self.P[3, 3] = self.P[4, 4] = self.P[5, 5] = sb
-        self.P[6, 6] = s.axial_mag_bias_ut**2
-        self.P[7, 7] = (s.mag_dip_sigma_deg * DEG) ** 2
+        self._start(triad(g0, ref, self.g_n, self.m_n), g0, self._sum_gga, n)
         gb = _dcm(self.q)[2]
         self.P[:3, :3] += np.pi**2 * np.outer(gb, gb)
         self.aligned = True

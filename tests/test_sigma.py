@@ -70,10 +70,50 @@ def _held(seed, misalignment_deg):
 
 def test_a_fluxgate_misalignment_does_not_hold_inclination_beyond_its_sigma():
     # against an exact dip the fluxgates pinned inclination to their own misalignment: the
-    # end-of-hold errors were 2.7-3.9σ in both noise realisations, with the same sign (a bias,
-    # not noise); the triads' misalignment (0.1°) in the dip state brings them inside 3σ
+    # end-of-hold errors were 2.7-3.8σ in both noise realisations, with the same sign (a bias,
+    # not noise); with the triads' misalignment in the dip state (0.15°: this sensor's
+    # cross-axis terms are 0.0015-0.003, 0.09-0.17°) they are inside 3σ
     for seed in (1, 2):
         without = np.abs(_held(seed, 0.0))
-        with_floor = np.abs(_held(seed, 0.1))
+        with_floor = np.abs(_held(seed, 0.15))
         assert without.max() > 3.0
         assert with_floor.max() < 3.0 and with_floor.mean() < without.mean() - 0.5
+
+
+def _startup(seed, sigma_g=3.0, rate_hz=50.0):
+    """The sweep's run (benchmarks/sweep.py): holds at (20°, 100°) and (35°, 200°), 20 s
+    each after a 5 s move, 30 rpm, σ g of white vibration per axis, the lab's sensors."""
+    from nearbit.sim import load_scenario
+    from nearbit.sim.scenario import scenario_from_dict
+
+    lab = load_scenario("lab")
+    a, m, g = lab.accel, lab.mag, lab.gyro
+    sc = scenario_from_dict({
+        "name": "startup", "sample_rate_hz": rate_hz, "seed": seed,
+        "field": {"total_ut": lab.total_ut, "dip_deg": lab.dip_deg, "latitude_deg": lab.latitude_deg},
+        "initial": {"inclination_deg": 20.0, "azimuth_deg": 100.0},
+        "sensors": {"accel": {"noise_ms2": a.noise_ms2, "bias_ms2": list(a.bias_ms2), "offset_m": list(a.offset_m)},
+                    "mag": {"noise_ut": m.noise_ut}, "gyro": {"noise_dps": g.noise_dps, "bias_dps": list(g.bias_dps)}},
+        "segment": [{"duration_s": 20.0, "inclination_deg": 20.0, "azimuth_deg": 100.0, "rpm": 30.0,
+                     "vibration_g": [sigma_g] * 3},
+                    {"duration_s": 25.0, "ramp_s": 5.0, "inclination_deg": 35.0, "azimuth_deg": 200.0, "rpm": 30.0,
+                     "vibration_g": [sigma_g] * 3}]})
+    stream, truth = simulate(sc)
+    res = nearbit.process(stream, method="nearbit", accel_offset_m=tuple(sc.accel.offset_m))
+    return res, truth
+
+
+def test_the_first_estimates_under_heavy_vibration_are_within_a_few_sigma():
+    # 3 g at 50 Hz. Seed 23's alignment came out 32° off about the field, and during the move
+    # its inclination was up to 38σ off: at that attitude the rotation about the field leaves
+    # inclination unchanged to first order, and the Jacobian's σ missed the curvature of the
+    # large error. The unscented σ sees it: under 7σ (the alignment's own covariance is still
+    # isotropic, too tight about the field by 1/cos(dip): the issue's start-up item). Seed
+    # 22, a typical alignment, stays within 3σ.
+    for seed, limit in ((23, 7.0), (22, 3.0)):
+        res, truth = _startup(seed)
+        have = np.isfinite(res.inc)
+        assert have.mean() > 0.6
+        ratio = np.abs(res.inc - np.degrees(truth.inclination))[have] / res.extra["inc_sigma_deg"][have]
+        azi = np.abs(_wrap(res.azi - np.degrees(truth.azimuth)))[have] / res.extra["azi_sigma_deg"][have]
+        assert ratio.max() < limit and np.nanmax(azi) < limit, (seed, ratio.max(), np.nanmax(azi))

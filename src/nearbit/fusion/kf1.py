@@ -862,8 +862,16 @@ class AttitudeEKF:
 
 def angle_sigmas(q, p_att, field_ned_ut, eps=1e-6, tilt_floor_rad=0.0):
     """1σ (rad) of inclination, azimuth, GTF and MTF from the attitude covariance, by the
-    Jacobian of the angles with respect to the body-frame error δθ (finite differences,
-    vectorised). Rows with NaN q give NaN.
+    larger of the unscented transform of the body-frame error δθ (six sigma points ±√3·L,
+    L Lᵀ = P) and the Jacobian's J P Jᵀ (finite differences of eps; for a small P the two
+    agree). Rows with NaN q give NaN.
+
+    Deviation from the first version (the Jacobian J P Jᵀ): with the rotation about the field
+    still ~10° uncertain after an alignment under heavy vibration, at some attitudes that
+    rotation leaves inclination unchanged to first order, so the Jacobian's σ fell to 0.1°
+    while the second-order part of a 30° error held inclination 4° off (40σ); the sigma
+    points see the curvature. The Jacobian is kept where it is the larger: near vertical
+    inclination folds at zero, where the sigma points' spread shrinks but the error does not.
 
     tilt_floor_rad: 1σ of a tilt error the filter does not model (an accelerometer bias b
     tilts the measured gravity by b/g however long it is averaged), added to the covariance
@@ -889,6 +897,18 @@ def angle_sigmas(q, p_att, field_ned_ut, eps=1e-6, tilt_floor_rad=0.0):
         return np.stack([i, a, g, np.arctan2(hm[:, 0], hm[:, 1])], axis=-1)
 
     base = ang(qq)
+    w, v = np.linalg.eigh(0.5 * (pp + np.swapaxes(pp, 1, 2)))
+    cols = v * np.sqrt(3.0 * np.maximum(w, 0.0))[:, None, :]  # √3 L, column j = √(3 λ_j) v_j
+    dev = np.empty((len(qq), 6, 4))
+    for j in range(3):
+        for k, sign in enumerate((1.0, -1.0)):
+            d = ang(quat_multiply(qq, quat_from_rotvec(sign * cols[:, :, j]))) - base
+            d[:, 1:] = np.mod(d[:, 1:] + np.pi, 2 * np.pi) - np.pi
+            dev[:, 2 * j + k] = d
+    mean = dev.mean(axis=1)
+    var_ut = np.mean((dev - mean[:, None, :]) ** 2, axis=1)
+    # the local (Jacobian) σ where it is the larger: near vertical inclination folds at zero
+    # (|tilt|), which shrinks the sigma points' spread but not the error
     jac = np.empty((len(qq), 4, 3))
     for j in range(3):
         d = np.zeros((len(qq), 3))
@@ -896,6 +916,6 @@ def angle_sigmas(q, p_att, field_ned_ut, eps=1e-6, tilt_floor_rad=0.0):
         diff = ang(quat_multiply(qq, quat_from_rotvec(d))) - base
         diff[:, 1:] = np.mod(diff[:, 1:] + np.pi, 2 * np.pi) - np.pi
         jac[:, :, j] = diff / eps
-    cov = np.einsum("nij,njk,nlk->nil", jac, pp, jac)
-    out[ok] = np.sqrt(np.maximum(np.einsum("nii->ni", cov), 0.0))
+    var_lin = np.einsum("nii->ni", np.einsum("nij,njk,nlk->nil", jac, pp, jac))
+    out[ok] = np.sqrt(np.maximum(np.maximum(var_ut, var_lin), 0.0))
     return out

@@ -709,12 +709,23 @@ static void reacquire_heading(nb_kf1_state *st, const double mc[3], const double
     st->n_reacquired += 1;
 }
 
+/* _dip_sigma_of_tilt: 1 sigma (rad) of the dip a field direction mh shows against the
+ * filter's vertical gb, from the attitude covariance (the tilt about mh x gb) */
+static double dip_sigma_of_tilt(const nb_kf1_state *st, const double mh[3], const double gb[3], double cos_dip) {
+    double x[3], xpx = 0.0;
+    int i, j;
+    cross3(mh, gb, x);
+    for (i = 0; i < 3; ++i)
+        for (j = 0; j < 3; ++j) xpx += x[i] * st->P[i][j] * x[j];
+    return sqrt(py_max(xpx, 0.0)) / cos_dip;
+}
+
 /* _acquire_heading: heading unknown; once the field has passed QC (total field, dip against the
  * filter's gravity) on every sample for mag_return_s, solve the heading from it; 1 when done */
 static int acquire_heading(nb_kf1_state *st, double t, const double mag[3]) {
     const nb_kf1_settings *s = &st->s;
-    double c[3][3], gb[3], mc[3], mh[3], x[3], m_eff[3], dm[3], proj[3][3], T[3][NX];
-    double F, nb, sin_dip, cos_dip, xpx, sig_tilt, sig_bz, ddip_db;
+    double c[3][3], gb[3], mc[3], mh[3], m_eff[3], dm[3], proj[3][3], T[3][NX];
+    double F, nb, sin_dip, cos_dip, sig_tilt, sig_bz, ddip_db;
     int good = 0, i, j, k;
     dcm(st->q, c);
     for (i = 0; i < 3; ++i) gb[i] = c[2][i];
@@ -726,12 +737,8 @@ static int acquire_heading(nb_kf1_state *st, double t, const double mag[3]) {
     if (nb > 0.0) {
         sin_dip = py_min(1.0, py_max(-1.0, (mc[0] * gb[0] + mc[1] * gb[1] + mc[2] * gb[2]) / nb));
         for (i = 0; i < 3; ++i) mh[i] = mc[i] / nb;
-        cross3(mh, gb, x);
         cos_dip = py_max(sqrt(1.0 - sin_dip * sin_dip), 1e-3);
-        xpx = 0.0;
-        for (i = 0; i < 3; ++i)
-            for (j = 0; j < 3; ++j) xpx += x[i] * st->P[i][j] * x[j];
-        sig_tilt = sqrt(py_max(xpx, 0.0)) / cos_dip;
+        sig_tilt = dip_sigma_of_tilt(st, mh, gb, cos_dip);
         sig_bz = sqrt(py_max(st->P[6][6], 0.0));
         ddip_db = fabs(gb[2] - sin_dip * mh[2]) / nb / cos_dip; /* rad/uT */
         good = fabs(nb - F) <= s->mag_total_tol_ut + 2.0 * fabs(mc[2] / nb) * sig_bz &&
@@ -818,8 +825,8 @@ static double axial_step(const nb_kf1_state *st, const double avg[3], double c[3
 static int mag_check(nb_kf1_state *st, double t, const double mag[3], double c[3][3], double hm[3],
                      double H[6][NX]) {
     const nb_kf1_settings *s = &st->s;
-    double gb[3], mc[3], mh[3], res[2], x[3], m_eff[3], S[6][6], Sw[6][6], nu[6], sol[6];
-    double F, nb, sin_dip, lam, cos_dip, sig_bz, sig_tilt, ddip_db, tol_b, tol_d, xpx, d2, db;
+    double gb[3], mc[3], mh[3], res[2], m_eff[3], S[6][6], Sw[6][6], nu[6], sol[6];
+    double F, nb, sin_dip, lam, cos_dip, sig_bz, sig_tilt, ddip_db, tol_b, tol_d, d2, db;
     double *avg = st->mag_avg;
     int qc_ok, inno_ok, i, j, k;
     if (!isfinite(st->t_inno_good)) st->t_inno_good = t; /* a (re)start */
@@ -847,11 +854,7 @@ static int mag_check(nb_kf1_state *st, double t, const double mag[3], double c[3
     cos_dip = py_max(sqrt(1.0 - sin_dip * sin_dip), 1e-3);
     ddip_db = fabs(gb[2] - sin_dip * mh[2]) / nb / cos_dip; /* rad/uT */
     sig_bz = sqrt(py_max(st->P[6][6], 0.0));
-    cross3(mh, gb, x);
-    xpx = 0.0;
-    for (i = 0; i < 3; ++i)
-        for (j = 0; j < 3; ++j) xpx += x[i] * st->P[i][j] * x[j];
-    sig_tilt = sqrt(py_max(xpx, 0.0)) / cos_dip;
+    sig_tilt = dip_sigma_of_tilt(st, mh, gb, cos_dip);
     tol_b = s->mag_total_tol_ut + 2.0 * fabs(mh[2]) * sig_bz;
     tol_d = s->mag_dip_tol_deg * NB_DEG + 2.0 * (sig_tilt + ddip_db * sig_bz);
     qc_ok = fabs(res[0]) <= tol_b && fabs(res[1]) <= tol_d;

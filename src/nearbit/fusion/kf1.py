@@ -422,9 +422,8 @@ class AttitudeEKF:
         good = False
         if nb > 0.0:
             sin_dip = min(1.0, max(-1.0, float(mc @ gb) / nb))
-            x = np.cross(mc / nb, gb)
             cos_dip = max(np.sqrt(1.0 - sin_dip * sin_dip), 1e-3)
-            sig_tilt = np.sqrt(max(float(x @ self.P[:3, :3] @ x), 0.0)) / cos_dip
+            sig_tilt = self._dip_sigma_of_tilt(mc / nb, gb, cos_dip)
             sig_bz = np.sqrt(max(self.P[6, 6], 0.0))
             ddip_db = abs(gb[2] - sin_dip * mc[2] / nb) / nb / cos_dip  # rad/µT
             good = (abs(nb - F) <= s.mag_total_tol_ut + 2.0 * abs(mc[2] / nb) * sig_bz
@@ -535,6 +534,12 @@ class AttitudeEKF:
         H[:, 7] = c.T @ dm
         return hm, H, m_eff
 
+    def _dip_sigma_of_tilt(self, mh, gb, cos_dip):
+        """1σ (rad) of the dip a field direction mh shows against the filter's vertical gb,
+        from the attitude covariance (the tilt about mh × gb)."""
+        x = np.cross(mh, gb)
+        return np.sqrt(max(float(x @ self.P[:3, :3] @ x), 0.0)) / cos_dip
+
     def _mag_check(self, t, mag):
         """Is this fluxgate reading the reference field? Returns the linearisation for
         :meth:`_mag_update` (C_bn, predicted reading, Jacobian; computed once for both) when
@@ -594,8 +599,7 @@ class AttitudeEKF:
         cos_dip = max(np.sqrt(1.0 - sin_dip * sin_dip), 1e-3)
         ddip_db = abs(gb[2] - sin_dip * mh[2]) / nb / cos_dip  # rad/µT
         sig_bz = np.sqrt(max(self.P[6, 6], 0.0))
-        x = np.cross(mh, gb)
-        sig_tilt = np.sqrt(max(float(x @ self.P[:3, :3] @ x), 0.0)) / cos_dip
+        sig_tilt = self._dip_sigma_of_tilt(mh, gb, cos_dip)
         tol_b = s.mag_total_tol_ut + 2.0 * abs(mh[2]) * sig_bz
         tol_d = s.mag_dip_tol_deg * DEG + 2.0 * (sig_tilt + ddip_db * sig_bz)
         qc_ok = abs(res[0]) <= tol_b and abs(res[1]) <= tol_d

@@ -864,11 +864,16 @@ class AttitudeEKF:
         return qs, ps, status, vib
 
 
+#: attitude covariance trace (rad²) above which angle_sigmas also takes the sigma points: 3 × (3°)²
+UT_MIN_TRACE_RAD2 = 3.0 * (3.0 * DEG) ** 2
+
+
 def angle_sigmas(q, p_att, field_ned_ut, eps=1e-6, tilt_floor_rad=0.0):
     """1σ (rad) of inclination, azimuth, GTF and MTF from the attitude covariance, by the
-    larger of the unscented transform of the body-frame error δθ (six sigma points ±√3·L,
-    L Lᵀ = P) and the Jacobian's J P Jᵀ (finite differences of eps; for a small P the two
-    agree). Rows with NaN q give NaN.
+    larger of the Jacobian's J P Jᵀ (finite differences of eps) and, where the attitude is
+    uncertain (trace P above UT_MIN_TRACE_RAD2; below it the two agree), the unscented
+    transform of the body-frame error δθ (six sigma points ±√3·L, L Lᵀ = P). Rows with NaN q
+    give NaN.
 
     Deviation from the first version (the Jacobian J P Jᵀ): with the rotation about the field
     still ~10° uncertain after an alignment under heavy vibration, at some attitudes that
@@ -901,18 +906,8 @@ def angle_sigmas(q, p_att, field_ned_ut, eps=1e-6, tilt_floor_rad=0.0):
         return np.stack([i, a, g, np.arctan2(hm[:, 0], hm[:, 1])], axis=-1)
 
     base = ang(qq)
-    w, v = np.linalg.eigh(0.5 * (pp + np.swapaxes(pp, 1, 2)))
-    cols = v * np.sqrt(3.0 * np.maximum(w, 0.0))[:, None, :]  # √3 L, column j = √(3 λ_j) v_j
-    dev = np.empty((len(qq), 6, 4))
-    for j in range(3):
-        for k, sign in enumerate((1.0, -1.0)):
-            d = ang(quat_multiply(qq, quat_from_rotvec(sign * cols[:, :, j]))) - base
-            d[:, 1:] = np.mod(d[:, 1:] + np.pi, 2 * np.pi) - np.pi
-            dev[:, 2 * j + k] = d
-    mean = dev.mean(axis=1)
-    var_ut = np.mean((dev - mean[:, None, :]) ** 2, axis=1)
-    # the local (Jacobian) σ where it is the larger: near vertical inclination folds at zero
-    # (|tilt|), which shrinks the sigma points' spread but not the error
+    # the local (Jacobian) σ: near vertical inclination folds at zero (|tilt|), which shrinks
+    # the sigma points' spread but not the error, so it stays where it is the larger
     jac = np.empty((len(qq), 4, 3))
     for j in range(3):
         d = np.zeros((len(qq), 3))
@@ -920,6 +915,21 @@ def angle_sigmas(q, p_att, field_ned_ut, eps=1e-6, tilt_floor_rad=0.0):
         diff = ang(quat_multiply(qq, quat_from_rotvec(d))) - base
         diff[:, 1:] = np.mod(diff[:, 1:] + np.pi, 2 * np.pi) - np.pi
         jac[:, :, j] = diff / eps
-    var_lin = np.einsum("nii->ni", np.einsum("nij,njk,nlk->nil", jac, pp, jac))
-    out[ok] = np.sqrt(np.maximum(np.maximum(var_ut, var_lin), 0.0))
+    var = np.einsum("nii->ni", np.einsum("nij,njk,nlk->nil", jac, pp, jac))
+    # the sigma points where the attitude is uncertain enough for curvature to count (a σ of
+    # 3° leaves a second-order part under 0.08°)
+    big = np.einsum("nii->n", pp) > UT_MIN_TRACE_RAD2
+    if big.any():
+        qb, pb, bb = qq[big], pp[big], base[big]
+        w, v = np.linalg.eigh(0.5 * (pb + np.swapaxes(pb, 1, 2)))
+        cols = v * np.sqrt(3.0 * np.maximum(w, 0.0))[:, None, :]  # √3 L, column j = √(3 λ_j) v_j
+        dev = np.empty((len(qb), 6, 4))
+        for j in range(3):
+            for k, sign in enumerate((1.0, -1.0)):
+                d = ang(quat_multiply(qb, quat_from_rotvec(sign * cols[:, :, j]))) - bb
+                d[:, 1:] = np.mod(d[:, 1:] + np.pi, 2 * np.pi) - np.pi
+                dev[:, 2 * j + k] = d
+        var_ut = np.mean((dev - dev.mean(axis=1)[:, None, :]) ** 2, axis=1)
+        var[big] = np.maximum(var[big], var_ut)
+    out[ok] = np.sqrt(np.maximum(var, 0.0))
     return out

@@ -40,9 +40,11 @@ class DirectSurvey:
         return tuple(float(x[0]) for x in a)
 
     def batch(self, acc, mag):
-        s = survey_angles(acc, mag)
-        azi = np.mod(s["azi_mag"] + self.declination, 2 * np.pi)
-        return s["inc"], azi, s["gtf"], s["mtf"]
+        return self.angles(survey_angles(acc, mag))
+
+    def angles(self, s):
+        """(inc, azi, gtf, mtf) from survey_angles' dict: azimuth magnetic + declination."""
+        return s["inc"], np.mod(s["azi_mag"] + self.declination, 2 * np.pi), s["gtf"], s["mtf"]
 
 
 def process_direct(stream: SensorStream, reference: ReferenceField,
@@ -56,8 +58,7 @@ def process_direct(stream: SensorStream, reference: ReferenceField,
 
     with np.errstate(invalid="ignore", over="ignore"):
         s = survey_angles(stream.acc, stream.mag)
-    inc, gtf, mtf = s["inc"], s["gtf"], s["mtf"]
-    azi = np.mod(s["azi_mag"] + np.radians(reference.declination_deg), 2 * np.pi)
+    inc, azi, gtf, mtf = DirectSurvey(reference.declination_deg).angles(s)
     unusable = (stream.flags & (FLAG_NAN | FLAG_SATURATED)) != 0
     vertical = inc < np.radians(settings.vertical_inc_deg)
     along = along_field(inc, s["azi_mag"], np.radians(reference.dip_deg), settings.along_field_deg)

@@ -22,6 +22,10 @@
 
 #include "nb_kf1.h"
 
+#ifdef NB_SINGLE
+#error "the binding reads and writes the state as double: it is the double build of the core"
+#endif
+
 static PyObject *np_empty, *np_ascontig, *str_float64;
 static PyObject *shape3, *shape4, *shape77;
 #define N_STATUS 5
@@ -182,6 +186,7 @@ static const size_t setting_offset[N_SETTINGS] = {
 
 static int load_state(PyObject *ekf, nb_kf1_state *st) {
     PyObject *s, *v;
+    nb_kf1_settings set;
     int i, truth;
     s = PyObject_GetAttr(ekf, attr[A_S]);
     if (s == NULL) return -1;
@@ -191,7 +196,7 @@ static int load_state(PyObject *ekf, nb_kf1_state *st) {
             Py_DECREF(s);
             return -1;
         }
-        double *field = (double *)((char *)&st->s + setting_offset[i]);
+        double *field = (double *)((char *)&set + setting_offset[i]);
         *field = PyFloat_AsDouble(v);
         Py_DECREF(v);
         if (*field == -1.0 && PyErr_Occurred()) {
@@ -200,6 +205,7 @@ static int load_state(PyObject *ekf, nb_kf1_state *st) {
         }
     }
     Py_DECREF(s);
+    nb_kf1_set_settings(st, &set); /* the filter's nb_real copy (the same values in this double build) */
     if (get_array(ekf, A_M_N, st->m_n, 3) < 0 || get_double(ekf, attr[A_G], &st->g, 0.0) < 0 ||
         get_array(ekf, A_Q, st->q, 4) < 0 || get_array(ekf, A_BIAS, st->bias, 3) < 0 ||
         get_double(ekf, attr[A_MAG_BIAS_Z], &st->mag_bias_z, 0.0) < 0 ||

@@ -13,27 +13,36 @@
 #include <stddef.h>
 
 #define NX NB_KF1_NX
-#define NB_PI 3.141592653589793238462643383279502884
-#define NB_DEG (NB_PI / 180.0)
+/* pi/180, rounded once from the double quotient (the double build's value as before) */
+#define NB_DEG ((nb_real)(3.141592653589793238462643383279502884 / 180.0))
+#ifdef NB_SINGLE
+#define nb_copysign copysignf
+#else
+#define nb_copysign copysign
+#endif
+#define NB_TNAN ((nb_time)NAN) /* a time that is not set */
+
+/* the difference of two absolute times, formed in nb_time (double) and only then nb_real */
+static nb_real since(nb_time t, nb_time t0) { return (nb_real)(t - t0); }
 
 /* ------------------------------------------------------------------ scalar helpers */
-static double py_max(double a, double b) { return (b > a) ? b : a; }
-static double py_min(double a, double b) { return (b < a) ? b : a; }
-static double np_maximum(double a, double b) {
+static nb_real py_max(nb_real a, nb_real b) { return (b > a) ? b : a; }
+static nb_real py_min(nb_real a, nb_real b) { return (b < a) ? b : a; }
+static nb_real np_maximum(nb_real a, nb_real b) {
     if (isnan(a)) return a;
     if (isnan(b)) return b;
     return (a >= b) ? a : b;
 }
-static double np_minimum(double a, double b) {
+static nb_real np_minimum(nb_real a, nb_real b) {
     if (isnan(a)) return a;
     if (isnan(b)) return b;
     return (a <= b) ? a : b;
 }
-static int finite3(const double v[3]) { return isfinite(v[0]) && isfinite(v[1]) && isfinite(v[2]); }
+static int finite3(const nb_real v[3]) { return isfinite(v[0]) && isfinite(v[1]) && isfinite(v[2]); }
 
 /* ------------------------------------------------------------------ quaternions */
 /* _qmul: Hamilton product r = p (x) q (r may not alias p or q) */
-static void qmul(const double p[4], const double q[4], double r[4]) {
+static void qmul(const nb_real p[4], const nb_real q[4], nb_real r[4]) {
     r[0] = p[0] * q[0] - p[1] * q[1] - p[2] * q[2] - p[3] * q[3];
     r[1] = p[0] * q[1] + p[1] * q[0] + p[2] * q[3] - p[3] * q[2];
     r[2] = p[0] * q[2] - p[1] * q[3] + p[2] * q[0] + p[3] * q[1];
@@ -41,10 +50,10 @@ static void qmul(const double p[4], const double q[4], double r[4]) {
 }
 
 /* _qnorm: unit quaternion with q0 >= 0, into out */
-static void qnorm(const double q[4], double out[4]) {
-    double n = sqrt(q[0] * q[0] + q[1] * q[1] + q[2] * q[2] + q[3] * q[3]);
+static void qnorm(const nb_real q[4], nb_real out[4]) {
+    nb_real n = nb_sqrt(q[0] * q[0] + q[1] * q[1] + q[2] * q[2] + q[3] * q[3]);
     int i;
-    if (q[0] >= 0.0) {
+    if (q[0] >= NB_R(0.0)) {
         for (i = 0; i < 4; ++i) out[i] = q[i] / n;
     } else {
         for (i = 0; i < 4; ++i) out[i] = -q[i] / n;
@@ -52,87 +61,95 @@ static void qnorm(const double q[4], double out[4]) {
 }
 
 /* _dcm: C_bn(q), eq. (1) */
-static void dcm(const double q[4], double c[3][3]) {
-    double q0 = q[0], q1 = q[1], q2 = q[2], q3 = q[3];
+static void dcm(const nb_real q[4], nb_real c[3][3]) {
+    nb_real q0 = q[0], q1 = q[1], q2 = q[2], q3 = q[3];
     c[0][0] = q0 * q0 + q1 * q1 - q2 * q2 - q3 * q3;
-    c[0][1] = 2.0 * (q1 * q2 - q0 * q3);
-    c[0][2] = 2.0 * (q1 * q3 + q0 * q2);
-    c[1][0] = 2.0 * (q1 * q2 + q0 * q3);
+    c[0][1] = NB_R(2.0) * (q1 * q2 - q0 * q3);
+    c[0][2] = NB_R(2.0) * (q1 * q3 + q0 * q2);
+    c[1][0] = NB_R(2.0) * (q1 * q2 + q0 * q3);
     c[1][1] = q0 * q0 - q1 * q1 + q2 * q2 - q3 * q3;
-    c[1][2] = 2.0 * (q2 * q3 - q0 * q1);
-    c[2][0] = 2.0 * (q1 * q3 - q0 * q2);
-    c[2][1] = 2.0 * (q2 * q3 + q0 * q1);
+    c[1][2] = NB_R(2.0) * (q2 * q3 - q0 * q1);
+    c[2][0] = NB_R(2.0) * (q1 * q3 - q0 * q2);
+    c[2][1] = NB_R(2.0) * (q2 * q3 + q0 * q1);
     c[2][2] = q0 * q0 - q1 * q1 - q2 * q2 + q3 * q3;
 }
 
 /* _exp_quat: Exp of a rotation vector */
-static void exp_quat(double vx, double vy, double vz, double e[4]) {
-    double a = sqrt(vx * vx + vy * vy + vz * vz);
-    double s;
-    if (a < 1e-8) {
-        e[0] = 1.0 - a * a / 8.0;
-        e[1] = 0.5 * vx;
-        e[2] = 0.5 * vy;
-        e[3] = 0.5 * vz;
+static void exp_quat(nb_real vx, nb_real vy, nb_real vz, nb_real e[4]) {
+    nb_real a = nb_sqrt(vx * vx + vy * vy + vz * vz);
+    nb_real s;
+    if (a < NB_R(1e-8)) {
+        e[0] = NB_R(1.0) - a * a / NB_R(8.0);
+        e[1] = NB_R(0.5) * vx;
+        e[2] = NB_R(0.5) * vy;
+        e[3] = NB_R(0.5) * vz;
         return;
     }
-    s = sin(0.5 * a) / a;
-    e[0] = cos(0.5 * a);
+    s = nb_sin(NB_R(0.5) * a) / a;
+    e[0] = nb_cos(NB_R(0.5) * a);
     e[1] = s * vx;
     e[2] = s * vy;
     e[3] = s * vz;
 }
 
 /* q <- qnorm(q (x) Exp(v)) */
-static void rotate_by(double q[4], double vx, double vy, double vz) {
-    double e[4], r[4];
+static void rotate_by(nb_real q[4], nb_real vx, nb_real vy, nb_real vz) {
+    nb_real e[4], r[4];
     exp_quat(vx, vy, vz, e);
     qmul(q, e, r);
     qnorm(r, q);
 }
 
 /* _rot_from_vec: Exp([v x]) (Rodrigues) */
-static void rot_from_vec(double vx, double vy, double vz, double r[3][3]) {
-    double a = sqrt(vx * vx + vy * vy + vz * vz);
-    double k[3][3], kk[3][3], c1, c2;
+static void rot_from_vec(nb_real vx, nb_real vy, nb_real vz, nb_real r[3][3]) {
+    nb_real a = nb_sqrt(vx * vx + vy * vy + vz * vz);
+    nb_real k[3][3], kk[3][3], c1, c2;
     int i, j, l;
-    k[0][0] = 0.0; k[0][1] = -vz; k[0][2] = vy;
-    k[1][0] = vz; k[1][1] = 0.0; k[1][2] = -vx;
-    k[2][0] = -vy; k[2][1] = vx; k[2][2] = 0.0;
+    k[0][0] = NB_R(0.0); k[0][1] = -vz; k[0][2] = vy;
+    k[1][0] = vz; k[1][1] = NB_R(0.0); k[1][2] = -vx;
+    k[2][0] = -vy; k[2][1] = vx; k[2][2] = NB_R(0.0);
     for (i = 0; i < 3; ++i)
         for (j = 0; j < 3; ++j) {
-            double acc = 0.0;
+            nb_real acc = NB_R(0.0);
             for (l = 0; l < 3; ++l) acc += k[i][l] * k[l][j];
             kk[i][j] = acc;
         }
-    if (a < 1e-8) {
+    if (a < NB_R(1e-8)) {
         for (i = 0; i < 3; ++i)
-            for (j = 0; j < 3; ++j) r[i][j] = ((i == j) ? 1.0 : 0.0) + k[i][j] + 0.5 * kk[i][j];
+            for (j = 0; j < 3; ++j) r[i][j] = ((i == j) ? NB_R(1.0) : NB_R(0.0)) + k[i][j] + NB_R(0.5) * kk[i][j];
         return;
     }
-    c1 = sin(a) / a;
-    c2 = (1.0 - cos(a)) / (a * a);
+    c1 = nb_sin(a) / a;
+#ifdef NB_SINGLE
+    {   /* 1 - cos a as 2 sin^2(a/2): in float 1 - cos a of a per-sample angle (1e-3 rad) keeps
+         * one significant digit */
+        nb_real h = nb_sin(NB_R(0.5) * a);
+        c2 = NB_R(2.0) * (h * h) / (a * a);
+    }
+#else
+    c2 = (NB_R(1.0) - nb_cos(a)) / (a * a);
+#endif
     for (i = 0; i < 3; ++i)
-        for (j = 0; j < 3; ++j) r[i][j] = ((i == j) ? 1.0 : 0.0) + c1 * k[i][j] + c2 * kk[i][j];
+        for (j = 0; j < 3; ++j) r[i][j] = ((i == j) ? NB_R(1.0) : NB_R(0.0)) + c1 * k[i][j] + c2 * kk[i][j];
 }
 
-static void skew_into(double out[][NX], int row0, const double v[3]) {
-    out[row0 + 0][0] = 0.0;  out[row0 + 0][1] = -v[2]; out[row0 + 0][2] = v[1];
-    out[row0 + 1][0] = v[2]; out[row0 + 1][1] = 0.0;   out[row0 + 1][2] = -v[0];
-    out[row0 + 2][0] = -v[1]; out[row0 + 2][1] = v[0]; out[row0 + 2][2] = 0.0;
+static void skew_into(nb_real out[][NX], int row0, const nb_real v[3]) {
+    out[row0 + 0][0] = NB_R(0.0);  out[row0 + 0][1] = -v[2]; out[row0 + 0][2] = v[1];
+    out[row0 + 1][0] = v[2]; out[row0 + 1][1] = NB_R(0.0);   out[row0 + 1][2] = -v[0];
+    out[row0 + 2][0] = -v[1]; out[row0 + 2][1] = v[0]; out[row0 + 2][2] = NB_R(0.0);
 }
 
-static double norm3(const double v[3]) { return sqrt(v[0] * v[0] + v[1] * v[1] + v[2] * v[2]); }
+static nb_real norm3(const nb_real v[3]) { return nb_sqrt(v[0] * v[0] + v[1] * v[1] + v[2] * v[2]); }
 
-static void cross3(const double a[3], const double b[3], double c[3]) {
+static void cross3(const nb_real a[3], const nb_real b[3], nb_real c[3]) {
     c[0] = a[1] * b[2] - a[2] * b[1];
     c[1] = a[2] * b[0] - a[0] * b[2];
     c[2] = a[0] * b[1] - a[1] * b[0];
 }
 
 /* triad's frame(a, b): columns t1, t2, t1 x t2 */
-static void triad_frame(const double a[3], const double b[3], double f[3][3]) {
-    double t1[3], t2[3], t3[3], na = norm3(a), n2;
+static void triad_frame(const nb_real a[3], const nb_real b[3], nb_real f[3][3]) {
+    nb_real t1[3], t2[3], t3[3], na = norm3(a), n2;
     int i;
     for (i = 0; i < 3; ++i) t1[i] = a[i] / na;
     cross3(a, b, t2);
@@ -147,24 +164,24 @@ static void triad_frame(const double a[3], const double b[3], double f[3][3]) {
 }
 
 /* triad: C_bn from (field, gravity) in body and navigation frames, field exact */
-static void triad(const double fb[3], const double gb[3], const double fn[3], const double gn[3],
-                  double c[3][3]) {
-    double an[3][3], ab[3][3];
+static void triad(const nb_real fb[3], const nb_real gb[3], const nb_real fn[3], const nb_real gn[3],
+                  nb_real c[3][3]) {
+    nb_real an[3][3], ab[3][3];
     int i, j, k;
     triad_frame(fn, gn, an);
     triad_frame(fb, gb, ab);
     for (i = 0; i < 3; ++i)
         for (j = 0; j < 3; ++j) {
-            double acc = 0.0;
+            nb_real acc = NB_R(0.0);
             for (k = 0; k < 3; ++k) acc += an[i][k] * ab[j][k];
             c[i][j] = acc;
         }
 }
 
 /* conventions.rotations.quat_from_dcm: Shepperd's method, then quat_normalize */
-static void quat_from_dcm(double c[3][3], double q[4]) {
-    double tr = c[0][0] + c[1][1] + c[2][2];
-    double diag[4], s, n;
+static void quat_from_dcm(nb_real c[3][3], nb_real q[4]) {
+    nb_real tr = c[0][0] + c[1][1] + c[2][2];
+    nb_real diag[4], s, n;
     int k = 0, i;
     diag[0] = tr;
     diag[1] = c[0][0];
@@ -178,65 +195,64 @@ static void quat_from_dcm(double c[3][3], double q[4]) {
         }
     switch (k) {
     case 0:
-        s = sqrt(np_maximum(1.0 + tr, 0.0)) * 2.0;
-        q[0] = 0.25 * s;
+        s = nb_sqrt(np_maximum(NB_R(1.0) + tr, NB_R(0.0))) * NB_R(2.0);
+        q[0] = NB_R(0.25) * s;
         q[1] = (c[2][1] - c[1][2]) / s;
         q[2] = (c[0][2] - c[2][0]) / s;
         q[3] = (c[1][0] - c[0][1]) / s;
         break;
     case 1:
-        s = sqrt(np_maximum(1.0 + c[0][0] - c[1][1] - c[2][2], 0.0)) * 2.0;
+        s = nb_sqrt(np_maximum(NB_R(1.0) + c[0][0] - c[1][1] - c[2][2], NB_R(0.0))) * NB_R(2.0);
         q[0] = (c[2][1] - c[1][2]) / s;
-        q[1] = 0.25 * s;
+        q[1] = NB_R(0.25) * s;
         q[2] = (c[0][1] + c[1][0]) / s;
         q[3] = (c[0][2] + c[2][0]) / s;
         break;
     case 2:
-        s = sqrt(np_maximum(1.0 - c[0][0] + c[1][1] - c[2][2], 0.0)) * 2.0;
+        s = nb_sqrt(np_maximum(NB_R(1.0) - c[0][0] + c[1][1] - c[2][2], NB_R(0.0))) * NB_R(2.0);
         q[0] = (c[0][2] - c[2][0]) / s;
         q[1] = (c[0][1] + c[1][0]) / s;
-        q[2] = 0.25 * s;
+        q[2] = NB_R(0.25) * s;
         q[3] = (c[1][2] + c[2][1]) / s;
         break;
     default:
-        s = sqrt(np_maximum(1.0 - c[0][0] - c[1][1] + c[2][2], 0.0)) * 2.0;
+        s = nb_sqrt(np_maximum(NB_R(1.0) - c[0][0] - c[1][1] + c[2][2], NB_R(0.0))) * NB_R(2.0);
         q[0] = (c[1][0] - c[0][1]) / s;
         q[1] = (c[0][2] + c[2][0]) / s;
         q[2] = (c[1][2] + c[2][1]) / s;
-        q[3] = 0.25 * s;
+        q[3] = NB_R(0.25) * s;
         break;
     }
-    n = sqrt(q[0] * q[0] + q[1] * q[1] + q[2] * q[2] + q[3] * q[3]);
+    n = nb_sqrt(q[0] * q[0] + q[1] * q[1] + q[2] * q[2] + q[3] * q[3]);
     for (i = 0; i < 4; ++i) q[i] /= n;
-    if (q[0] < 0.0)
+    if (q[0] < NB_R(0.0))
         for (i = 0; i < 4; ++i) q[i] = -q[i];
 }
 
 /* ------------------------------------------------------------------ setup */
-void nb_kf1_init(nb_kf1_state *st, const nb_kf1_settings *settings, const double field_ned_ut[3],
-                 double gravity) {
-    static const nb_kf1_settings defaults = NB_KF1_SETTINGS_DEFAULT;
+void nb_kf1_init(nb_kf1_state *st, const nb_kf1_settings *settings, const nb_real field_ned_ut[3],
+                 nb_real gravity) {
     int i, j;
-    st->s = settings ? *settings : defaults;
+    nb_kf1_set_settings(st, settings);
     for (i = 0; i < 3; ++i) st->m_n[i] = field_ned_ut[i];
     st->g = gravity;
-    st->q[0] = 1.0; st->q[1] = 0.0; st->q[2] = 0.0; st->q[3] = 0.0;
-    for (i = 0; i < 3; ++i) st->bias[i] = 0.0;
-    st->mag_bias_z = 0.0;
-    st->dip_error = 0.0;
+    st->q[0] = NB_R(1.0); st->q[1] = NB_R(0.0); st->q[2] = NB_R(0.0); st->q[3] = NB_R(0.0);
+    for (i = 0; i < 3; ++i) st->bias[i] = NB_R(0.0);
+    st->mag_bias_z = NB_R(0.0);
+    st->dip_error = NB_R(0.0);
     st->n_mag_rejected = 0;
     st->n_reacquired = 0;
     st->mag_avg[0] = st->mag_avg[1] = st->mag_avg[2] = NAN;
-    st->mag_avg_bz = 0.0;
-    st->t_mag_bad = st->t_qc_bad = st->t_inno_good = st->t_axial_since = NAN;
-    st->t_heading_since = NAN;
+    st->mag_avg_bz = NB_R(0.0);
+    st->t_mag_bad = st->t_qc_bad = st->t_inno_good = st->t_axial_since = NB_TNAN;
+    st->t_heading_since = NB_TNAN;
     st->heading_known = 1;
     for (i = 0; i < NX; ++i)
-        for (j = 0; j < NX; ++j) st->P[i][j] = 0.0;
+        for (j = 0; j < NX; ++j) st->P[i][j] = NB_R(0.0);
     st->aligned = 0;
     st->status = NB_KF1_WARM_UP;
     st->n_gated = 0;
-    st->q_rel[0] = 1.0; st->q_rel[1] = 0.0; st->q_rel[2] = 0.0; st->q_rel[3] = 0.0;
+    st->q_rel[0] = NB_R(1.0); st->q_rel[1] = NB_R(0.0); st->q_rel[2] = NB_R(0.0); st->q_rel[3] = NB_R(0.0);
     for (i = 0; i < 3; ++i) {
         st->sum_g[i] = 0.0;
         st->sum_b[i] = 0.0;
@@ -248,24 +264,55 @@ void nb_kf1_init(nb_kf1_state *st, const nb_kf1_settings *settings, const double
     st->n_align = 0;
     st->sum_gga = 0.0;
     st->n_ga = 0;
-    st->t0 = NAN;
-    st->t_first = NAN;
-    st->t_prev = NAN;
-    st->dt = 1e-3;
+    st->t0 = NB_TNAN;
+    st->t_first = NB_TNAN;
+    st->t_prev = NB_TNAN;
+    st->dt = NB_R(1e-3);
+}
+
+void nb_kf1_set_settings(nb_kf1_state *st, const nb_kf1_settings *settings) {
+    static const nb_kf1_settings defaults = NB_KF1_SETTINGS_DEFAULT;
+    const nb_kf1_settings *d = settings ? settings : &defaults;
+    nb_kf1_tuning *s = &st->s;
+    /* one rounding of each value to nb_real (none in the double build) */
+    s->gyro_noise_dps = (nb_real)d->gyro_noise_dps;
+    s->gyro_bias_dps = (nb_real)d->gyro_bias_dps;
+    s->gyro_bias_walk_dps_per_sqrt_s = (nb_real)d->gyro_bias_walk_dps_per_sqrt_s;
+    s->accel_noise_ms2 = (nb_real)d->accel_noise_ms2;
+    s->mag_noise_ut = (nb_real)d->mag_noise_ut;
+    s->vibration_tc_s = (nb_real)d->vibration_tc_s;
+    s->align_s = (nb_real)d->align_s;
+    s->align_wait_s = (nb_real)d->align_wait_s;
+    s->gate_sigma = (nb_real)d->gate_sigma;
+    s->reopen_deg = (nb_real)d->reopen_deg;
+    s->axial_mag_bias_ut = (nb_real)d->axial_mag_bias_ut;
+    s->rephase_deg = (nb_real)d->rephase_deg;
+    s->align_target_deg = (nb_real)d->align_target_deg;
+    s->align_max_s = (nb_real)d->align_max_s;
+    s->mag_total_tol_ut = (nb_real)d->mag_total_tol_ut;
+    s->mag_dip_tol_deg = (nb_real)d->mag_dip_tol_deg;
+    s->mag_gate_sigma = (nb_real)d->mag_gate_sigma;
+    s->mag_test_tc_s = (nb_real)d->mag_test_tc_s;
+    s->mag_return_s = (nb_real)d->mag_return_s;
+    s->mag_reacquire_s = (nb_real)d->mag_reacquire_s;
+    s->axial_refit_s = (nb_real)d->axial_refit_s;
+    s->axial_bias_min_obs = (nb_real)d->axial_bias_min_obs;
+    s->mag_dip_sigma_deg = (nb_real)d->mag_dip_sigma_deg;
+    s->mag_sharpens_inclination = (nb_real)d->mag_sharpens_inclination;
 }
 
 /* ------------------------------------------------------------------ propagation */
 /* _mean_rate: the mean of the two gyro samples bounding the step */
-static int mean_rate(nb_kf1_state *st, const double gyr[3], double w[3]) {
+static int mean_rate(nb_kf1_state *st, const nb_real gyr[3], nb_real w[3]) {
     int ok = finite3(gyr), i;
     if (ok && finite3(st->w_prev)) {
-        for (i = 0; i < 3; ++i) w[i] = 0.5 * (gyr[i] + st->w_prev[i]);
+        for (i = 0; i < 3; ++i) w[i] = NB_R(0.5) * (gyr[i] + st->w_prev[i]);
     } else if (ok) {
         for (i = 0; i < 3; ++i) w[i] = gyr[i];
     } else if (finite3(st->w_prev)) {
         for (i = 0; i < 3; ++i) w[i] = st->w_prev[i];
     } else {
-        for (i = 0; i < 3; ++i) w[i] = 0.0;
+        for (i = 0; i < 3; ++i) w[i] = NB_R(0.0);
     }
     if (ok)
         for (i = 0; i < 3; ++i) st->w_prev[i] = gyr[i];
@@ -273,19 +320,19 @@ static int mean_rate(nb_kf1_state *st, const double gyr[3], double w[3]) {
 }
 
 /* _propagate: exact rotation of q and of the attitude error */
-static void propagate(nb_kf1_state *st, const double w[3], double dt, int gyro_ok, int gap) {
-    double phi[NX][NX], tmp[NX][NX], r[3][3];
-    double vx = (w[0] - st->bias[0]) * dt, vy = (w[1] - st->bias[1]) * dt, vz = (w[2] - st->bias[2]) * dt;
-    double q_th, q_b, a;
+static void propagate(nb_kf1_state *st, const nb_real w[3], nb_real dt, int gyro_ok, int gap) {
+    nb_real phi[NX][NX], tmp[NX][NX], r[3][3];
+    nb_real vx = (w[0] - st->bias[0]) * dt, vy = (w[1] - st->bias[1]) * dt, vz = (w[2] - st->bias[2]) * dt;
+    nb_real q_th, q_b, a;
     int i, j, k;
     rotate_by(st->q, vx, vy, vz);
     for (i = 0; i < NX; ++i)
-        for (j = 0; j < NX; ++j) phi[i][j] = (i == j) ? 1.0 : 0.0;
+        for (j = 0; j < NX; ++j) phi[i][j] = (i == j) ? NB_R(1.0) : NB_R(0.0);
     rot_from_vec(-vx, -vy, -vz, r);
     for (i = 0; i < 3; ++i)
         for (j = 0; j < 3; ++j) {
             phi[i][j] = r[i][j];
-            phi[i][3 + j] = (i == j) ? -dt * 1.0 : -dt * 0.0;
+            phi[i][3 + j] = (i == j) ? -dt * NB_R(1.0) : -dt * NB_R(0.0);
         }
     a = st->s.gyro_noise_dps * NB_DEG * dt;
     q_th = a * a;
@@ -294,19 +341,25 @@ static void propagate(nb_kf1_state *st, const double w[3], double dt, int gyro_o
     /* P <- phi P phi^T */
     for (i = 0; i < NX; ++i)
         for (j = 0; j < NX; ++j) {
-            double acc = 0.0;
+            nb_real acc = NB_R(0.0);
             for (k = 0; k < NX; ++k) acc += phi[i][k] * st->P[k][j];
             tmp[i][j] = acc;
         }
     for (i = 0; i < NX; ++i)
         for (j = 0; j < NX; ++j) {
-            double acc = 0.0;
+            nb_real acc = NB_R(0.0);
             for (k = 0; k < NX; ++k) acc += tmp[i][k] * phi[j][k];
             st->P[i][j] = acc;
         }
+#ifdef NB_SINGLE
+    /* float rounds P[i][j] and P[j][i] apart; between the (symmetrising) Joseph updates, e.g.
+     * through a run of shocks, keep P symmetric */
+    for (i = 0; i < NX; ++i)
+        for (j = i + 1; j < NX; ++j) st->P[i][j] = st->P[j][i] = NB_R(0.5) * (st->P[i][j] + st->P[j][i]);
+#endif
     /* the low-passed fluxgate reading turns with the tool */
     {
-        double m0 = st->mag_avg[0], m1 = st->mag_avg[1], m2 = st->mag_avg[2];
+        nb_real m0 = st->mag_avg[0], m1 = st->mag_avg[1], m2 = st->mag_avg[2];
         for (i = 0; i < 3; ++i) st->mag_avg[i] = phi[i][0] * m0 + phi[i][1] * m1 + phi[i][2] * m2;
     }
     st->P[0][0] += q_th;
@@ -319,8 +372,8 @@ static void propagate(nb_kf1_state *st, const double w[3], double dt, int gyro_o
         st->mag_avg[0] = st->mag_avg[1] = st->mag_avg[2] = NAN;
         /* the rotation over this step is not known: open the attitude, mostly about z */
         a = NB_PI * dt;
-        st->P[2][2] += a * a + 0.01;
-        a = 0.05 * dt;
+        st->P[2][2] += a * a + NB_R(0.01);
+        a = NB_R(0.05) * dt;
         st->P[0][0] += a * a;
         st->P[1][1] += a * a;
     }
@@ -328,26 +381,26 @@ static void propagate(nb_kf1_state *st, const double w[3], double dt, int gyro_o
 
 /* _rephase: after a gap, turn the estimate about body z so that the predicted radial field
  * points where the measured one does; the covariance about z restarts at rephase_deg */
-static void rephase(nb_kf1_state *st, const double mag[3]) {
-    double c[3][3], hm[3], fl, d, r[4], out[4];
+static void rephase(nb_kf1_state *st, const nb_real mag[3]) {
+    nb_real c[3][3], hm[3], fl, d, r[4], out[4];
     int i, j;
     dcm(st->q, c);
     for (i = 0; i < 3; ++i) {
-        hm[i] = 0.0;
+        hm[i] = NB_R(0.0);
         for (j = 0; j < 3; ++j) hm[i] += c[j][i] * st->m_n[j];
     }
-    fl = 0.1 * sqrt(st->m_n[0] * st->m_n[0] + st->m_n[1] * st->m_n[1] + st->m_n[2] * st->m_n[2]);
-    if (sqrt(hm[0] * hm[0] + hm[1] * hm[1]) < fl || sqrt(mag[0] * mag[0] + mag[1] * mag[1]) < fl) return;
-    d = atan2(hm[1], hm[0]) - atan2(mag[1], mag[0]);
-    r[0] = cos(0.5 * d);
-    r[1] = 0.0;
-    r[2] = 0.0;
-    r[3] = sin(0.5 * d);
+    fl = NB_R(0.1) * nb_sqrt(st->m_n[0] * st->m_n[0] + st->m_n[1] * st->m_n[1] + st->m_n[2] * st->m_n[2]);
+    if (nb_sqrt(hm[0] * hm[0] + hm[1] * hm[1]) < fl || nb_sqrt(mag[0] * mag[0] + mag[1] * mag[1]) < fl) return;
+    d = nb_atan2(hm[1], hm[0]) - nb_atan2(mag[1], mag[0]);
+    r[0] = nb_cos(NB_R(0.5) * d);
+    r[1] = NB_R(0.0);
+    r[2] = NB_R(0.0);
+    r[3] = nb_sin(NB_R(0.5) * d);
     qmul(st->q, r, out);
     qnorm(out, st->q);
     for (i = 0; i < NX; ++i) {
-        st->P[2][i] = 0.0;
-        st->P[i][2] = 0.0;
+        st->P[2][i] = NB_R(0.0);
+        st->P[i][2] = NB_R(0.0);
     }
     d = st->s.rephase_deg * NB_DEG;
     st->P[2][2] = d * d;
@@ -365,26 +418,29 @@ static void reset_alignment(nb_kf1_state *st) {
     st->sum_gg = 0.0;
     st->n_ga = 0;
     st->sum_gga = 0.0;
-    st->q_rel[0] = 1.0; st->q_rel[1] = 0.0; st->q_rel[2] = 0.0; st->q_rel[3] = 0.0;
+    st->q_rel[0] = NB_R(1.0); st->q_rel[1] = NB_R(0.0); st->q_rel[2] = NB_R(0.0); st->q_rel[3] = NB_R(0.0);
 }
 
 /* _accumulate_alignment: de-rotate into the first sample's frame and sum */
-static void accumulate_alignment(nb_kf1_state *st, const double w[3], double dt, const double acc[3],
-                                 const double mag[3]) {
-    double c[3][3];
+static void accumulate_alignment(nb_kf1_state *st, const nb_real w[3], nb_real dt, const nb_real acc[3],
+                                 const nb_real mag[3]) {
+    nb_real c[3][3];
     int i;
     if (st->n_ga > 0) rotate_by(st->q_rel, w[0] * dt, w[1] * dt, w[2] * dt);
     if (finite3(acc)) {
-        double ga[3], aa = acc[0] * acc[0] + acc[1] * acc[1] + acc[2] * acc[2];
+        /* the sums in double: a float square of a float reading is exact in double */
+        double aa = (double)acc[0] * (double)acc[0] + (double)acc[1] * (double)acc[1] +
+                    (double)acc[2] * (double)acc[2];
+        nb_real ga[3];
         dcm(st->q_rel, c);
         for (i = 0; i < 3; ++i) ga[i] = c[i][0] * acc[0] + c[i][1] * acc[1] + c[i][2] * acc[2];
-        for (i = 0; i < 3; ++i) st->sum_ga[i] += ga[i];
+        for (i = 0; i < 3; ++i) st->sum_ga[i] += (double)ga[i];
         st->sum_gga += aa;
         st->n_ga += 1;
         if (finite3(mag)) {
             for (i = 0; i < 3; ++i) {
-                st->sum_g[i] += ga[i];
-                st->sum_b[i] += c[i][0] * mag[0] + c[i][1] * mag[1] + c[i][2] * mag[2];
+                st->sum_g[i] += (double)ga[i];
+                st->sum_b[i] += (double)(c[i][0] * mag[0] + c[i][1] * mag[1] + c[i][2] * mag[2]);
             }
             st->sum_gg += aa;
             st->n_align += 1;
@@ -392,32 +448,41 @@ static void accumulate_alignment(nb_kf1_state *st, const double w[3], double dt,
     }
 }
 
+/* the spread of |acc|^2 about the squared mean de-rotated acceleration, floored at 3 x the
+ * noise floor fl: var_total of _align_sigma and _start, formed in double (the difference of
+ * two ~g^2 whose spread is the vibration variance) and only then nb_real */
+static nb_real spread(const double sum_g[3], double sum_gg, double n, double fl) {
+    double g0[3], v;
+    int i;
+    for (i = 0; i < 3; ++i) g0[i] = sum_g[i] / n;
+    v = sum_gg / n - (g0[0] * g0[0] + g0[1] * g0[1] + g0[2] * g0[2]);
+    return (nb_real)((fl > v) ? fl : v); /* py_max(v, fl) */
+}
+
 /* _finish_alignment: TRIAD on the means, an honest initial covariance */
 /* _align_sigma: 1 sigma (rad) the accumulated accelerometer average pins the attitude to */
-static double align_sigma(const nb_kf1_state *st) {
-    double n = (double)st->n_align, g0[3], var_total, fl;
-    int i;
-    for (i = 0; i < 3; ++i) g0[i] = st->sum_g[i] / n;
-    fl = 3.0 * st->s.accel_noise_ms2 * st->s.accel_noise_ms2;
-    var_total = py_max(st->sum_gg / n - (g0[0] * g0[0] + g0[1] * g0[1] + g0[2] * g0[2]), fl);
-    return sqrt(var_total / 3.0 / n) / st->g;
+static nb_real align_sigma(const nb_kf1_state *st) {
+    double n = (double)st->n_align;
+    double a = (double)st->s.accel_noise_ms2;
+    nb_real var_total = spread(st->sum_g, st->sum_gg, n, 3.0 * a * a);
+    return nb_sqrt(var_total / NB_R(3.0) / (nb_real)n) / st->g;
 }
 
 /* _open_heading_toolface: add s2 (rad^2) about the vertical and about the tool axis (its part
  * orthogonal to the vertical): the two rotations that leave inclination */
-static void open_heading_toolface(nb_kf1_state *st, double s2) {
-    double c[3][3], gb[3], ci, si, u2[3];
+static void open_heading_toolface(nb_kf1_state *st, nb_real s2) {
+    nb_real c[3][3], gb[3], ci, si, u2[3];
     int i, j;
     dcm(st->q, c);
     for (i = 0; i < 3; ++i) gb[i] = c[2][i];
     ci = gb[2];
-    si = sqrt(py_max(1.0 - ci * ci, 0.0));
+    si = nb_sqrt(py_max(NB_R(1.0) - ci * ci, NB_R(0.0)));
     for (i = 0; i < 3; ++i)
         for (j = 0; j < 3; ++j) st->P[i][j] += s2 * (gb[i] * gb[j]);
-    if (si > 1e-9) {
-        u2[0] = (0.0 - ci * gb[0]) / si;
-        u2[1] = (0.0 - ci * gb[1]) / si;
-        u2[2] = (1.0 - ci * gb[2]) / si;
+    if (si > NB_R(1e-9)) {
+        u2[0] = (NB_R(0.0) - ci * gb[0]) / si;
+        u2[1] = (NB_R(0.0) - ci * gb[1]) / si;
+        u2[2] = (NB_R(1.0) - ci * gb[2]) / si;
         for (i = 0; i < 3; ++i)
             for (j = 0; j < 3; ++j) st->P[i][j] += s2 * (u2[i] * u2[j]);
     }
@@ -425,21 +490,21 @@ static void open_heading_toolface(nb_kf1_state *st, double s2) {
 
 /* _start: the common end of an alignment: C_bn = c0 at the window's first sample carried to
  * now, the vibration estimate and the initial covariance */
-static void start(nb_kf1_state *st, double c0[3][3], const double g0[3], double sum_gg, double n) {
-    const nb_kf1_settings *s = &st->s;
-    double q0[4], r[4], var_total, sig, s_att, a;
+static void start(nb_kf1_state *st, nb_real c0[3][3], const double sum_g[3], double sum_gg, double n) {
+    const nb_kf1_tuning *s = &st->s;
+    nb_real q0[4], r[4], var_total, sig, s_att, a;
+    double ad = (double)s->accel_noise_ms2;
     int i, j;
     /* per-axis vibration variance from the spread of |acc|^2 about g^2 */
-    a = s->accel_noise_ms2;
-    var_total = py_max(sum_gg / n - (g0[0] * g0[0] + g0[1] * g0[1] + g0[2] * g0[2]), 3.0 * (a * a));
-    sig = sqrt(var_total / 3.0 / n) / st->g;
-    s_att = py_min(py_max(3.0 * sig, 2.0 * NB_DEG), 30.0 * NB_DEG);
+    var_total = spread(sum_g, sum_gg, n, 3.0 * (ad * ad));
+    sig = nb_sqrt(var_total / NB_R(3.0) / (nb_real)n) / st->g;
+    s_att = py_min(py_max(NB_R(3.0) * sig, NB_R(2.0) * NB_DEG), NB_R(30.0) * NB_DEG);
     quat_from_dcm(c0, q0);
     qmul(q0, st->q_rel, r);
     qnorm(r, st->q);
-    for (i = 0; i < 3; ++i) st->vib[i] = var_total / 3.0;
+    for (i = 0; i < 3; ++i) st->vib[i] = var_total / NB_R(3.0);
     for (i = 0; i < NX; ++i)
-        for (j = 0; j < NX; ++j) st->P[i][j] = 0.0;
+        for (j = 0; j < NX; ++j) st->P[i][j] = NB_R(0.0);
     st->P[0][0] = st->P[1][1] = st->P[2][2] = s_att * s_att;
     a = s->gyro_bias_dps * NB_DEG;
     st->P[3][3] = st->P[4][4] = st->P[5][5] = a * a;
@@ -451,32 +516,32 @@ static void start(nb_kf1_state *st, double c0[3][3], const double g0[3], double 
 
 /* _finish_alignment: TRIAD on the means (field first if the mean field's total passes QC, else gravity
  * first with heading and toolface opened), an honest initial covariance; the row's status */
-static int finish_alignment(nb_kf1_state *st, double t) {
-    const nb_kf1_settings *s = &st->s;
+static int finish_alignment(nb_kf1_state *st, nb_time t) {
+    const nb_kf1_tuning *s = &st->s;
     double n = (double)st->n_align;
-    double g0[3], b0[3], gn[3], c0[3][3];
-    double a, F, bn, gnorm;
+    nb_real g0[3], b0[3], gn[3], c0[3][3];
+    nb_real a, F, bn, gnorm;
     int i, field_ok = 0;
     for (i = 0; i < 3; ++i) {
-        g0[i] = st->sum_g[i] / n;
-        b0[i] = st->sum_b[i] / n;
+        g0[i] = (nb_real)(st->sum_g[i] / n);
+        b0[i] = (nb_real)(st->sum_b[i] / n);
     }
-    F = sqrt(st->m_n[0] * st->m_n[0] + st->m_n[1] * st->m_n[1] + st->m_n[2] * st->m_n[2]);
-    bn = sqrt(b0[0] * b0[0] + b0[1] * b0[1] + b0[2] * b0[2]);
-    gnorm = sqrt(g0[0] * g0[0] + g0[1] * g0[1] + g0[2] * g0[2]);
-    if (bn > 0.0 && gnorm > 0.0) {
+    F = nb_sqrt(st->m_n[0] * st->m_n[0] + st->m_n[1] * st->m_n[1] + st->m_n[2] * st->m_n[2]);
+    bn = nb_sqrt(b0[0] * b0[0] + b0[1] * b0[1] + b0[2] * b0[2]);
+    gnorm = nb_sqrt(g0[0] * g0[0] + g0[1] * g0[1] + g0[2] * g0[2]);
+    if (bn > NB_R(0.0) && gnorm > NB_R(0.0)) {
         /* the total field only: the dip would read the averaged gravity's tilt (see Python) */
-        double tol_b = s->mag_total_tol_ut + 2.0 * fabs(b0[2] / bn) * s->axial_mag_bias_ut;
-        field_ok = fabs(bn - F) <= tol_b;
+        nb_real tol_b = s->mag_total_tol_ut + NB_R(2.0) * nb_fabs(b0[2] / bn) * s->axial_mag_bias_ut;
+        field_ok = nb_fabs(bn - F) <= tol_b;
     }
-    gn[0] = 0.0; gn[1] = 0.0; gn[2] = st->g;
+    gn[0] = NB_R(0.0); gn[1] = NB_R(0.0); gn[2] = st->g;
     if (field_ok)
         triad(b0, g0, st->m_n, gn, c0);
     else
         triad(g0, b0, gn, st->m_n, c0);
-    start(st, c0, g0, st->sum_gg, n);
+    start(st, c0, st->sum_g, st->sum_gg, n);
     if (field_ok) return NB_KF1_OK;
-    a = 30.0 * NB_DEG;
+    a = NB_R(30.0) * NB_DEG;
     open_heading_toolface(st, a * a);
     st->t_mag_bad = t;
     st->n_mag_rejected += 1;
@@ -487,85 +552,85 @@ static int finish_alignment(nb_kf1_state *st, double t) {
  * arbitrary heading with its sigma opened to 180 degrees */
 static int finish_gravity_alignment(nb_kf1_state *st) {
     double n = (double)st->n_ga;
-    double g0[3], gn[3], ref[3], c0[3][3], c[3][3], gb[3], gnorm;
+    nb_real g0[3], gn[3], ref[3], c0[3][3], c[3][3], gb[3], gnorm;
     int i, j;
-    for (i = 0; i < 3; ++i) g0[i] = st->sum_ga[i] / n;
+    for (i = 0; i < 3; ++i) g0[i] = (nb_real)(st->sum_ga[i] / n);
     /* any body vector not along gravity fixes the (arbitrary) rotation about it */
-    gnorm = sqrt(g0[0] * g0[0] + g0[1] * g0[1] + g0[2] * g0[2]);
-    ref[0] = 0.0; ref[1] = 0.0; ref[2] = 0.0;
-    if (fabs(g0[0]) < 0.9 * gnorm) ref[0] = 1.0; else ref[1] = 1.0;
-    gn[0] = 0.0; gn[1] = 0.0; gn[2] = st->g;
+    gnorm = nb_sqrt(g0[0] * g0[0] + g0[1] * g0[1] + g0[2] * g0[2]);
+    ref[0] = NB_R(0.0); ref[1] = NB_R(0.0); ref[2] = NB_R(0.0);
+    if (nb_fabs(g0[0]) < NB_R(0.9) * gnorm) ref[0] = NB_R(1.0); else ref[1] = NB_R(1.0);
+    gn[0] = NB_R(0.0); gn[1] = NB_R(0.0); gn[2] = st->g;
     triad(g0, ref, gn, st->m_n, c0);
-    start(st, c0, g0, st->sum_gga, n);
+    start(st, c0, st->sum_ga, st->sum_gga, n);
     dcm(st->q, c);
     for (i = 0; i < 3; ++i) gb[i] = c[2][i];
     for (i = 0; i < 3; ++i)
         for (j = 0; j < 3; ++j) st->P[i][j] += (NB_PI * NB_PI) * (gb[i] * gb[j]);
     st->heading_known = 0;
-    st->t_heading_since = NAN;
+    st->t_heading_since = NB_TNAN;
     return NB_KF1_NO_HEADING;
 }
 
 /* ------------------------------------------------------------------ update */
 /* Solve S X = B for X (m x m, m x NX) by Gaussian elimination with partial pivoting (as
  * LAPACK's dgesv). S and B are overwritten. */
-static void solve(int m, double S[6][6], double B[6][NX]) {
+static void solve(int m, nb_real S[6][6], nb_real B[6][NX]) {
     int col, row, i, j, p;
     for (col = 0; col < m; ++col) {
-        double best = fabs(S[col][col]);
+        nb_real best = nb_fabs(S[col][col]);
         p = col;
         for (row = col + 1; row < m; ++row)
-            if (fabs(S[row][col]) > best) {
-                best = fabs(S[row][col]);
+            if (nb_fabs(S[row][col]) > best) {
+                best = nb_fabs(S[row][col]);
                 p = row;
             }
         if (p != col) {
-            for (j = 0; j < m; ++j) { double t = S[col][j]; S[col][j] = S[p][j]; S[p][j] = t; }
-            for (j = 0; j < NX; ++j) { double t = B[col][j]; B[col][j] = B[p][j]; B[p][j] = t; }
+            for (j = 0; j < m; ++j) { nb_real t = S[col][j]; S[col][j] = S[p][j]; S[p][j] = t; }
+            for (j = 0; j < NX; ++j) { nb_real t = B[col][j]; B[col][j] = B[p][j]; B[p][j] = t; }
         }
         for (row = col + 1; row < m; ++row) {
-            double f = S[row][col] / S[col][col];
+            nb_real f = S[row][col] / S[col][col];
             for (j = col + 1; j < m; ++j) S[row][j] -= f * S[col][j];
             for (j = 0; j < NX; ++j) B[row][j] -= f * B[col][j];
         }
     }
     for (i = m - 1; i >= 0; --i)
         for (j = 0; j < NX; ++j) {
-            double acc = B[i][j];
+            nb_real acc = B[i][j];
             for (p = i + 1; p < m; ++p) acc -= S[i][p] * B[p][j];
             B[i][j] = acc / S[i][i];
         }
 }
 
 /* Solve S x = b in place (m x m, one right-hand side), as solve() */
-static void solve_vec(int m, double S[6][6], double b[6]) {
-    double B[6][NX];
+static void solve_vec(int m, nb_real S[6][6], nb_real b[6]) {
+    nb_real B[6][NX];
     int i, j;
     for (i = 0; i < m; ++i)
-        for (j = 0; j < NX; ++j) B[i][j] = (j == 0) ? b[i] : 0.0;
+        for (j = 0; j < NX; ++j) B[i][j] = (j == 0) ? b[i] : NB_R(0.0);
     solve(m, S, B);
     for (i = 0; i < m; ++i) b[i] = B[i][0];
 }
 
 /* _kalman: one EKF update on m rows (Joseph form, valid for any gain); proj (NX x NX, or
  * NULL) scales the gain's rows; dx receives the state correction */
-static void kalman(nb_kf1_state *st, int m, double Hs[6][NX], const double Rs[6], const double zs[6],
-                   double proj[NX][NX], double dx[NX]) {
-    double PHt[NX][6], S[6][6], X[6][NX], K[NX][6], K2[NX][6];
-    double ikh[NX][NX], tmp[NX][NX], Pn[NX][NX];
+static void kalman(nb_kf1_state *st, int m, nb_real Hs[6][NX], const nb_real Rs[6], const nb_real zs[6],
+                   nb_real proj[NX][NX], nb_real dx[NX]) {
+    nb_real PHt[NX][6], S[6][6], X[6][NX], K[NX][6], K2[NX][6];
+    nb_real ikh[NX][NX], tmp[NX][NX], Pn[NX][NX];
     int i, j, k;
     /* PHt = P Hs^T; S = Hs PHt + Rs; K = (S^-1 PHt^T)^T */
     for (i = 0; i < NX; ++i)
         for (j = 0; j < m; ++j) {
-            double acc_ = 0.0;
+            nb_real acc_ = NB_R(0.0);
             for (k = 0; k < NX; ++k) acc_ += st->P[i][k] * Hs[j][k];
             PHt[i][j] = acc_;
         }
     for (i = 0; i < m; ++i)
         for (j = 0; j < m; ++j) {
-            double acc_ = 0.0;
+            nb_real acc_ = NB_R(0.0);
             for (k = 0; k < NX; ++k) acc_ += Hs[i][k] * PHt[k][j];
-            S[i][j] = acc_ + ((i == j) ? Rs[i] : 0.0);
+            S[i][j] = acc_ + ((i == j) ? Rs[i] : NB_R(0.0));
         }
     for (i = 0; i < m; ++i)
         for (j = 0; j < NX; ++j) X[i][j] = PHt[j][i];
@@ -575,7 +640,7 @@ static void kalman(nb_kf1_state *st, int m, double Hs[6][NX], const double Rs[6]
     if (proj) {
         for (i = 0; i < NX; ++i)
             for (j = 0; j < m; ++j) {
-                double acc_ = 0.0;
+                nb_real acc_ = NB_R(0.0);
                 for (k = 0; k < NX; ++k) acc_ += proj[i][k] * K[k][j];
                 K2[i][j] = acc_;
             }
@@ -583,50 +648,50 @@ static void kalman(nb_kf1_state *st, int m, double Hs[6][NX], const double Rs[6]
             for (j = 0; j < m; ++j) K[i][j] = K2[i][j];
     }
     for (i = 0; i < NX; ++i) {
-        double acc_ = 0.0;
+        nb_real acc_ = NB_R(0.0);
         for (j = 0; j < m; ++j) acc_ += K[i][j] * zs[j];
         dx[i] = acc_;
     }
     /* Joseph: P = (I - K H) P (I - K H)^T + K R K^T, then symmetrised */
     for (i = 0; i < NX; ++i)
         for (j = 0; j < NX; ++j) {
-            double acc_ = 0.0;
+            nb_real acc_ = NB_R(0.0);
             for (k = 0; k < m; ++k) acc_ += K[i][k] * Hs[k][j];
-            ikh[i][j] = ((i == j) ? 1.0 : 0.0) - acc_;
+            ikh[i][j] = ((i == j) ? NB_R(1.0) : NB_R(0.0)) - acc_;
         }
     for (i = 0; i < NX; ++i)
         for (j = 0; j < NX; ++j) {
-            double acc_ = 0.0;
+            nb_real acc_ = NB_R(0.0);
             for (k = 0; k < NX; ++k) acc_ += ikh[i][k] * st->P[k][j];
             tmp[i][j] = acc_;
         }
     for (i = 0; i < NX; ++i)
         for (j = 0; j < NX; ++j) {
-            double acc_ = 0.0, krk = 0.0;
+            nb_real acc_ = NB_R(0.0), krk = NB_R(0.0);
             for (k = 0; k < NX; ++k) acc_ += tmp[i][k] * ikh[j][k];
             for (k = 0; k < m; ++k) krk += K[i][k] * Rs[k] * K[j][k];
             Pn[i][j] = acc_ + krk;
         }
     for (i = 0; i < NX; ++i)
-        for (j = 0; j < NX; ++j) st->P[i][j] = 0.5 * (Pn[i][j] + Pn[j][i]);
+        for (j = 0; j < NX; ++j) st->P[i][j] = NB_R(0.5) * (Pn[i][j] + Pn[j][i]);
 }
 
 /* _accel_update: 0 when the sample is a shock (only the vibration estimate learns) */
-static int accel_update(nb_kf1_state *st, const double acc[3], const double acc_raw[3]) {
-    double c[3][3], hg[3], H[6][NX], Rd[6], z[6], dx[NX];
+static int accel_update(nb_kf1_state *st, const nb_real acc[3], const nb_real acc_raw[3]) {
+    nb_real c[3][3], hg[3], H[6][NX], Rd[6], z[6], dx[NX];
     /* vibration from the raw accelerometer innovation (before any pre-filter) */
-    const double *araw = acc_raw ? acc_raw : acc;
+    const nb_real *araw = acc_raw ? acc_raw : acc;
     /* at most a fifth per sample: after a gap dt/tc is large, and one sample must never
      * replace the estimate (its own square would then be its noise) */
-    double lam = py_min(0.2, st->dt / st->s.vibration_tc_s);
-    double floor_ = st->s.accel_noise_ms2 * st->s.accel_noise_ms2;
-    double gate = st->s.gate_sigma * st->s.gate_sigma;
-    double e2[3], r_acc[3], lim[3];
+    nb_real lam = py_min(NB_R(0.2), st->dt / st->s.vibration_tc_s);
+    nb_real floor_ = st->s.accel_noise_ms2 * st->s.accel_noise_ms2;
+    nb_real gate = st->s.gate_sigma * st->s.gate_sigma;
+    nb_real e2[3], r_acc[3], lim[3];
     int shock = 0, i, j;
     dcm(st->q, c);
     for (i = 0; i < 3; ++i) hg[i] = c[2][i] * st->g;
     for (i = 0; i < 3; ++i) {
-        double e = araw[i] - hg[i];
+        nb_real e = araw[i] - hg[i];
         r_acc[i] = np_maximum(st->vib[i], floor_);
         e2[i] = e * e;
         lim[i] = gate * r_acc[i];
@@ -639,7 +704,7 @@ static int accel_update(nb_kf1_state *st, const double acc[3], const double acc_
         return 0;
     }
     for (i = 0; i < 3; ++i)
-        for (j = 0; j < NX; ++j) H[i][j] = 0.0;
+        for (j = 0; j < NX; ++j) H[i][j] = NB_R(0.0);
     skew_into(H, 0, hg);
     for (i = 0; i < 3; ++i) {
         Rd[i] = r_acc[i]; /* the estimate before this sample */
@@ -654,18 +719,18 @@ static int accel_update(nb_kf1_state *st, const double acc[3], const double acc_
 }
 
 /* _field_nav: the reference field with the dip error so far, and its dip derivative */
-static void field_nav(const nb_kf1_state *st, double m_eff[3], double dm[3]) {
-    const double *m = st->m_n;
-    double F = sqrt(m[0] * m[0] + m[1] * m[1] + m[2] * m[2]);
-    double h = hypot(m[0], m[1]);
-    double cd = 1.0, sd = 0.0, dip, c, s;
+static void field_nav(const nb_kf1_state *st, nb_real m_eff[3], nb_real dm[3]) {
+    const nb_real *m = st->m_n;
+    nb_real F = nb_sqrt(m[0] * m[0] + m[1] * m[1] + m[2] * m[2]);
+    nb_real h = nb_hypot(m[0], m[1]);
+    nb_real cd = NB_R(1.0), sd = NB_R(0.0), dip, c, s;
     if (h > 0) {
         cd = m[0] / h;
         sd = m[1] / h;
     }
-    dip = atan2(m[2], h) + st->dip_error;
-    c = cos(dip);
-    s = sin(dip);
+    dip = nb_atan2(m[2], h) + st->dip_error;
+    c = nb_cos(dip);
+    s = nb_sin(dip);
     m_eff[0] = F * c * cd;
     m_eff[1] = F * c * sd;
     m_eff[2] = F * s;
@@ -675,8 +740,8 @@ static void field_nav(const nb_kf1_state *st, double m_eff[3], double dm[3]) {
 }
 
 /* _mag_model: predicted fluxgate reading hm and its Jacobian rows H (3 x NX) at C_bn = c */
-static void mag_model(const nb_kf1_state *st, double c[3][3], double hm[3], double H[6][NX], double m_eff[3]) {
-    double dm[3], hm_field[3];
+static void mag_model(const nb_kf1_state *st, nb_real c[3][3], nb_real hm[3], nb_real H[6][NX], nb_real m_eff[3]) {
+    nb_real dm[3], hm_field[3];
     int i, j;
     field_nav(st, m_eff, dm);
     for (i = 0; i < 3; ++i) {
@@ -685,19 +750,19 @@ static void mag_model(const nb_kf1_state *st, double c[3][3], double hm[3], doub
     }
     hm[2] += st->mag_bias_z;
     for (i = 0; i < 3; ++i)
-        for (j = 0; j < NX; ++j) H[i][j] = 0.0;
+        for (j = 0; j < NX; ++j) H[i][j] = NB_R(0.0);
     skew_into(H, 0, hm_field);
-    H[2][6] = 1.0;
+    H[2][6] = NB_R(1.0);
     for (i = 0; i < 3; ++i) H[i][7] = c[0][i] * dm[0] + c[1][i] * dm[1] + c[2][i] * dm[2];
 }
 
 /* _reacquire_heading: TRIAD with gravity exact, the fluxgates fixing the heading */
-static void reacquire_heading(nb_kf1_state *st, const double mc[3], const double m_eff[3]) {
-    double c[3][3], gbody[3], gn[3], cn[3][3], gb[3], q0[4], a;
+static void reacquire_heading(nb_kf1_state *st, const nb_real mc[3], const nb_real m_eff[3]) {
+    nb_real c[3][3], gbody[3], gn[3], cn[3][3], gb[3], q0[4], a;
     int i, j;
     dcm(st->q, c);
     for (i = 0; i < 3; ++i) gbody[i] = c[2][i] * st->g;
-    gn[0] = 0.0; gn[1] = 0.0; gn[2] = st->g;
+    gn[0] = NB_R(0.0); gn[1] = NB_R(0.0); gn[2] = st->g;
     triad(gbody, mc, gn, m_eff, cn);
     quat_from_dcm(cn, q0);
     qnorm(q0, st->q);
@@ -711,59 +776,59 @@ static void reacquire_heading(nb_kf1_state *st, const double mc[3], const double
 
 /* _dip_sigma_of_tilt: 1 sigma (rad) of the dip a field direction mh shows against the
  * filter's vertical gb, from the attitude covariance (the tilt about mh x gb) */
-static double dip_sigma_of_tilt(const nb_kf1_state *st, const double mh[3], const double gb[3], double cos_dip) {
-    double x[3], xpx = 0.0;
+static nb_real dip_sigma_of_tilt(const nb_kf1_state *st, const nb_real mh[3], const nb_real gb[3], nb_real cos_dip) {
+    nb_real x[3], xpx = NB_R(0.0);
     int i, j;
     cross3(mh, gb, x);
     for (i = 0; i < 3; ++i)
         for (j = 0; j < 3; ++j) xpx += x[i] * st->P[i][j] * x[j];
-    return sqrt(py_max(xpx, 0.0)) / cos_dip;
+    return nb_sqrt(py_max(xpx, NB_R(0.0))) / cos_dip;
 }
 
 /* _acquire_heading: heading unknown; once the field has passed QC (total field, dip against the
  * filter's gravity) on every sample for mag_return_s, solve the heading from it; 1 when done */
-static int acquire_heading(nb_kf1_state *st, double t, const double mag[3]) {
-    const nb_kf1_settings *s = &st->s;
-    double c[3][3], gb[3], mc[3], mh[3], m_eff[3], dm[3], proj[3][3], T[3][NX];
-    double F, nb, sin_dip, cos_dip, sig_tilt, sig_bz, ddip_db;
+static int acquire_heading(nb_kf1_state *st, nb_time t, const nb_real mag[3]) {
+    const nb_kf1_tuning *s = &st->s;
+    nb_real c[3][3], gb[3], mc[3], mh[3], m_eff[3], dm[3], proj[3][3], T[3][NX];
+    nb_real F, nb, sin_dip, cos_dip, sig_tilt, sig_bz, ddip_db;
     int good = 0, i, j, k;
     dcm(st->q, c);
     for (i = 0; i < 3; ++i) gb[i] = c[2][i];
-    F = sqrt(st->m_n[0] * st->m_n[0] + st->m_n[1] * st->m_n[1] + st->m_n[2] * st->m_n[2]);
+    F = nb_sqrt(st->m_n[0] * st->m_n[0] + st->m_n[1] * st->m_n[1] + st->m_n[2] * st->m_n[2]);
     mc[0] = mag[0];
     mc[1] = mag[1];
     mc[2] = mag[2] - st->mag_bias_z;
-    nb = sqrt(mc[0] * mc[0] + mc[1] * mc[1] + mc[2] * mc[2]);
-    if (nb > 0.0) {
-        sin_dip = py_min(1.0, py_max(-1.0, (mc[0] * gb[0] + mc[1] * gb[1] + mc[2] * gb[2]) / nb));
+    nb = nb_sqrt(mc[0] * mc[0] + mc[1] * mc[1] + mc[2] * mc[2]);
+    if (nb > NB_R(0.0)) {
+        sin_dip = py_min(NB_R(1.0), py_max(-NB_R(1.0), (mc[0] * gb[0] + mc[1] * gb[1] + mc[2] * gb[2]) / nb));
         for (i = 0; i < 3; ++i) mh[i] = mc[i] / nb;
-        cos_dip = py_max(sqrt(1.0 - sin_dip * sin_dip), 1e-3);
+        cos_dip = py_max(nb_sqrt(NB_R(1.0) - sin_dip * sin_dip), NB_R(1e-3));
         sig_tilt = dip_sigma_of_tilt(st, mh, gb, cos_dip);
-        sig_bz = sqrt(py_max(st->P[6][6], 0.0));
-        ddip_db = fabs(gb[2] - sin_dip * mh[2]) / nb / cos_dip; /* rad/uT */
-        good = fabs(nb - F) <= s->mag_total_tol_ut + 2.0 * fabs(mc[2] / nb) * sig_bz &&
-               fabs(asin(sin_dip) - asin(st->m_n[2] / F)) <=
-                   s->mag_dip_tol_deg * NB_DEG + 2.0 * (sig_tilt + ddip_db * sig_bz);
+        sig_bz = nb_sqrt(py_max(st->P[6][6], NB_R(0.0)));
+        ddip_db = nb_fabs(gb[2] - sin_dip * mh[2]) / nb / cos_dip; /* rad/uT */
+        good = nb_fabs(nb - F) <= s->mag_total_tol_ut + NB_R(2.0) * nb_fabs(mc[2] / nb) * sig_bz &&
+               nb_fabs(nb_asin(sin_dip) - nb_asin(st->m_n[2] / F)) <=
+                   s->mag_dip_tol_deg * NB_DEG + NB_R(2.0) * (sig_tilt + ddip_db * sig_bz);
     }
     if (!good) {
-        st->t_heading_since = NAN;
+        st->t_heading_since = NB_TNAN;
         return 0;
     }
     if (!isfinite(st->t_heading_since)) st->t_heading_since = t;
-    if (t - st->t_heading_since < s->mag_return_s) return 0;
+    if (since(t, st->t_heading_since) < s->mag_return_s) return 0;
     /* drop the unknown rotation about the vertical from P (the vertical in the tool frame is
      * kept), then solve the heading and give it reopen_deg */
     for (i = 0; i < 3; ++i)
-        for (j = 0; j < 3; ++j) proj[i][j] = ((i == j) ? 1.0 : 0.0) - gb[i] * gb[j];
+        for (j = 0; j < 3; ++j) proj[i][j] = ((i == j) ? NB_R(1.0) : NB_R(0.0)) - gb[i] * gb[j];
     for (i = 0; i < 3; ++i)
         for (j = 0; j < NX; ++j) {
-            double acc_ = 0.0;
+            nb_real acc_ = NB_R(0.0);
             for (k = 0; k < 3; ++k) acc_ += proj[i][k] * st->P[k][j];
             T[i][j] = acc_;
         }
     for (i = 0; i < 3; ++i)
         for (j = 0; j < 3; ++j) {
-            double acc_ = 0.0;
+            nb_real acc_ = NB_R(0.0);
             for (k = 0; k < 3; ++k) acc_ += T[i][k] * proj[k][j];
             st->P[i][j] = acc_;
         }
@@ -776,43 +841,43 @@ static int acquire_heading(nb_kf1_state *st, double t, const double mag[3]) {
     reacquire_heading(st, mc, m_eff);
     st->heading_known = 1;
     st->mag_avg[0] = st->mag_avg[1] = st->mag_avg[2] = NAN;
-    st->t_mag_bad = st->t_qc_bad = st->t_axial_since = NAN;
+    st->t_mag_bad = st->t_qc_bad = st->t_axial_since = NB_TNAN;
     st->t_inno_good = t;
     return 1;
 }
 
 /* _axial_observable: the tool axis lies out of the plane perpendicular to the magnetic
  * meridian by at least axial_bias_min_obs */
-static int axial_observable(const nb_kf1_state *st, double c[3][3]) {
-    double hn = py_max(hypot(st->m_n[0], st->m_n[1]), 1e-12);
-    double hh0 = st->m_n[0] / hn, hh1 = st->m_n[1] / hn;
-    double dz = c[0][2] * -hh1 + c[1][2] * hh0; /* tool axis . magnetic east */
-    return sqrt(py_max(1.0 - dz * dz, 0.0)) >= st->s.axial_bias_min_obs;
+static int axial_observable(const nb_kf1_state *st, nb_real c[3][3]) {
+    nb_real hn = py_max(nb_hypot(st->m_n[0], st->m_n[1]), NB_R(1e-12));
+    nb_real hh0 = st->m_n[0] / hn, hh1 = st->m_n[1] / hn;
+    nb_real dz = c[0][2] * -hh1 + c[1][2] * hh0; /* tool axis . magnetic east */
+    return nb_sqrt(py_max(NB_R(1.0) - dz * dz, NB_R(0.0))) >= st->s.axial_bias_min_obs;
 }
 
 /* _axial_step: the axial-bias change that makes the low-passed field the reference (NaN: none) */
-static double axial_step(const nb_kf1_state *st, const double avg[3], double c[3][3], double F, double tol_dip,
-                         const double nu[3], double S[6][6]) {
-    const nb_kf1_settings *s = &st->s;
-    double h2, z_new, db, sin_dip, dip, v[6], Sc[6][6], d2;
+static nb_real axial_step(const nb_kf1_state *st, const nb_real avg[3], nb_real c[3][3], nb_real F, nb_real tol_dip,
+                         const nb_real nu[3], nb_real S[6][6]) {
+    const nb_kf1_tuning *s = &st->s;
+    nb_real h2, z_new, db, sin_dip, dip, v[6], Sc[6][6], d2;
     int i, j;
-    if (s->axial_mag_bias_ut <= 0.0) return NAN;
+    if (s->axial_mag_bias_ut <= NB_R(0.0)) return NAN;
     if (!axial_observable(st, c)) return NAN;
     h2 = F * F - avg[0] * avg[0] - avg[1] * avg[1];
-    if (!(h2 > 0.0)) return NAN;
-    z_new = copysign(sqrt(h2), avg[2]);
+    if (!(h2 > NB_R(0.0))) return NAN;
+    z_new = nb_copysign(nb_sqrt(h2), avg[2]);
     db = avg[2] - z_new;
-    if (!(fabs(db) >= s->mag_total_tol_ut)) return NAN;
+    if (!(nb_fabs(db) >= s->mag_total_tol_ut)) return NAN;
     sin_dip = (avg[0] * c[2][0] + avg[1] * c[2][1] + z_new * c[2][2]) / F;
-    dip = asin(py_min(1.0, py_max(-1.0, sin_dip))) - asin(st->m_n[2] / F);
-    if (!(fabs(dip) <= tol_dip)) return NAN;
+    dip = nb_asin(py_min(NB_R(1.0), py_max(-NB_R(1.0), sin_dip))) - nb_asin(st->m_n[2] / F);
+    if (!(nb_fabs(dip) <= tol_dip)) return NAN;
     v[0] = nu[0];
     v[1] = nu[1];
     v[2] = nu[2] - db;
     for (i = 0; i < 3; ++i)
         for (j = 0; j < 3; ++j) Sc[i][j] = S[i][j];
     {
-        double w[6];
+        nb_real w[6];
         for (i = 0; i < 3; ++i) w[i] = v[i];
         solve_vec(3, Sc, w);
         d2 = v[0] * w[0] + v[1] * w[1] + v[2] * w[2];
@@ -822,23 +887,23 @@ static double axial_step(const nb_kf1_state *st, const double avg[3], double c[3
 
 /* _mag_check: 1 when the reading is the reference field (see the Python docstring); c, hm, H
  * then hold the linearisation at the current state, for mag_update */
-static int mag_check(nb_kf1_state *st, double t, const double mag[3], double c[3][3], double hm[3],
-                     double H[6][NX]) {
-    const nb_kf1_settings *s = &st->s;
-    double gb[3], mc[3], mh[3], res[2], m_eff[3], S[6][6], Sw[6][6], nu[6], sol[6];
-    double F, nb, sin_dip, lam, cos_dip, sig_bz, sig_tilt, ddip_db, tol_b, tol_d, d2, db;
-    double *avg = st->mag_avg;
+static int mag_check(nb_kf1_state *st, nb_time t, const nb_real mag[3], nb_real c[3][3], nb_real hm[3],
+                     nb_real H[6][NX]) {
+    const nb_kf1_tuning *s = &st->s;
+    nb_real gb[3], mc[3], mh[3], res[2], m_eff[3], S[6][6], Sw[6][6], nu[6], sol[6];
+    nb_real F, nb, sin_dip, lam, cos_dip, sig_bz, sig_tilt, ddip_db, tol_b, tol_d, d2, db;
+    nb_real *avg = st->mag_avg;
     int qc_ok, inno_ok, i, j, k;
     if (!isfinite(st->t_inno_good)) st->t_inno_good = t; /* a (re)start */
     dcm(st->q, c);
     for (i = 0; i < 3; ++i) gb[i] = c[2][i];
-    F = sqrt(st->m_n[0] * st->m_n[0] + st->m_n[1] * st->m_n[1] + st->m_n[2] * st->m_n[2]);
+    F = nb_sqrt(st->m_n[0] * st->m_n[0] + st->m_n[1] * st->m_n[1] + st->m_n[2] * st->m_n[2]);
     mc[0] = mag[0];
     mc[1] = mag[1];
     mc[2] = mag[2] - st->mag_bias_z;
-    if (!(norm3(mc) > 0.0)) return 0;
+    if (!(norm3(mc) > NB_R(0.0))) return 0;
     /* the tests read the low-passed field, de-rotated by the gyro into the current tool frame */
-    lam = py_min(1.0, st->dt / s->mag_test_tc_s);
+    lam = py_min(NB_R(1.0), st->dt / s->mag_test_tc_s);
     if (!finite3(avg)) {
         for (i = 0; i < 3; ++i) avg[i] = mc[i];
     } else {
@@ -846,26 +911,26 @@ static int mag_check(nb_kf1_state *st, double t, const double mag[3], double c[3
         for (i = 0; i < 3; ++i) avg[i] += lam * (mc[i] - avg[i]);
     }
     st->mag_avg_bz = st->mag_bias_z;
-    nb = sqrt(avg[0] * avg[0] + avg[1] * avg[1] + avg[2] * avg[2]);
+    nb = nb_sqrt(avg[0] * avg[0] + avg[1] * avg[1] + avg[2] * avg[2]);
     for (i = 0; i < 3; ++i) mh[i] = avg[i] / nb;
-    sin_dip = py_min(1.0, py_max(-1.0, mh[0] * gb[0] + mh[1] * gb[1] + mh[2] * gb[2]));
+    sin_dip = py_min(NB_R(1.0), py_max(-NB_R(1.0), mh[0] * gb[0] + mh[1] * gb[1] + mh[2] * gb[2]));
     res[0] = nb - F;
-    res[1] = asin(sin_dip) - asin(st->m_n[2] / F);
-    cos_dip = py_max(sqrt(1.0 - sin_dip * sin_dip), 1e-3);
-    ddip_db = fabs(gb[2] - sin_dip * mh[2]) / nb / cos_dip; /* rad/uT */
-    sig_bz = sqrt(py_max(st->P[6][6], 0.0));
+    res[1] = nb_asin(sin_dip) - nb_asin(st->m_n[2] / F);
+    cos_dip = py_max(nb_sqrt(NB_R(1.0) - sin_dip * sin_dip), NB_R(1e-3));
+    ddip_db = nb_fabs(gb[2] - sin_dip * mh[2]) / nb / cos_dip; /* rad/uT */
+    sig_bz = nb_sqrt(py_max(st->P[6][6], NB_R(0.0)));
     sig_tilt = dip_sigma_of_tilt(st, mh, gb, cos_dip);
-    tol_b = s->mag_total_tol_ut + 2.0 * fabs(mh[2]) * sig_bz;
-    tol_d = s->mag_dip_tol_deg * NB_DEG + 2.0 * (sig_tilt + ddip_db * sig_bz);
-    qc_ok = fabs(res[0]) <= tol_b && fabs(res[1]) <= tol_d;
+    tol_b = s->mag_total_tol_ut + NB_R(2.0) * nb_fabs(mh[2]) * sig_bz;
+    tol_d = s->mag_dip_tol_deg * NB_DEG + NB_R(2.0) * (sig_tilt + ddip_db * sig_bz);
+    qc_ok = nb_fabs(res[0]) <= tol_b && nb_fabs(res[1]) <= tol_d;
     mag_model(st, c, hm, H, m_eff);
     for (i = 0; i < 3; ++i)
         for (j = 0; j < 3; ++j) {
-            double acc_ = 0.0;
+            nb_real acc_ = NB_R(0.0);
             int l;
             for (k = 0; k < NX; ++k)
                 for (l = 0; l < NX; ++l) acc_ += H[i][k] * st->P[k][l] * H[j][l];
-            S[i][j] = Sw[i][j] = acc_ + ((i == j) ? s->mag_noise_ut * s->mag_noise_ut : 0.0);
+            S[i][j] = Sw[i][j] = acc_ + ((i == j) ? s->mag_noise_ut * s->mag_noise_ut : NB_R(0.0));
         }
     for (i = 0; i < 3; ++i) nu[i] = sol[i] = mag[i] - hm[i];
     solve_vec(3, Sw, sol);
@@ -873,9 +938,9 @@ static int mag_check(nb_kf1_state *st, double t, const double mag[3], double c[3
     inno_ok = d2 <= s->mag_gate_sigma * s->mag_gate_sigma;
     if (!qc_ok) st->t_qc_bad = t;
     if (inno_ok) st->t_inno_good = t;
-    if (qc_ok && inno_ok) return !(t - st->t_mag_bad < s->mag_return_s);
+    if (qc_ok && inno_ok) return !(since(t, st->t_mag_bad) < s->mag_return_s);
     st->t_mag_bad = t;
-    if (qc_ok && !(t - st->t_qc_bad < s->mag_reacquire_s) && !(t - st->t_inno_good < s->mag_reacquire_s)) {
+    if (qc_ok && !(since(t, st->t_qc_bad) < s->mag_reacquire_s) && !(since(t, st->t_inno_good) < s->mag_reacquire_s)) {
         /* QC has passed all along, the innovation failed all along: the heading is lost */
         reacquire_heading(st, mc, m_eff);
         st->t_inno_good = t;
@@ -883,21 +948,21 @@ static int mag_check(nb_kf1_state *st, double t, const double mag[3], double c[3
         mag_model(st, c, hm, H, m_eff);
         return 1;
     }
-    db = qc_ok ? NAN : axial_step(st, avg, c, F, s->mag_dip_tol_deg * NB_DEG + 2.0 * sig_tilt, nu, S);
+    db = qc_ok ? NAN : axial_step(st, avg, c, F, s->mag_dip_tol_deg * NB_DEG + NB_R(2.0) * sig_tilt, nu, S);
     if (!isfinite(db)) {
-        st->t_axial_since = NAN;
+        st->t_axial_since = NB_TNAN;
         return 0;
     }
     if (!isfinite(st->t_axial_since)) st->t_axial_since = t;
-    if (t - st->t_axial_since < s->axial_refit_s) return 0;
+    if (since(t, st->t_axial_since) < s->axial_refit_s) return 0;
     /* the string's magnetisation changed: take the new axial bias, with its prior sigma */
     st->mag_bias_z += db;
     for (i = 0; i < NX; ++i) {
-        st->P[6][i] = 0.0;
-        st->P[i][6] = 0.0;
+        st->P[6][i] = NB_R(0.0);
+        st->P[i][6] = NB_R(0.0);
     }
     st->P[6][6] = s->axial_mag_bias_ut * s->axial_mag_bias_ut;
-    st->t_qc_bad = st->t_axial_since = NAN;
+    st->t_qc_bad = st->t_axial_since = NB_TNAN;
     st->t_inno_good = t;
     st->n_reacquired += 1;
     mag_model(st, c, hm, H, m_eff); /* the new bias moves the predicted reading */
@@ -906,46 +971,46 @@ static int mag_check(nb_kf1_state *st, double t, const double mag[3], double c[3
 
 /* _mag_update: fluxgate update of an accepted reading, linearised by mag_check (see the
  * Python docstring) */
-static void mag_update(nb_kf1_state *st, const double mag[3], double c[3][3], const double hm[3],
-                       double H[6][NX]) {
-    static const double sin_vertical = 0.052335956242943835; /* sin 3 deg */
-    double gb[3], proj[NX][NX], u2[3] = {0.0, 0.0, 0.0};
-    double Rd[6], z[6], dx[NX], ci, si;
+static void mag_update(nb_kf1_state *st, const nb_real mag[3], nb_real c[3][3], const nb_real hm[3],
+                       nb_real H[6][NX]) {
+    static const nb_real sin_vertical = NB_R(0.052335956242943835); /* sin 3 deg */
+    nb_real gb[3], proj[NX][NX], u2[3] = {NB_R(0.0), NB_R(0.0), NB_R(0.0)};
+    nb_real Rd[6], z[6], dx[NX], ci, si;
     int i, j;
     for (i = 0; i < 3; ++i) gb[i] = c[2][i];
     for (i = 0; i < NX; ++i)
-        for (j = 0; j < NX; ++j) proj[i][j] = (i == j) ? 1.0 : 0.0;
+        for (j = 0; j < NX; ++j) proj[i][j] = (i == j) ? NB_R(1.0) : NB_R(0.0);
     ci = gb[2];
-    si = sqrt(py_max(1.0 - ci * ci, 0.0));
-    if (st->s.mag_sharpens_inclination == 0.0) {
-        double w = (si >= sin_vertical) ? 1.0 : (si / sin_vertical) * (si / sin_vertical);
+    si = nb_sqrt(py_max(NB_R(1.0) - ci * ci, NB_R(0.0)));
+    if (st->s.mag_sharpens_inclination == NB_R(0.0)) {
+        nb_real w = (si >= sin_vertical) ? NB_R(1.0) : (si / sin_vertical) * (si / sin_vertical);
         for (i = 0; i < 3; ++i)
             for (j = 0; j < 3; ++j) proj[i][j] = gb[i] * gb[j];
-        if (si > 1e-9) {
-            u2[0] = (0.0 - ci * gb[0]) / si;
-            u2[1] = (0.0 - ci * gb[1]) / si;
-            u2[2] = (1.0 - ci * gb[2]) / si;
+        if (si > NB_R(1e-9)) {
+            u2[0] = (NB_R(0.0) - ci * gb[0]) / si;
+            u2[1] = (NB_R(0.0) - ci * gb[1]) / si;
+            u2[2] = (NB_R(1.0) - ci * gb[2]) / si;
             for (i = 0; i < 3; ++i)
                 for (j = 0; j < 3; ++j) proj[i][j] += w * (u2[i] * u2[j]);
         }
     }
-    if (!axial_observable(st, c)) proj[6][6] = 0.0;
+    if (!axial_observable(st, c)) proj[6][6] = NB_R(0.0);
     for (i = 0; i < 3; ++i) {
         Rd[i] = st->s.mag_noise_ut * st->s.mag_noise_ut;
         z[i] = mag[i] - hm[i];
     }
     kalman(st, 3, H, Rd, z, proj, dx);
-    if (st->s.mag_sharpens_inclination != 0.0) {
+    if (st->s.mag_sharpens_inclination != NB_R(0.0)) {
         rotate_by(st->q, dx[0], dx[1], dx[2]);
     } else {
-        double a = dx[0] * gb[0] + dx[1] * gb[1] + dx[2] * gb[2];
-        double b = dx[0] * u2[0] + dx[1] * u2[1] + dx[2] * u2[2];
-        double alpha = (si > 1e-9) ? b / si : 0.0;         /* about the tool axis */
-        double beta = (si > 1e-9) ? a - b * ci / si : a;   /* about the vertical */
-        double e[4], r[4];
+        nb_real a = dx[0] * gb[0] + dx[1] * gb[1] + dx[2] * gb[2];
+        nb_real b = dx[0] * u2[0] + dx[1] * u2[1] + dx[2] * u2[2];
+        nb_real alpha = (si > NB_R(1e-9)) ? b / si : NB_R(0.0);         /* about the tool axis */
+        nb_real beta = (si > NB_R(1e-9)) ? a - b * ci / si : a;   /* about the vertical */
+        nb_real e[4], r[4];
         exp_quat(beta * gb[0], beta * gb[1], beta * gb[2], e);
         qmul(st->q, e, r);
-        exp_quat(0.0, 0.0, alpha, e);
+        exp_quat(NB_R(0.0), NB_R(0.0), alpha, e);
         qmul(r, e, st->q);
         qnorm(st->q, r);
         for (i = 0; i < 4; ++i) st->q[i] = r[i];
@@ -956,7 +1021,7 @@ static void mag_update(nb_kf1_state *st, const double mag[3], double c[3][3], co
 }
 
 /* _measure: the fluxgates' update if they pass mag_check, then the accelerometers'; the status */
-static int measure(nb_kf1_state *st, double t, const double acc[3], const double mag[3], const double acc_raw[3],
+static int measure(nb_kf1_state *st, nb_time t, const nb_real acc[3], const nb_real mag[3], const nb_real acc_raw[3],
                    int use_acc, int use_mag) {
     int used;
     if (!st->heading_known) {
@@ -965,7 +1030,7 @@ static int measure(nb_kf1_state *st, double t, const double acc[3], const double
         return got ? NB_KF1_OK : NB_KF1_NO_HEADING;
     }
     if (use_mag) {
-        double c[3][3], hm[3], H[6][NX];
+        nb_real c[3][3], hm[3], H[6][NX];
         if (mag_check(st, t, mag, c, hm, H)) {
             mag_update(st, mag, c, hm, H);
             if (use_acc) accel_update(st, acc, acc_raw);
@@ -980,7 +1045,7 @@ static int measure(nb_kf1_state *st, double t, const double acc[3], const double
 }
 
 void nb_kf1_reopen(nb_kf1_state *st) {
-    double a, sb;
+    nb_real a, sb;
     int i;
     if (!st->aligned) return;
     /* heading and toolface only: the rotations about the vertical and about the tool axis */
@@ -993,23 +1058,23 @@ void nb_kf1_reopen(nb_kf1_state *st) {
      * disturbance tests start afresh on the new ones */
     st->P[6][6] = py_max(st->P[6][6], st->s.axial_mag_bias_ut * st->s.axial_mag_bias_ut);
     st->mag_avg[0] = st->mag_avg[1] = st->mag_avg[2] = NAN;
-    st->t_mag_bad = st->t_qc_bad = st->t_inno_good = st->t_axial_since = NAN;
+    st->t_mag_bad = st->t_qc_bad = st->t_inno_good = st->t_axial_since = NB_TNAN;
 }
 
-int nb_kf1_update(nb_kf1_state *st, double t, const double gyr[3], const double acc[3],
-                  const double mag[3], const double acc_raw[3], int gap, int mag_trusted) {
-    double dt = isfinite(st->t_prev) ? t - st->t_prev : 0.0;
-    double w[3];
+int nb_kf1_update(nb_kf1_state *st, nb_time t, const nb_real gyr[3], const nb_real acc[3],
+                  const nb_real mag[3], const nb_real acc_raw[3], int gap, int mag_trusted) {
+    nb_real dt = isfinite(st->t_prev) ? since(t, st->t_prev) : NB_R(0.0);
+    nb_real w[3];
     int gyro_ok;
     st->t_prev = t;
-    st->dt = (dt > 0) ? dt : 1e-3;
+    st->dt = (dt > 0) ? dt : NB_R(1e-3);
     gyro_ok = mean_rate(st, gyr, w);
     if (!st->aligned) {
         if (!isfinite(st->t0)) {
             st->t0 = t;
             st->t_first = t;
         }
-        if (!mag_trusted && t - st->t_first < st->s.align_wait_s) {
+        if (!mag_trusted && since(t, st->t_first) < st->s.align_wait_s) {
             /* restart the window: align on corrected fluxgates only */
             st->t0 = t;
             reset_alignment(st);
@@ -1017,14 +1082,14 @@ int nb_kf1_update(nb_kf1_state *st, double t, const double gyr[3], const double 
             return 0;
         }
         accumulate_alignment(st, w, dt, acc, mag);
-        if (t - st->t0 >= st->s.align_s && st->n_align >= 3 &&
-            (t - st->t0 >= st->s.align_max_s || align_sigma(st) <= st->s.align_target_deg * NB_DEG)) {
+        if (since(t, st->t0) >= st->s.align_s && st->n_align >= 3 &&
+            (since(t, st->t0) >= st->s.align_max_s || align_sigma(st) <= st->s.align_target_deg * NB_DEG)) {
             st->status = finish_alignment(st, t);
             return 1;
         }
         /* gravity alone: the whole align_max_s of averaging (no fluxgate pins the attitude) */
-        if (st->n_align < 3 && st->n_ga >= 3 && t - st->t_first >= st->s.align_wait_s &&
-            t - st->t0 >= st->s.align_max_s) {
+        if (st->n_align < 3 && st->n_ga >= 3 && since(t, st->t_first) >= st->s.align_wait_s &&
+            since(t, st->t0) >= st->s.align_max_s) {
             st->status = finish_gravity_alignment(st);
             return 1;
         }
@@ -1040,16 +1105,16 @@ int nb_kf1_update(nb_kf1_state *st, double t, const double gyr[3], const double 
 /* ------------------------------------------------------------------ readers */
 int nb_kf1_aligned(const nb_kf1_state *st) { return st->aligned != 0; }
 int nb_kf1_status(const nb_kf1_state *st) { return st->status; }
-void nb_kf1_get_q(const nb_kf1_state *st, double q[4]) {
+void nb_kf1_get_q(const nb_kf1_state *st, nb_real q[4]) {
     int i;
     for (i = 0; i < 4; ++i) q[i] = st->q[i];
 }
-void nb_kf1_get_P(const nb_kf1_state *st, double P[NB_KF1_NX * NB_KF1_NX]) {
+void nb_kf1_get_P(const nb_kf1_state *st, nb_real P[NB_KF1_NX * NB_KF1_NX]) {
     int i, j;
     for (i = 0; i < NX; ++i)
         for (j = 0; j < NX; ++j) P[i * NX + j] = st->P[i][j];
 }
-void nb_kf1_get_vib(const nb_kf1_state *st, double vib[3]) {
+void nb_kf1_get_vib(const nb_kf1_state *st, nb_real vib[3]) {
     int i;
     for (i = 0; i < 3; ++i) vib[i] = st->vib[i];
 }

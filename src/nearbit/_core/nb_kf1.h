@@ -9,9 +9,18 @@
  * The Python class is the reference; this core follows it operation by operation and the
  * cross-check tests (tests/test_core_kf1.py) hold the two together.
  *
- * Plain C99, double precision, no heap, no static mutable data: every quantity lives in the
- * caller's nb_kf1_state, so any number of filters can run side by side and the state can be
- * copied, saved and restored with memcpy. Only <math.h> (sqrt, sin, cos) is needed.
+ * Plain C99 in nb_real (nb_real.h: double by default, float with -DNB_SINGLE for an FPU with
+ * single precision only, e.g. a Cortex-M4F); absolute times are nb_time (double in both
+ * builds) and only their differences become nb_real. No heap, no static mutable data: every
+ * quantity lives in the caller's nb_kf1_state, so any number of filters can run side by side
+ * and the state can be copied, saved and restored with memcpy. Only <math.h> is needed (sqrt,
+ * sin, cos, atan2, asin, hypot, copysign, fabs; their float forms in the single build).
+ * The double build follows the Python reference to rounding; the single build is the same
+ * code in float, with these precision measures (each only under NB_SINGLE, so the double
+ * build stays bit for bit the reference's): the alignment sums are double in both builds
+ * (thousands of squares of ~g^2 whose spread is the vibration variance), 1 - cos(a) is
+ * 2 sin^2(a/2) in the exact rotation of the covariance, and the propagated covariance is
+ * symmetrised (the Joseph update already is).
  *
  * Units: gyro rad/s, accelerometer m/s^2, fluxgate uT, time s (see CONVENTIONS.md: tool
  * frame z downhole, NED navigation frame, Hamilton quaternion scalar first, tool to NED).
@@ -20,6 +29,8 @@
 #define NB_KF1_H
 
 #include <stdint.h>
+
+#include "nb_real.h"
 
 #ifdef __cplusplus
 extern "C" {
@@ -34,7 +45,10 @@ extern "C" {
 #define NB_KF1_MAG_DISTURBED 3 /* 'mag_disturbed': the fluxgate reading was not the reference field */
 #define NB_KF1_NO_HEADING 4    /* 'no_heading': aligned on gravity alone, the heading not yet known */
 
-/* Sensor specification and tuning: the fields and defaults of AttitudeFilterSettings. */
+/* Sensor specification and tuning: the fields and defaults of AttitudeFilterSettings. The
+ * settings are a configuration record in double in both builds (the Python dataclass's values
+ * exactly, the same bytes on host and firmware); nb_kf1_init converts them once into the
+ * filter's nb_real copy (nb_kf1_tuning, below). */
 typedef struct {
     double gyro_noise_dps;                /* white noise sigma of one gyro sample */
     double gyro_bias_dps;                 /* 1 sigma of the initial gyro bias */
@@ -66,18 +80,27 @@ typedef struct {
     {0.05, 0.2, 1e-4, 0.01, 0.3, 1.0, 2.0, 20.0, 4.0, 10.0, 0.0, 5.0, 3.0, 10.0, 0.3, 0.45, 4.0, 0.5, 1.0, 30.0, 5.0, \
      0.34, 0.15, 1.0}
 
+/* The settings as the filter uses them: the same fields in nb_real (see nb_kf1_set_settings). */
+typedef struct {
+    nb_real gyro_noise_dps, gyro_bias_dps, gyro_bias_walk_dps_per_sqrt_s, accel_noise_ms2, mag_noise_ut,
+        vibration_tc_s, align_s, align_wait_s, gate_sigma, reopen_deg, axial_mag_bias_ut, rephase_deg,
+        align_target_deg, align_max_s, mag_total_tol_ut, mag_dip_tol_deg, mag_gate_sigma, mag_test_tc_s,
+        mag_return_s, mag_reacquire_s, axial_refit_s, axial_bias_min_obs, mag_dip_sigma_deg,
+        mag_sharpens_inclination;
+} nb_kf1_tuning;
+
 /* The filter's whole state. Members mirror the Python attributes of the same names; treat
  * them as private and use the readers below (they are public so the state can be set, e.g.
  * by the Python binding, and saved/restored as a block). */
 typedef struct {
-    nb_kf1_settings s;
-    double m_n[3];            /* reference field, NED, uT */
-    double g;                 /* gravity, m/s^2 */
-    double q[4];              /* attitude, tool to NED */
-    double bias[3];           /* gyro bias, rad/s */
-    double mag_bias_z;        /* axial fluxgate bias, uT */
-    double dip_error;         /* error of the reference dip, rad */
-    double P[NB_KF1_NX][NB_KF1_NX]; /* error covariance */
+    nb_kf1_tuning s;          /* the settings, in nb_real */
+    nb_real m_n[3];            /* reference field, NED, uT */
+    nb_real g;                 /* gravity, m/s^2 */
+    nb_real q[4];              /* attitude, tool to NED */
+    nb_real bias[3];           /* gyro bias, rad/s */
+    nb_real mag_bias_z;        /* axial fluxgate bias, uT */
+    nb_real dip_error;         /* error of the reference dip, rad */
+    nb_real P[NB_KF1_NX][NB_KF1_NX]; /* error covariance */
     int32_t aligned;          /* an estimate exists */
     int32_t status;           /* NB_KF1_WARM_UP / _OK / _PREDICTED / _MAG_DISTURBED / _NO_HEADING */
     int32_t heading_known;    /* 0 after an alignment on gravity alone, until the fluxgates give it */
@@ -85,40 +108,44 @@ typedef struct {
     int64_t n_mag_rejected;   /* fluxgate readings rejected as disturbed */
     int64_t n_reacquired;     /* heading re-acquisitions */
     /* magnetic disturbance detector */
-    double mag_avg[3];        /* low-passed fluxgate reading in the tool frame, uT (NaN: none) */
-    double mag_avg_bz;        /* the axial bias mag_avg is corrected by, uT */
-    double t_axial_since;     /* since when a step of the axial bias explains the field (NaN) */
-    double t_mag_bad;         /* last time a fluxgate test failed (NaN: never) */
-    double t_qc_bad;          /* last time the total-field or dip test failed */
-    double t_inno_good;       /* last time the innovation test passed */
-    double t_heading_since;   /* heading unknown: since when the field passes QC (NaN) */
+    nb_real mag_avg[3];        /* low-passed fluxgate reading in the tool frame, uT (NaN: none) */
+    nb_real mag_avg_bz;        /* the axial bias mag_avg is corrected by, uT */
+    nb_time t_axial_since;     /* since when a step of the axial bias explains the field (NaN) */
+    nb_time t_mag_bad;         /* last time a fluxgate test failed (NaN: never) */
+    nb_time t_qc_bad;          /* last time the total-field or dip test failed */
+    nb_time t_inno_good;       /* last time the innovation test passed */
+    nb_time t_heading_since;   /* heading unknown: since when the field passes QC (NaN) */
     /* alignment accumulators */
-    double q_rel[4];          /* current tool frame -> first sample's frame */
-    double sum_g[3];
+    nb_real q_rel[4];          /* current tool frame -> first sample's frame */
+    double sum_g[3];          /* alignment sums: double in both builds */
     double sum_b[3];
     double sum_gg;
     int64_t n_align;
     double sum_ga[3];         /* gravity alone: rows with a usable accelerometer */
     double sum_gga;
     int64_t n_ga;
-    double t0;                /* start of the alignment window (NaN: none yet) */
-    double t_first;           /* first sample's time */
-    double t_prev;            /* previous sample's time (NaN: none yet) */
-    double w_prev[3];         /* previous finite gyro reading (NaN: none yet) */
-    double vib[3];            /* vibration variance per axis, (m/s^2)^2 (NaN before alignment) */
-    double dt;                /* last step used by the vibration estimate */
+    nb_time t0;                /* start of the alignment window (NaN: none yet) */
+    nb_time t_first;           /* first sample's time */
+    nb_time t_prev;            /* previous sample's time (NaN: none yet) */
+    nb_real w_prev[3];         /* previous finite gyro reading (NaN: none yet) */
+    nb_real vib[3];            /* vibration variance per axis, (m/s^2)^2 (NaN before alignment) */
+    nb_real dt;                /* last step used by the vibration estimate */
 } nb_kf1_state;
 
 /* Start a filter: settings (NULL: the defaults), reference field NED (uT), gravity (m/s^2). */
-void nb_kf1_init(nb_kf1_state *st, const nb_kf1_settings *settings, const double field_ned_ut[3],
-                 double gravity);
+void nb_kf1_init(nb_kf1_state *st, const nb_kf1_settings *settings, const nb_real field_ned_ut[3],
+                 nb_real gravity);
+
+/* Replace the settings of a running filter (the binding does this on every call, as the
+ * Python object's settings may have been changed); NULL: the defaults. */
+void nb_kf1_set_settings(nb_kf1_state *st, const nb_kf1_settings *settings);
 
 /* One sample at time t (s). acc_raw: accelerometer before any pre-filter, for the vibration
  * estimate (NULL: use acc). gap: samples were lost before this one. mag_trusted: 0 while the
  * fluxgates await their interference correction. NaN readings are skipped (NaN gyro:
  * the previous rate, and the attitude is opened). Returns 1 when an estimate exists. */
-int nb_kf1_update(nb_kf1_state *st, double t, const double gyr[3], const double acc[3],
-                  const double mag[3], const double acc_raw[3], int gap, int mag_trusted);
+int nb_kf1_update(nb_kf1_state *st, nb_time t, const nb_real gyr[3], const nb_real acc[3],
+                  const nb_real mag[3], const nb_real acc_raw[3], int gap, int mag_trusted);
 
 /* The fluxgate model changed under the filter: reopen the attitude and gyro bias covariance
  * (no effect before the alignment). */
@@ -127,9 +154,9 @@ void nb_kf1_reopen(nb_kf1_state *st);
 /* Readers. */
 int nb_kf1_aligned(const nb_kf1_state *st);
 int nb_kf1_status(const nb_kf1_state *st);
-void nb_kf1_get_q(const nb_kf1_state *st, double q[4]);
-void nb_kf1_get_P(const nb_kf1_state *st, double P[NB_KF1_NX * NB_KF1_NX]); /* row-major */
-void nb_kf1_get_vib(const nb_kf1_state *st, double vib[3]);
+void nb_kf1_get_q(const nb_kf1_state *st, nb_real q[4]);
+void nb_kf1_get_P(const nb_kf1_state *st, nb_real P[NB_KF1_NX * NB_KF1_NX]); /* row-major */
+void nb_kf1_get_vib(const nb_kf1_state *st, nb_real vib[3]);
 
 #ifdef __cplusplus
 }

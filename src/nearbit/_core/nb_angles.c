@@ -1,0 +1,420 @@
+/*
+ * nb_angles.c: the angles, their sigma, M7 toolface and the direct method (see nb_angles.h).
+ *
+ * Each function follows the Python function named in its comment in numpy's order of
+ * operations (left to right sums, the einsum of J P J^T summed j-major then k, (a b) c
+ * products, means over the sigma points as sequential sums divided by 6), so the double build
+ * agrees with the reference to rounding. np.mod, np.maximum (NaN-propagating) and np.fmax
+ * (NaN-ignoring) are kept apart on purpose. No heap, no static mutable data.
+ */
+#include "nb_angles.h"
+
+#define NB_DEG (NB_PI / NB_R(180.0))          /* np.radians: x * (pi / 180) */
+#define NB_RAD2DEG (NB_R(180.0) / NB_PI)      /* np.degrees: x * (180 / pi) */
+
+/* ------------------------------------------------------------------ scalar helpers */
+/* np.maximum: NaN-propagating */
+static nb_real np_maximum(nb_real a, nb_real b) {
+    if (isnan(a)) return a;
+    if (isnan(b)) return b;
+    return (a >= b) ? a : b;
+}
+
+/* np.fmax: NaN-ignoring (the first unless the second is larger or the first NaN) */
+static nb_real np_fmax(nb_real a, nb_real b) {
+    if (isnan(b)) return a;
+    if (isnan(a)) return b;
+    return (a >= b) ? a : b;
+}
+
+/* np.clip(x, -1, 1) (NaN stays NaN) */
+static nb_real clip1(nb_real x) {
+    if (isnan(x)) return x;
+    if (x < NB_R(-1.0)) return NB_R(-1.0);
+    if (x > NB_R(1.0)) return NB_R(1.0);
+    return x;
+}
+
+/* numpy's npy_divmod remainder: fmod, moved to the sign of b; +0 with the sign of b */
+nb_real nb_mod(nb_real a, nb_real b) {
+    nb_real m = nb_fmod(a, b);
+    if (b == NB_R(0.0)) return m;
+    if (m != NB_R(0.0)) {
+        if ((b < NB_R(0.0)) != (m < NB_R(0.0))) m += b;
+    } else {
+        m = (b < NB_R(0.0)) ? NB_R(-0.0) : NB_R(0.0);
+    }
+    return m;
+}
+
+/* formulas.wrap_2pi */
+nb_real nb_wrap_2pi(nb_real a) {
+    nb_real out = nb_mod(a, NB_TWO_PI);
+    return (out >= NB_TWO_PI) ? NB_R(0.0) : out;
+}
+
+/* the signed difference of the Jacobian and the sigma points: mod(d + pi, 2 pi) - pi */
+static nb_real wrap_diff(nb_real d) { return nb_mod(d + NB_PI, NB_R(2.0) * NB_PI) - NB_PI; }
+
+/* ------------------------------------------------------------------ rotations */
+/* rotations.quat_multiply */
+void nb_quat_multiply(const nb_real p[4], const nb_real q[4], nb_real out[4]) {
+    nb_real p0 = p[0], p1 = p[1], p2 = p[2], p3 = p[3];
+    nb_real q0 = q[0], q1 = q[1], q2 = q[2], q3 = q[3];
+    out[0] = p0 * q0 - p1 * q1 - p2 * q2 - p3 * q3;
+    out[1] = p0 * q1 + p1 * q0 + p2 * q3 - p3 * q2;
+    out[2] = p0 * q2 - p1 * q3 + p2 * q0 + p3 * q1;
+    out[3] = p0 * q3 + p1 * q2 - p2 * q1 + p3 * q0;
+}
+
+/* rotations.dcm_from_quat */
+void nb_dcm_from_quat(const nb_real q[4], nb_real c[9]) {
+    nb_real q0 = q[0], q1 = q[1], q2 = q[2], q3 = q[3];
+    c[0] = q0 * q0 + q1 * q1 - q2 * q2 - q3 * q3;
+    c[1] = NB_R(2.0) * (q1 * q2 - q0 * q3);
+    c[2] = NB_R(2.0) * (q1 * q3 + q0 * q2);
+    c[3] = NB_R(2.0) * (q1 * q2 + q0 * q3);
+    c[4] = q0 * q0 - q1 * q1 + q2 * q2 - q3 * q3;
+    c[5] = NB_R(2.0) * (q2 * q3 - q0 * q1);
+    c[6] = NB_R(2.0) * (q1 * q3 - q0 * q2);
+    c[7] = NB_R(2.0) * (q2 * q3 + q0 * q1);
+    c[8] = q0 * q0 - q1 * q1 - q2 * q2 + q3 * q3;
+}
+
+/* rotations.quat_from_rotvec: angle = |rv| (np.linalg.norm: ((x^2 + y^2) + z^2)), half the
+ * angle's cosine, k rv with k = sin(angle/2)/angle, or 0.5 - angle^2/48 below 1e-4 rad */
+void nb_quat_from_rotvec(const nb_real rv[3], nb_real q[4]) {
+    nb_real angle = nb_sqrt(rv[0] * rv[0] + rv[1] * rv[1] + rv[2] * rv[2]);
+    nb_real half = NB_R(0.5) * angle;
+    nb_real k;
+    if (angle < NB_R(1e-4))
+        k = NB_R(0.5) - angle * angle / NB_R(48.0);
+    else
+        k = nb_sin(half) / angle;
+    q[0] = nb_cos(half);
+    q[1] = k * rv[0];
+    q[2] = k * rv[1];
+    q[3] = k * rv[2];
+}
+
+/* rotations.angles_from_dcm: I = atan2(hypot(C02, C12), C22) (full precision near vertical) */
+void nb_angles_from_dcm(const nb_real c[9], nb_real *inc, nb_real *azi, nb_real *gtf) {
+    *inc = nb_atan2(nb_hypot(c[2], c[5]), c[8]);
+    *azi = nb_wrap_2pi(nb_atan2(c[5], c[2]));
+    *gtf = nb_wrap_2pi(nb_atan2(-c[6], -c[7]));
+}
+
+/* rotations.angles_from_quat */
+void nb_angles_from_quat(const nb_real q[4], nb_real *inc, nb_real *azi, nb_real *gtf) {
+    nb_real c[9];
+    nb_dcm_from_quat(q, c);
+    nb_angles_from_dcm(c, inc, azi, gtf);
+}
+
+/* hm = C_bn^T m_n (einsum "nji,j->ni": ((C0i m0 + C1i m1) + C2i m2)) */
+static void field_tool(const nb_real c[9], const nb_real m_n[3], nb_real hm[3]) {
+    int i;
+    for (i = 0; i < 3; ++i) hm[i] = c[i] * m_n[0] + c[3 + i] * m_n[1] + c[6 + i] * m_n[2];
+}
+
+/* ------------------------------------------------------------------ formulas */
+/* formulas.toolface_offset */
+nb_real nb_toolface_offset(nb_real inc, nb_real azi_mag, nb_real dip) {
+    return nb_wrap_2pi(nb_atan2(-nb_sin(azi_mag), nb_cos(inc) * nb_cos(azi_mag) - nb_tan(dip) * nb_sin(inc)));
+}
+
+/* formulas.survey_angles (inclination, magnetic_azimuth, gravity_toolface, magnetic_toolface,
+ * total_gravity, total_field, dip_angle) */
+void nb_survey_angles(const nb_real g[3], const nb_real b[3], nb_survey *out) {
+    nb_real gx = g[0], gy = g[1], gz = g[2], bx = b[0], by = b[1], bz = b[2];
+    nb_real gt = nb_sqrt(gx * gx + gy * gy + gz * gz);
+    nb_real bt = nb_sqrt(bx * bx + by * by + bz * bz);
+    nb_real num = (gx * by - gy * bx) * gt;
+    nb_real den = bz * (gx * gx + gy * gy) - gz * (gx * bx + gy * by);
+    nb_real gb = gx * bx + gy * by + gz * bz;
+    out->inc = nb_atan2(nb_hypot(gx, gy), gz);
+    out->azi_mag = nb_wrap_2pi(nb_atan2(num, den));
+    out->gtf = nb_wrap_2pi(nb_atan2(-gx, -gy));
+    out->mtf = nb_wrap_2pi(nb_atan2(bx, by));
+    out->gtotal = gt;
+    out->btotal = bt;
+    out->dip = nb_asin(clip1(gb / (gt * bt)));
+}
+
+/* ------------------------------------------------------------------ KF1's angles */
+/* PaperPipeline._finish: inc1, azi1, gtf1, mtf1 */
+void nb_attitude_angles(const nb_real q[4], const nb_real m_n[3], nb_real out[4]) {
+    nb_real c[9], hm[3];
+    nb_dcm_from_quat(q, c);
+    nb_angles_from_dcm(c, &out[0], &out[1], &out[2]);
+    field_tool(c, m_n, hm);
+    out[3] = nb_mod(nb_atan2(hm[0], hm[1]), NB_TWO_PI);
+}
+
+/* angle_sigmas' ang(): (inc, azi, gtf, atan2(hm0, hm1)), the last not wrapped */
+static void ang(const nb_real q[4], const nb_real m_n[3], nb_real out[4]) {
+    nb_real c[9], hm[3];
+    nb_dcm_from_quat(q, c);
+    nb_angles_from_dcm(c, &out[0], &out[1], &out[2]);
+    field_tool(c, m_n, hm);
+    out[3] = nb_atan2(hm[0], hm[1]);
+}
+
+/* ang(q (x) Exp(rv)) - base, the three angles wrapped to [-pi, pi) */
+static void deviation(const nb_real q[4], const nb_real rv[3], const nb_real m_n[3], const nb_real base[4],
+                      nb_real d[4]) {
+    nb_real dq[4], qx[4], a[4];
+    int i;
+    nb_quat_from_rotvec(rv, dq);
+    nb_quat_multiply(q, dq, qx);
+    ang(qx, m_n, a);
+    d[0] = a[0] - base[0];
+    for (i = 1; i < 4; ++i) d[i] = wrap_diff(a[i] - base[i]);
+}
+
+/* one Jacobi rotation annihilating a[p][q] (Numerical Recipes' jacobi) */
+static void jacobi_rotate(nb_real a[3][3], nb_real v[3][3], int p, int q, int skip_small) {
+    nb_real apq = a[p][q], g, h, t, theta, c, s, tau, hh, gg;
+    int r, k;
+    if (apq == NB_R(0.0)) return;
+    g = NB_R(100.0) * nb_fabs(apq);
+    if (skip_small && nb_fabs(a[p][p]) + g == nb_fabs(a[p][p]) && nb_fabs(a[q][q]) + g == nb_fabs(a[q][q])) {
+        a[p][q] = a[q][p] = NB_R(0.0);
+        return;
+    }
+    h = a[q][q] - a[p][p];
+    if (nb_fabs(h) + g == nb_fabs(h)) {
+        t = apq / h;
+    } else {
+        theta = NB_R(0.5) * h / apq;
+        t = NB_R(1.0) / (nb_fabs(theta) + nb_sqrt(NB_R(1.0) + theta * theta));
+        if (theta < NB_R(0.0)) t = -t;
+    }
+    c = NB_R(1.0) / nb_sqrt(NB_R(1.0) + t * t);
+    s = t * c;
+    tau = s / (NB_R(1.0) + c);
+    h = t * apq;
+    a[p][p] -= h;
+    a[q][q] += h;
+    a[p][q] = a[q][p] = NB_R(0.0);
+    r = 3 - p - q; /* the third index */
+    gg = a[r][p];
+    hh = a[r][q];
+    a[r][p] = a[p][r] = gg - s * (hh + gg * tau);
+    a[r][q] = a[q][r] = hh + s * (gg - hh * tau);
+    for (k = 0; k < 3; ++k) {
+        gg = v[k][p];
+        hh = v[k][q];
+        v[k][p] = gg - s * (hh + gg * tau);
+        v[k][q] = hh + s * (gg - hh * tau);
+    }
+}
+
+#define NB_JACOBI_MAX_SWEEPS 50
+
+int nb_eigh3(const nb_real a_in[9], nb_real w[3], nb_real v_out[9]) {
+    nb_real a[3][3], v[3][3], t;
+    int i, j, sweep, conv = -1;
+    for (i = 0; i < 3; ++i)
+        for (j = 0; j < 3; ++j) {
+            a[i][j] = (j >= i) ? a_in[3 * i + j] : a_in[3 * j + i];
+            v[i][j] = (i == j) ? NB_R(1.0) : NB_R(0.0);
+        }
+    for (sweep = 0; sweep < NB_JACOBI_MAX_SWEEPS; ++sweep) {
+        nb_real off = nb_fabs(a[0][1]) + nb_fabs(a[0][2]) + nb_fabs(a[1][2]);
+        if (off == NB_R(0.0)) {
+            conv = sweep;
+            break;
+        }
+        if (!nb_isfinite(off)) break;
+        jacobi_rotate(a, v, 0, 1, sweep > 3);
+        jacobi_rotate(a, v, 0, 2, sweep > 3);
+        jacobi_rotate(a, v, 1, 2, sweep > 3);
+    }
+    if (conv < 0 || !(nb_isfinite(a[0][0]) && nb_isfinite(a[1][1]) && nb_isfinite(a[2][2]))) {
+        for (i = 0; i < 3; ++i) w[i] = NB_NAN;
+        for (i = 0; i < 9; ++i) v_out[i] = NB_NAN;
+        return -1;
+    }
+    for (i = 0; i < 3; ++i) w[i] = a[i][i];
+    /* ascending, as LAPACK's (insertion sort of the three pairs) */
+    for (i = 1; i < 3; ++i)
+        for (j = i; j > 0 && w[j - 1] > w[j]; --j) {
+            int k;
+            t = w[j];
+            w[j] = w[j - 1];
+            w[j - 1] = t;
+            for (k = 0; k < 3; ++k) {
+                t = v[k][j];
+                v[k][j] = v[k][j - 1];
+                v[k][j - 1] = t;
+            }
+        }
+    for (i = 0; i < 3; ++i)
+        for (j = 0; j < 3; ++j) v_out[3 * i + j] = v[i][j];
+    return conv;
+}
+
+/* kf1.angle_sigmas for one row */
+void nb_angle_sigmas(const nb_real q[4], const nb_real P[9], const nb_real m_n[3], nb_real eps,
+                     nb_real tilt_floor_rad, nb_real sig[4]) {
+    nb_real pp[3][3], base[4], jac[4][3], var[4], d[4], rv[3];
+    int i, j, k;
+    if (!(nb_isfinite(q[0]) && nb_isfinite(q[1]) && nb_isfinite(q[2]) && nb_isfinite(q[3]))) {
+        for (i = 0; i < 4; ++i) sig[i] = NB_NAN;
+        return;
+    }
+    for (i = 0; i < 3; ++i)
+        for (j = 0; j < 3; ++j) pp[i][j] = P[3 * i + j];
+    if (tilt_floor_rad > NB_R(0.0)) {
+        /* pp + tilt^2 (I - gb gb^T), gb the vertical in the tool frame (row 2 of C_bn) */
+        nb_real c[9], tf2 = tilt_floor_rad * tilt_floor_rad;
+        nb_dcm_from_quat(q, c);
+        for (i = 0; i < 3; ++i)
+            for (j = 0; j < 3; ++j)
+                pp[i][j] = pp[i][j] + tf2 * (((i == j) ? NB_R(1.0) : NB_R(0.0)) - c[6 + i] * c[6 + j]);
+    }
+    ang(q, m_n, base);
+    /* the local (Jacobian) sigma: forward differences of eps about each body axis */
+    for (j = 0; j < 3; ++j) {
+        rv[0] = rv[1] = rv[2] = NB_R(0.0);
+        rv[j] = eps;
+        deviation(q, rv, m_n, base, d);
+        for (i = 0; i < 4; ++i) jac[i][j] = d[i] / eps;
+    }
+    for (i = 0; i < 4; ++i) {
+        nb_real acc = NB_R(0.0);
+        for (j = 0; j < 3; ++j)
+            for (k = 0; k < 3; ++k) acc += (jac[i][j] * pp[j][k]) * jac[i][k];
+        var[i] = acc;
+    }
+    /* the sigma points where the attitude is uncertain enough for curvature to count */
+    if (pp[0][0] + pp[1][1] + pp[2][2] > NB_UT_MIN_TRACE_RAD2) {
+        nb_real sym[9], w[3], v[9], len[3], dev[6][4], mean[4];
+        for (i = 0; i < 3; ++i)
+            for (j = 0; j < 3; ++j) sym[3 * i + j] = NB_R(0.5) * (pp[i][j] + pp[j][i]);
+        nb_eigh3(sym, w, v);
+        for (j = 0; j < 3; ++j) len[j] = nb_sqrt(NB_R(3.0) * np_maximum(w[j], NB_R(0.0)));
+        for (j = 0; j < 3; ++j) {
+            for (k = 0; k < 3; ++k) rv[k] = v[3 * k + j] * len[j];
+            deviation(q, rv, m_n, base, dev[2 * j]);
+            for (k = 0; k < 3; ++k) rv[k] = -rv[k];
+            deviation(q, rv, m_n, base, dev[2 * j + 1]);
+        }
+        for (i = 0; i < 4; ++i) {
+            nb_real s = dev[0][i], s2, e;
+            for (k = 1; k < 6; ++k) s += dev[k][i];
+            mean[i] = s / NB_R(6.0);
+            e = dev[0][i] - mean[i];
+            s2 = e * e;
+            for (k = 1; k < 6; ++k) {
+                e = dev[k][i] - mean[i];
+                s2 += e * e;
+            }
+            var[i] = np_maximum(var[i], s2 / NB_R(6.0));
+        }
+    }
+    for (i = 0; i < 4; ++i) sig[i] = nb_sqrt(np_maximum(var[i], NB_R(0.0)));
+}
+
+/* ------------------------------------------------------------------ M7 */
+/* toolface.near_vertical */
+int nb_near_vertical(nb_real inc, nb_real inc_sigma, nb_real vertical_inc_rad) {
+    nb_real lim = np_fmax(vertical_inc_rad, NB_VERTICAL_SIGMAS * inc_sigma);
+    return inc < lim;
+}
+
+/* toolface.along_field (cos_along = cos(radians(along_field_deg))) */
+int nb_along_field(nb_real inc, nb_real azi_mag, nb_real dip, nb_real cos_along) {
+    nb_real c = nb_sin(inc) * nb_cos(azi_mag) * nb_cos(dip) + nb_cos(inc) * nb_sin(dip);
+    return nb_fabs(c) > cos_along;
+}
+
+void nb_toolface_init(nb_toolface_state *st, const nb_toolface_settings *settings, nb_real dip_deg) {
+    static const nb_toolface_settings defaults = NB_TOOLFACE_SETTINGS_DEFAULT;
+    st->s = settings ? *settings : defaults;
+    st->dip = dip_deg * NB_DEG;
+    st->sin_dip = nb_sin(st->dip);
+    st->cos_dip = nb_cos(st->dip);
+    st->tan_dip = nb_tan(st->dip);
+    st->vertical_inc = st->s.vertical_inc_deg * NB_DEG;
+    st->cos_along = nb_cos(st->s.along_field_deg * NB_DEG);
+}
+
+/* toolface.dynamic_toolface for one row (the trigonometry of the dip taken once at init: the
+ * same numbers) */
+void nb_toolface_update(const nb_toolface_state *st, nb_real inc, nb_real azi_mag, nb_real mtf,
+                        nb_real gtf_fallback, nb_real inc_sigma, nb_real *gtf, int *vertical, int *along) {
+    nb_real si = nb_sin(inc), ci = nb_cos(inc), sa = nb_sin(azi_mag), ca = nb_cos(azi_mag);
+    nb_real delta = nb_wrap_2pi(nb_atan2(-sa, ci * ca - st->tan_dip * si));
+    nb_real g = nb_wrap_2pi(mtf + delta);
+    int al = nb_fabs(si * ca * st->cos_dip + ci * st->sin_dip) > st->cos_along;
+    int ve = nb_near_vertical(inc, inc_sigma, st->vertical_inc);
+    if (al) g = gtf_fallback;
+    if (ve) g = NB_NAN;
+    *gtf = g;
+    if (vertical) *vertical = ve;
+    if (along) *along = al;
+}
+
+/* ------------------------------------------------------------------ the direct method */
+void nb_direct_init(nb_direct_state *st, const nb_direct_settings *settings, nb_real declination_deg,
+                    nb_real gravity, nb_real total_ut, nb_real dip_deg) {
+    static const nb_direct_settings defaults = NB_DIRECT_SETTINGS_DEFAULT;
+    st->s = settings ? *settings : defaults;
+    st->declination = declination_deg * NB_DEG;
+    st->gravity = gravity;
+    st->total_ut = total_ut;
+    st->dip_deg = dip_deg;
+    st->dip = dip_deg * NB_DEG;
+    st->vertical_inc = st->s.vertical_inc_deg * NB_DEG;
+    st->cos_along = nb_cos(st->s.along_field_deg * NB_DEG);
+    st->gravity_tol = st->s.gravity_mg * (NB_G_STANDARD * NB_R(1e-3));
+}
+
+/* DirectSurvey.angles */
+static void direct_angles(const nb_direct_state *st, const nb_survey *s, nb_real out[4]) {
+    out[0] = s->inc;
+    out[1] = nb_mod(s->azi_mag + st->declination, NB_R(2.0) * NB_PI);
+    out[2] = s->gtf;
+    out[3] = s->mtf;
+}
+
+void nb_direct_angles(const nb_direct_state *st, const nb_real acc[3], const nb_real mag[3], nb_real out[4]) {
+    nb_survey s;
+    nb_survey_angles(acc, mag, &s);
+    direct_angles(st, &s, out);
+}
+
+/* process_direct for one row */
+unsigned nb_direct_row(const nb_direct_state *st, const nb_real acc[3], const nb_real mag[3],
+                       const nb_real gyr[3], int unusable, nb_real out[4]) {
+    nb_survey s;
+    unsigned why = 0u;
+    int vertical, along, at_rest, is_static, i;
+    if (unusable) {
+        for (i = 0; i < 4; ++i) out[i] = NB_NAN;
+        return NB_DIRECT_UNUSABLE;
+    }
+    nb_survey_angles(acc, mag, &s);
+    direct_angles(st, &s, out);
+    vertical = s.inc < st->vertical_inc;
+    along = nb_along_field(s.inc, s.azi_mag, st->dip, st->cos_along);
+    at_rest = nb_fabs(gyr[0]) < st->s.rest_rate_rad_s && nb_fabs(gyr[1]) < st->s.rest_rate_rad_s &&
+              nb_fabs(gyr[2]) < st->s.rest_rate_rad_s; /* NaN: not shown at rest */
+    is_static = nb_fabs(s.gtotal - st->gravity) <= st->gravity_tol &&
+                nb_fabs(s.btotal - st->total_ut) * NB_R(1000.0) <= st->s.total_field_nt &&
+                nb_fabs(s.dip * NB_RAD2DEG - st->dip_deg) <= st->s.dip_deg;
+    if (vertical) {
+        out[1] = NB_NAN;
+        out[2] = NB_NAN;
+        why |= NB_DIRECT_NEAR_VERTICAL;
+    }
+    if (along) {
+        out[3] = NB_NAN;
+        why |= NB_DIRECT_ALONG_FIELD;
+    }
+    if (!at_rest) why |= NB_DIRECT_NOT_AT_REST;
+    if (!is_static) why |= NB_DIRECT_QC_FAIL;
+    return why;
+}

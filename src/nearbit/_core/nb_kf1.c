@@ -616,8 +616,10 @@ static void solve_vec(int m, nb_real S[6][6], nb_real b[6]) {
  * NULL) scales the gain's rows; dx receives the state correction */
 static void kalman(nb_kf1_state *st, int m, nb_real Hs[6][NX], const nb_real Rs[6], const nb_real zs[6],
                    nb_real proj[NX][NX], nb_real dx[NX]) {
-    nb_real PHt[NX][6], S[6][6], X[6][NX], K[NX][6], K2[NX][6];
-    nb_real ikh[NX][NX], tmp[NX][NX], Pn[NX][NX];
+    /* the stack is the firmware's RAM: PHt is reused for proj K, and the Joseph sum is
+     * formed in P itself (P is read only before it) */
+    nb_real PHt[NX][6], S[6][6], X[6][NX], K[NX][6];
+    nb_real ikh[NX][NX], tmp[NX][NX];
     int i, j, k;
     /* PHt = P Hs^T; S = Hs PHt + Rs; K = (S^-1 PHt^T)^T */
     for (i = 0; i < NX; ++i)
@@ -642,10 +644,10 @@ static void kalman(nb_kf1_state *st, int m, nb_real Hs[6][NX], const nb_real Rs[
             for (j = 0; j < m; ++j) {
                 nb_real acc_ = NB_R(0.0);
                 for (k = 0; k < NX; ++k) acc_ += proj[i][k] * K[k][j];
-                K2[i][j] = acc_;
+                PHt[i][j] = acc_;
             }
         for (i = 0; i < NX; ++i)
-            for (j = 0; j < m; ++j) K[i][j] = K2[i][j];
+            for (j = 0; j < m; ++j) K[i][j] = PHt[i][j];
     }
     for (i = 0; i < NX; ++i) {
         nb_real acc_ = NB_R(0.0);
@@ -670,10 +672,14 @@ static void kalman(nb_kf1_state *st, int m, nb_real Hs[6][NX], const nb_real Rs[
             nb_real acc_ = NB_R(0.0), krk = NB_R(0.0);
             for (k = 0; k < NX; ++k) acc_ += tmp[i][k] * ikh[j][k];
             for (k = 0; k < m; ++k) krk += K[i][k] * Rs[k] * K[j][k];
-            Pn[i][j] = acc_ + krk;
+            st->P[i][j] = acc_ + krk;
         }
     for (i = 0; i < NX; ++i)
-        for (j = 0; j < NX; ++j) st->P[i][j] = NB_R(0.5) * (Pn[i][j] + Pn[j][i]);
+        for (j = i; j < NX; ++j) { /* the same sums as 0.5 (Pn + Pn^T): addition commutes */
+            nb_real a = NB_R(0.5) * (st->P[i][j] + st->P[j][i]);
+            st->P[i][j] = a;
+            st->P[j][i] = a;
+        }
 }
 
 /* _accel_update: 0 when the sample is a shock (only the vibration estimate learns) */

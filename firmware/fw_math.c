@@ -1,0 +1,120 @@
+/* fw_math.c: see fw_math.h. Compile with -ffp-contract=off (no fused multiply-add). */
+#include "fw_math.h"
+
+#define FW_PIO2 1.5707963267948966f
+#define FW_PIO4 0.7853981633974483f
+#define FW_PI 3.1415926535897932f
+
+static float fw_fabs(float x) { return x < 0.0f ? -x : x; }
+static int fw_finite(float x) { return x == x && x - x == 0.0f; }
+static float fw_sqrt(float x) { return __builtin_sqrtf(x); }
+
+/* x reduced to [-pi/4, pi/4] by Cody-Waite (three parts of pi/4); the octant in *oct */
+static float reduce(float x, int *oct) {
+    int j = (int)(x * 1.27323954473516f); /* 4/pi */
+    float y;
+    if (j & 1) ++j;
+    y = (float)j;
+    *oct = j & 7;
+    return ((x - y * 0.78515625f) - y * 2.4187564849853515625e-4f) - y * 3.77489497744594108e-8f;
+}
+
+static float sin_poly(float x) {
+    float z = x * x;
+    return ((-1.9515295891e-4f * z + 8.3321608736e-3f) * z - 1.6666654611e-1f) * z * x + x;
+}
+
+static float cos_poly(float x) {
+    float z = x * x;
+    return ((2.443315711809948e-5f * z - 1.388731625493765e-3f) * z + 4.166664568298827e-2f) * z * z -
+           0.5f * z + 1.0f;
+}
+
+float fw_sinf(float x) {
+    float sign = 1.0f, r;
+    int oct;
+    if (!fw_finite(x)) return x - x;
+    if (x < 0.0f) {
+        x = -x;
+        sign = -1.0f;
+    }
+    r = reduce(x, &oct);
+    if (oct > 3) {
+        sign = -sign;
+        oct -= 4;
+    }
+    return sign * ((oct == 1 || oct == 2) ? cos_poly(r) : sin_poly(r));
+}
+
+float fw_cosf(float x) {
+    float sign = 1.0f, r;
+    int oct;
+    if (!fw_finite(x)) return x - x;
+    x = fw_fabs(x);
+    r = reduce(x, &oct);
+    if (oct > 3) {
+        sign = -sign;
+        oct -= 4;
+    }
+    if (oct > 1) sign = -sign;
+    return sign * ((oct == 1 || oct == 2) ? sin_poly(r) : cos_poly(r));
+}
+
+/* atan of x >= 0 */
+static float atan_pos(float x) {
+    float y0 = 0.0f, z;
+    if (x > 2.414213562373095f) { /* tan(3 pi / 8) */
+        y0 = FW_PIO2;
+        x = -1.0f / x;
+    } else if (x > 0.4142135623730950f) { /* tan(pi / 8) */
+        y0 = FW_PIO4;
+        x = (x - 1.0f) / (x + 1.0f);
+    }
+    z = x * x;
+    return y0 + ((((8.05374449538e-2f * z - 1.38776856032e-1f) * z + 1.99777106478e-1f) * z -
+                  3.33329491539e-1f) * z * x + x);
+}
+
+float fw_atan2f(float y, float x) {
+    float a;
+    if (x != x || y != y) return x + y;
+    if (x == 0.0f) {
+        if (y == 0.0f) return (__builtin_signbit(x) ? (__builtin_signbit(y) ? -FW_PI : FW_PI) : y);
+        return y > 0.0f ? FW_PIO2 : -FW_PIO2;
+    }
+    a = atan_pos(fw_fabs(y / x)); /* |y/x| may be inf: atan_pos(inf) = pi/2 */
+    if (x < 0.0f) a = FW_PI - a;
+    return (y < 0.0f || (y == 0.0f && __builtin_signbit(y))) ? -a : a;
+}
+
+float fw_asinf(float x) {
+    float a = fw_fabs(x), z, r;
+    int big = 0;
+    if (!(a <= 1.0f)) return (x - x) / (x - x); /* NaN */
+    if (a > 0.5f) {
+        z = 0.5f * (1.0f - a);
+        r = fw_sqrt(z);
+        big = 1;
+    } else {
+        r = a;
+        z = a * a;
+    }
+    if (a >= 1e-4f || big)
+        r = ((((4.2163199048e-2f * z + 2.4181311049e-2f) * z + 4.5470025998e-2f) * z + 7.4953002686e-2f) * z +
+             1.6666752422e-1f) * z * r + r;
+    if (big) r = FW_PIO2 - (r + r);
+    return x < 0.0f ? -r : r;
+}
+
+float fw_hypotf(float x, float y) {
+    float a = fw_fabs(x), b = fw_fabs(y), t;
+    if (!fw_finite(a) || !fw_finite(b)) return (a != a) ? a : (b != b) ? b : a + b; /* inf wins */
+    if (a < b) {
+        t = a;
+        a = b;
+        b = t;
+    }
+    if (a == 0.0f) return 0.0f;
+    t = b / a;
+    return a * fw_sqrt(1.0f + t * t);
+}

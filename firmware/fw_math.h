@@ -1,0 +1,30 @@
+/*
+ * fw_math.h: the float transcendental functions the core needs (sinf, cosf, atan2f, asinf,
+ * hypotf) as one portable C implementation (polynomials after Cephes, IEEE single operations
+ * only), linked into BOTH the target and the host single-precision builds of the harness so
+ * that the two give the same bits: each platform's own libm (newlib, glibc) rounds these
+ * functions differently in the last place. The build maps the core's calls onto these by
+ * compiling it with -include fw_math.h -DFW_MATH_RENAME (benchmarks/firmware.py, libm "fw"):
+ * <math.h> is read first, untouched, and the names are redirected after it; sqrtf, fabsf and
+ * copysignf stay the compiler's (correctly rounded / exact everywhere).
+ * Accuracy: about 1-2 ulp for the arguments the core gives (|x| < 1e4 rad).
+ */
+#ifndef FW_MATH_H
+#define FW_MATH_H
+
+float fw_sinf(float x);
+float fw_cosf(float x);
+float fw_atan2f(float y, float x);
+float fw_asinf(float x);
+float fw_hypotf(float x, float y);
+
+#ifdef FW_MATH_RENAME
+#include <math.h>
+#define sinf fw_sinf
+#define cosf fw_cosf
+#define atan2f fw_atan2f
+#define asinf fw_asinf
+#define hypotf fw_hypotf
+#endif
+
+#endif /* FW_MATH_H */

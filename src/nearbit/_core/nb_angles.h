@@ -88,10 +88,13 @@ void nb_attitude_angles(const nb_real q[4], const nb_real m_n[3], nb_real out[4]
 #define NB_UT_MIN_TRACE_RAD2 \
     (NB_R(3.0) * ((NB_R(3.0) * (NB_PI / NB_R(180.0))) * (NB_R(3.0) * (NB_PI / NB_R(180.0)))))
 
-/* the finite-difference step of angle_sigmas (rad): the reference's 1e-6 in double; in the
- * single build 1e-6 rad is below a float's resolution of an angle, so the step is 1e-3 */
+/* the finite-difference step of angle_sigmas (rad): the reference's 1e-6 in double. In the
+ * single build a step of 1e-6 rad is one float ulp of an angle near pi, so the step is
+ * 3e-4 (about the square root of float's epsilon: rounding and truncation balanced; the
+ * single build's sigma then follow the double ones to 0.2 % (99th percentile), 1.5 % at most,
+ * in tests/test_core_angles.py) */
 #ifdef NB_SINGLE
-#define NB_ANGLE_SIGMAS_EPS NB_R(1e-3)
+#define NB_ANGLE_SIGMAS_EPS NB_R(3e-4)
 #else
 #define NB_ANGLE_SIGMAS_EPS NB_R(1e-6)
 #endif

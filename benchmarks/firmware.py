@@ -291,6 +291,7 @@ def main(argv=None) -> int:
     ap.add_argument("--scenario", default="lab")
     ap.add_argument("--duration-s", type=float, default=60.0)
     ap.add_argument("--work", type=Path, default=None, help="keep the builds and runs in this folder")
+    ap.add_argument("--opt", default="-O2", help="the target's optimisation flag (default -O2, as specified)")
     ap.add_argument("--no-newlib", action="store_true", help="skip the image with newlib's libm")
     ap.add_argument("--strict-goals", action="store_true", help="the goals are checks too")
     ap.add_argument("--json", type=Path, default=None, help="also write the figures as JSON")
@@ -304,6 +305,7 @@ def main(argv=None) -> int:
         print(f"firmware: driver {a.driver!r}: its stream conversion is not written yet")
         return 2
     drv = DRIVERS[a.driver]
+    ARM_FLAGS[ARM_FLAGS.index("-O2")] = a.opt
     tmp = None
     if a.work is None:
         tmp = tempfile.TemporaryDirectory(prefix="nearbit-fw-")
@@ -414,7 +416,7 @@ def main(argv=None) -> int:
 def report(f: dict) -> None:
     kb = lambda b: f"{b:,} B ({b / 1024:.1f} KiB)"  # noqa: E731
     g = f["flash_groups"]
-    print(f"\nfirmware: {f['driver']} on QEMU mps2-an386 (Cortex-M4F, -O2, float), "
+    print(f"\nfirmware: {f['driver']} on QEMU mps2-an386 (Cortex-M4F, {' '.join(ARM_FLAGS)}), "
           f"{f['scenario']} {f['rows']} rows at {f['rate_hz']:g} Hz\n")
     rows = [
         ("flash: core object (text+rodata+data)", kb(f["flash_core_object"])),

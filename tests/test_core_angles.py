@@ -296,7 +296,7 @@ BASE = {
         {"duration_s": 2.5, "static": True},  # near vertical
         {"duration_s": 3.0, "rpm": 60.0, "rpm_ramp_s": 1.0, "wobble_deg": 0.6, "inclination_deg": 35.0,
          "azimuth_deg": 15.0, "vibration_g": [3.0, 3.0, 0.5]},
-        {"duration_s": 2.0, "rpm": 80.0, "ramp_s": 1.5, "inclination_deg": 90.0 - DIP, "azimuth_deg": DEC},  # along the field
+        {"duration_s": 3.0, "rpm": 80.0, "ramp_s": 1.0, "inclination_deg": 90.0 - DIP, "azimuth_deg": DEC},  # along the field
         {"duration_s": 3.0, "rpm": 110.0, "stick_slip": 0.5, "ramp_s": 2.0, "inclination_deg": 96.0,
          "azimuth_deg": 215.0, "wobble_deg": 1.2, "vibration_g": [1.0, 1.0, 0.3], "shock_rate_hz": 2.0,
          "shock_g": 8.0},
@@ -371,7 +371,7 @@ def test_pipeline_run_toolface(pipeline_run, stream):
     gc, vc, ac = t.batch(inc, azi_mag, mtf, fallback, inc_sigma=kw["inc_sigma"])
     np.testing.assert_array_equal(vc, vertical)
     np.testing.assert_array_equal(ac, along)
-    assert vertical.any() and (~vertical).any()
+    assert vertical.any() and (~vertical).any() and along.any() and (~along & ~vertical).any()
     _wrapped_close(gc, g, ANGLE_ATOL)
 
 

@@ -92,33 +92,66 @@ def test_a_folder_in_the_way_of_the_json_is_refused_before_any_work(cli, sensors
     assert sorted(x.name for x in tmp_path.iterdir()) == ["r.json"]
 
 
+def _pieces(n_pieces=2, rows=3):
+    """A result in pieces, as the chunked `process` hands them to the writer."""
+    import numpy as np
+
+    from nearbit.streams.results import SurveyResult
+
+    out = []
+    for k in range(n_pieces):
+        t = np.arange(rows, dtype=float) + k * rows
+        out.append(SurveyResult(time=t, inc=np.full(rows, 10.0), azi=np.full(rows, np.nan), gtf=np.full(rows, 5.0),
+                                mtf=np.full(rows, 6.0), status=np.array(["ok"] * rows, dtype=object)))
+    return out
+
+
+class _NoBar:
+    def update(self, piece):
+        pass
+
+    def close(self):
+        pass
+
+
 def test_result_and_json_are_both_or_neither(tmp_path, monkeypatch):
     import json as _json
 
     from nearbit.cli import main as climain
     from nearbit.cli.errors import UserError
 
-    class Result:
-        def write(self, path):
-            path = str(path)
-            with open(path, "w") as fh:
-                fh.write("time_s\n0\n")
-
     out = tmp_path / "r.csv"
-    climain._write_result_and_json(Result(), out, {"a": 1})
-    assert _json.loads((tmp_path / "r.json").read_text()) == {"a": 1} and out.exists()
+    rows, no_estimate = climain._write_pieces(iter(_pieces()), out, {"a": 1}, _NoBar())
+    assert (rows, no_estimate) == (6, 0)
+    assert _json.loads((tmp_path / "r.json").read_text()) == {"a": 1, "rows": 6, "status_counts": {"ok": 6}}
+    lines = out.read_text().splitlines()
+    assert len(lines) == 7 and lines[0].startswith('"time_s","inc_deg","azi_deg"') and lines[1].startswith("0,10,,5,6")
 
-    def broken(*args, **kwargs):
-        raise OSError(28, "No space left on device")
+    real = climain.os.replace
+
+    def broken(src, dst):
+        if str(dst).endswith(".json"):
+            raise OSError(28, "No space left on device")
+        return real(src, dst)
 
     out2 = tmp_path / "s.csv"
     monkeypatch.setattr(climain.os, "replace", broken)
+    monkeypatch.setattr("nearbit.streams.io.os.replace", broken)
     from nearbit.streams.io import StreamError
 
     with pytest.raises((UserError, StreamError), match="s.json: cannot write"):
-        climain._write_result_and_json(Result(), out2, {"a": 1})
+        climain._write_pieces(iter(_pieces()), out2, {"a": 1}, _NoBar())
     left = sorted(x.name for x in tmp_path.iterdir())
     assert left == ["r.csv", "r.json"], left  # no s.csv without its JSON, no hidden temporary
+
+    # a piece that fails half-way (a bad cell far into a long file) leaves nothing either
+    def failing():
+        yield _pieces()[0]
+        raise StreamError("x.csv: line 99: non-numeric value")
+
+    with pytest.raises(StreamError, match="line 99"):
+        climain._write_pieces(failing(), tmp_path / "u.csv", {"a": 1}, _NoBar())
+    assert sorted(x.name for x in tmp_path.iterdir()) == ["r.csv", "r.json"]
 
 
 def test_a_stale_temporary_or_a_folder_in_its_place_is_not_in_the_way(tmp_path):
@@ -126,14 +159,8 @@ def test_a_stale_temporary_or_a_folder_in_its_place_is_not_in_the_way(tmp_path):
     # traceback; the temporaries' names are now unique
     from nearbit.cli import main as climain
 
-    class Result:
-        def write(self, path):
-            from nearbit.streams.io import write_table
-
-            write_table({"time_s": [0.0]}, path)
-
     (tmp_path / ".r.json.partial").mkdir()
     (tmp_path / ".r.csv.partial").write_text("stale")
-    climain._write_result_and_json(Result(), tmp_path / "r.csv", {"a": 1})
+    climain._write_pieces(iter(_pieces()), tmp_path / "r.csv", {"a": 1}, _NoBar())
     assert (tmp_path / "r.csv").is_file() and (tmp_path / "r.json").is_file()
     assert sorted(x.name for x in tmp_path.iterdir()) == [".r.csv.partial", ".r.json.partial", "r.csv", "r.json"]

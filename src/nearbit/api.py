@@ -27,37 +27,63 @@ def process(
     reference = reference or stream.reference
     if reference is None:
         raise ValueError("a reference field is needed (total field, dip, declination)")
-    if isinstance(config, dict):
-        _check_tables(config, method)
-    stream = _flag_nonfinite(stream)
-    stream = flag_gross_errors(stream, reference)
-    if method == "direct":
-        return process_direct_method(stream, reference)
-    if method == "paper":
-        from .fusion.pipeline import PaperSettings, process_paper
-
-        settings = config if isinstance(config, PaperSettings) else PaperSettings.from_dict((config or {}).get("paper"))
-        return process_paper(stream, reference, accel_offset_m, settings)
-    if method == "nearbit":
-        from .fusion.pipeline import PaperSettings, process_paper
-
-        if isinstance(config, PaperSettings):
-            settings = config
-        else:
-            settings = PaperSettings.from_dict((config or {}).get("nearbit"), "[nearbit]", PaperSettings.nearbit())
-        result = process_paper(stream, reference, accel_offset_m, settings)
-        result.method = "nearbit"
-        return result
     if method == "nearbit-offline":
-        from .fusion.pipeline import PaperSettings
         from .fusion.smoother import process_offline
 
-        if isinstance(config, PaperSettings):
-            settings = config
-        else:
-            settings = PaperSettings.from_dict((config or {}).get("nearbit"), "[nearbit]", PaperSettings.nearbit())
-        return process_offline(stream, reference, accel_offset_m, settings)
-    raise ValueError(f"unknown method '{method}' (choose from {', '.join(METHODS)})")
+        settings = _settings(method, config)
+        return process_offline(_clean(stream, reference), reference, accel_offset_m, settings)
+    return StreamProcessor(method, reference, accel_offset_m, config).process(stream)
+
+
+class StreamProcessor:
+    """A real-time method run over a stream handed in consecutive pieces (blocks of a long
+    file, packets of a live feed): ``process(piece)`` returns that piece's rows, and the
+    pieces' rows joined equal :func:`process` over the whole stream (tested). The memory
+    method ``nearbit-offline`` needs the whole stream and is not taken here."""
+
+    def __init__(self, method: str = DEFAULT_METHOD, reference: Optional[ReferenceField] = None,
+                 accel_offset_m=(0.0, 0.0), config=None):
+        if method not in METHODS:
+            raise ValueError(f"unknown method '{method}' (choose from {', '.join(METHODS)})")
+        if method == "nearbit-offline":
+            raise ValueError("nearbit-offline needs the whole stream: use nearbit.process")
+        if reference is None:
+            raise ValueError("a reference field is needed (total field, dip, declination)")
+        self.method = method
+        self.reference = reference
+        self._pipeline = None
+        if method != "direct":
+            from .fusion.pipeline import PaperPipeline
+
+            self._pipeline = PaperPipeline(reference, accel_offset_m, _settings(method, config))
+        elif isinstance(config, dict):
+            _check_tables(config, method)
+
+    def process(self, stream: SensorStream) -> SurveyResult:
+        stream = _clean(stream, self.reference)
+        if self._pipeline is None:
+            return process_direct_method(stream, self.reference)
+        result = self._pipeline.batch(stream)
+        result.method = self.method
+        return result
+
+
+def _settings(method: str, config):
+    """The method's settings from ``config`` (a PaperSettings, or a mapping of TOML tables)."""
+    from .fusion.pipeline import PaperSettings
+
+    if isinstance(config, PaperSettings):
+        return config
+    if isinstance(config, dict):
+        _check_tables(config, method)
+    if method == "paper":
+        return PaperSettings.from_dict((config or {}).get("paper"))
+    return PaperSettings.from_dict((config or {}).get("nearbit"), "[nearbit]", PaperSettings.nearbit())
+
+
+def _clean(stream: SensorStream, reference: ReferenceField) -> SensorStream:
+    """Rows every method must see flagged: NaN/inf readings and gross errors."""
+    return flag_gross_errors(_flag_nonfinite(stream), reference)
 
 
 def _check_tables(config: dict, method: str) -> None:

@@ -130,6 +130,75 @@ def load_stream(path, accel_unit, mag_unit, gyro_unit, depth_unit, accel_range_g
     return stream
 
 
+def load_stream_blocks(path, accel_unit, mag_unit, gyro_unit, depth_unit, accel_range_g, mag_range_ut,
+                       gyro_range_dps, reference=None):
+    """The stream of ``path`` block by block (memory stays flat whatever its length); the
+    reader's warnings are passed on once the last block is read. A file whose header or first
+    block is wrong fails here, before anything is written."""
+    for name, v in (("--accel-range-g", accel_range_g), ("--mag-range-ut", mag_range_ut),
+                    ("--gyro-range-dps", gyro_range_dps)):
+        if v is not None:
+            check_range(name, v)
+    from ..streams.io import G_STANDARD, SensorRanges, Units, iter_stream
+
+    blocks, report = iter_stream(
+        path, Units(accel_unit, mag_unit, gyro_unit, depth_unit),
+        SensorRanges(None if accel_range_g is None else accel_range_g * G_STANDARD, mag_range_ut,
+                     None if gyro_range_dps is None else np.radians(gyro_range_dps)),
+        reference=reference,
+    )
+
+    def gen():
+        yield from blocks
+        for line in report.warnings:
+            warn(line)
+
+    return gen()
+
+
+class _Progress:
+    """A progress bar on the terminal (stderr) for a long input; silent otherwise, and when
+    the output is not a terminal (a pipe, a log, CI)."""
+
+    #: inputs shorter than this many rows finish too fast for a bar
+    MIN_ROWS = 1_000_000
+
+    def __init__(self, total_rows):
+        self.bar = None
+        if total_rows is None or total_rows < self.MIN_ROWS or not sys.stderr.isatty():
+            return
+        from tqdm import tqdm
+
+        self.bar = tqdm(total=int(total_rows), unit=" rows", unit_scale=True, file=sys.stderr, leave=False,
+                        desc="nearbit")
+
+    def update(self, piece) -> None:
+        if self.bar is not None:
+            self.bar.update(len(piece))
+
+    def close(self) -> None:
+        if self.bar is not None:
+            self.bar.close()
+
+
+def progress_of(path) -> _Progress:
+    """A progress bar sized to ``path``'s rows: exact for Parquet (its metadata), estimated
+    from the file size and the first lines for CSV."""
+    path = Path(path)
+    try:
+        if path.suffix.lower() in (".parquet", ".pq"):
+            import pyarrow.parquet as pq
+
+            return _Progress(pq.ParquetFile(path).metadata.num_rows)
+        size = path.stat().st_size
+        with open(path, "rb") as fh:
+            head = fh.read(1 << 16)
+        lines = max(head.count(b"\n") - 1, 1)
+        return _Progress(size / (len(head) / lines) if len(head) < size else lines)
+    except Exception:  # a bar is a courtesy: never fail on it
+        return _Progress(None)
+
+
 @click.group(context_settings={"help_option_names": ["-h", "--help"]})
 @click.version_option(package_name="nearbit")
 def cli():
@@ -223,38 +292,59 @@ def process(sensors, output, field_ut, dip_deg, declination_deg, lat, lon, date_
         from ..config import load_config
 
         config = load_config(config_path)
-    stream = load_stream(sensors, reference=reference, **units)
-    try:
-        result = api.process(stream, method=method, reference=reference, accel_offset_m=offset, config=config)
-    except ConfigError as exc:
-        raise UserError(f"{config_path}: {exc}") from None
     meta = {
-        "method": method, "input": str(sensors), "rows": len(result),
+        "method": method, "input": str(sensors), "rows": 0,
         "reference": reference.as_dict(), "accel_offset_m": list(offset),
         "site": None if lat is None else {"lat": lat, "lon": lon, "date": date_text, "alt_m": alt_m, "model": model},
-        "status_counts": {str(k): int(v) for k, v in zip(*np.unique(result.status.astype(str), return_counts=True))},
+        "status_counts": {},
         "settings_changed": config or {},  # the --config tables; everything else is the method's default
     }
-    _write_result_and_json(result, output, meta)
-    n_no = int(np.sum(~np.isfinite(result.inc)))
-    click.echo(f"{method}: {len(result)} rows -> {output}" + (f" ({n_no} without an estimate, see status)" if n_no else ""))
+    try:
+        if method == "nearbit-offline":
+            # the memory method needs the whole stream (a forward and a backward pass)
+            stream = load_stream(sensors, reference=reference, **units)
+            pieces = iter([api.process(stream, method=method, reference=reference, accel_offset_m=offset,
+                                       config=config)])
+        else:
+            blocks = load_stream_blocks(sensors, reference=reference, **units)
+            runner = api.StreamProcessor(method, reference, offset, config)
+            pieces = (runner.process(b) for b in blocks)
+        n_rows, n_no = _write_pieces(pieces, output, meta, progress_of(sensors))
+    except ConfigError as exc:
+        raise UserError(f"{config_path}: {exc}") from None
+    click.echo(f"{method}: {n_rows} rows -> {output}" + (f" ({n_no} without an estimate, see status)" if n_no else ""))
 
 
-def _write_result_and_json(result, output, meta) -> None:
-    """RESULT and RESULT.json both or neither: each is written to a hidden temporary and
-    renamed; if the second fails (or a signal stops the run) the first is removed again."""
-    from ..streams.io import atomic_path
+def _write_pieces(pieces, output, meta, progress) -> tuple:
+    """Write a result handed in pieces (blocks of a long file) to ``output`` as it comes, and
+    RESULT.json beside it once all rows are in: both or neither (each goes to a hidden
+    temporary renamed into place; if the second fails, or a signal stops the run, the first
+    is removed again). Returns (rows, rows without an estimate)."""
+    from ..streams.io import TableWriter, atomic_path
 
     json_path = Path(output).with_suffix(".json")
+    counts = {}
+    n_rows = n_no = 0
     done = False
     try:
-        result.write(output)
+        with TableWriter(output) as out:
+            for piece in pieces:
+                piece.write_to(out)
+                n_rows += len(piece)
+                n_no += int(np.sum(~np.isfinite(piece.inc)))
+                for k, v in zip(*np.unique(piece.status.astype(str), return_counts=True)):
+                    counts[str(k)] = counts.get(str(k), 0) + int(v)
+                progress.update(piece)
+        meta["rows"] = n_rows
+        meta["status_counts"] = dict(sorted(counts.items()))
         with atomic_path(json_path) as tmp:
             tmp.write_text(json.dumps(meta, indent=2) + "\n")
         done = True
     finally:
+        progress.close()
         if not done and Path(output).is_file():
             Path(output).unlink()
+    return n_rows, n_no
 
 
 @cli.command()

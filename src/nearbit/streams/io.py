@@ -11,6 +11,7 @@ from __future__ import annotations
 import contextlib
 import csv
 import os
+import sys
 import tempfile
 from dataclasses import dataclass, field
 from pathlib import Path
@@ -35,6 +36,12 @@ GAP_FACTOR = 2.5
 #: with a full-scale range given, a reading within this fraction of it is saturated: an ADC's
 #: top code sits up to one LSB below the nominal range (a 12-bit ±FS converter: 5e-4 FS)
 SATURATION_REL_TOL = 1e-3
+#: rows per block of a stream read block by block (1.5 h at 100 Hz, about 40 MB of readings):
+#: the unit of what is judged over many rows (see :func:`iter_stream`) and of the chunked
+#: processing, so memory stays flat whatever the file's length
+BLOCK_ROWS = 1 << 19
+#: bytes pyarrow's CSV reader parses at a time
+CSV_BLOCK_BYTES = 16 << 20
 
 
 class StreamError(ValueError):
@@ -179,37 +186,52 @@ def _csv_error(path: Path, reader, exc: csv.Error) -> str:
     return f"{path}: line {reader.line_num}: {text}"
 
 
-def _table_from_csv(path: Path, names: list):
+def _csv_failure(path: Path, names: list, wanted: list, exc) -> StreamError:
+    """One line for a pyarrow CSV failure: the bad cell, the short row, or the parser's text."""
+    import pyarrow as pa
+
+    text = str(exc)
+    if isinstance(exc, pa.ArrowInvalid):
+        if "Could not skip initial" in text or "Empty CSV file" in text:
+            # a header row without a line end and nothing after it
+            return StreamError(f"{path}: header only, no data rows")
+        for c in wanted:
+            if f"'{c}'" in text or f"column #{names.index(c)}" in text:
+                return StreamError(_first_bad_cell(path, c, names))
+        if "Expected" in text and "columns" in text:
+            return StreamError(_first_bad_row_length(path, len(names)))
+    # any other pyarrow failure: still one line, no traceback
+    return StreamError(f"{path}: cannot parse as CSV: {text.splitlines()[0] if text else type(exc).__name__}")
+
+
+def _csv_batches(path: Path, names: list):
+    """The stream columns of a CSV file as pyarrow record batches, read as the file is
+    parsed (pyarrow's streaming reader), so a long file is never held whole."""
     import pyarrow as pa
     import pyarrow.csv as pacsv
 
     wanted = [c for c in REQUIRED_COLUMNS + OPTIONAL_COLUMNS if c in names]
     try:
-        table = pacsv.read_csv(
+        reader = pacsv.open_csv(
             path,
             # the header as parsed (and stripped) by _read_header, so that "time_s, acc_x"
             # finds its columns too
-            read_options=pacsv.ReadOptions(use_threads=True, column_names=names, skip_rows=1),
+            read_options=pacsv.ReadOptions(use_threads=True, column_names=names, skip_rows=1,
+                                           block_size=CSV_BLOCK_BYTES),
             convert_options=pacsv.ConvertOptions(
                 include_columns=wanted,
                 column_types={c: pa.float64() for c in wanted},
                 strings_can_be_null=True,
             ),
         )
-    except pa.ArrowInvalid as exc:
-        text = str(exc)
-        if "Could not skip initial" in text or "Empty CSV file" in text:
-            # a header row without a line end and nothing after it
-            raise StreamError(f"{path}: header only, no data rows") from None
-        for c in wanted:
-            if f"'{c}'" in text or f"column #{names.index(c)}" in text:
-                raise StreamError(_first_bad_cell(path, c, names)) from None
-        if "Expected" in text and "columns" in text:
-            raise StreamError(_first_bad_row_length(path, len(names))) from None
-        raise StreamError(f"{path}: cannot parse as CSV: {text.splitlines()[0]}") from None
-    except pa.ArrowException as exc:  # any other pyarrow failure: still one line, no traceback
-        raise StreamError(f"{path}: cannot parse as CSV: {str(exc).splitlines()[0]}") from None
-    return table
+        while True:
+            try:
+                batch = reader.read_next_batch()
+            except StopIteration:
+                return
+            yield batch
+    except pa.ArrowException as exc:
+        raise _csv_failure(path, names, wanted, exc) from None
 
 
 def _first_bad_row_length(path: Path, n_columns: int) -> str:
@@ -228,15 +250,65 @@ def _first_bad_row_length(path: Path, n_columns: int) -> str:
     return f"{path}: rows do not all have the header's {n_columns} columns"
 
 
-def _table_from_parquet(path: Path):
+def _parquet_batches(path: Path):
+    """(column names, record batches) of a Parquet file, read a block at a time."""
     import pyarrow as pa
     import pyarrow.parquet as pq
 
     try:
-        table = pq.read_table(path)
-    except (pa.ArrowInvalid, OSError) as exc:
+        pf = pq.ParquetFile(path)
+    except (pa.ArrowException, OSError) as exc:
         raise StreamError(f"{path}: cannot read as Parquet: {str(exc).splitlines()[0]}") from None
-    return table
+    schema = pf.schema_arrow
+    for c in REQUIRED_COLUMNS + OPTIONAL_COLUMNS:
+        if c in schema.names:
+            typ = schema.field(c).type
+            # a timestamp or a boolean casts to numbers, but not to seconds or readings
+            if not (pa.types.is_floating(typ) or pa.types.is_integer(typ) or pa.types.is_decimal(typ)
+                    or pa.types.is_null(typ)):
+                raise StreamError(f"{path}: column '{c}' is {typ}, not a number"
+                                  + (" (time_s is seconds from any origin, as numbers)" if c == "time_s" else ""))
+
+    def batches():
+        wanted = [c for c in REQUIRED_COLUMNS + OPTIONAL_COLUMNS if c in schema.names]
+        try:
+            yield from pf.iter_batches(batch_size=BLOCK_ROWS, columns=wanted)
+        except (pa.ArrowException, OSError) as exc:
+            raise StreamError(f"{path}: cannot read as Parquet: {str(exc).splitlines()[0]}") from None
+
+    return list(schema.names), batches()
+
+
+def _blocks_of(batches, rows: int):
+    """Re-cut record batches into column dicts (float64 numpy) of exactly ``rows`` rows (the
+    last one shorter), whatever sizes the reader chose."""
+    import pyarrow as pa
+
+    pending, n_pending = [], 0
+
+    def cut(tables, n):
+        t = pa.Table.from_batches(tables) if tables and isinstance(tables[0], pa.RecordBatch) else pa.concat_tables(tables)
+        head, rest = t.slice(0, n), t.slice(n)
+        cols = {}
+        for c in head.column_names:
+            try:
+                cols[c] = head.column(c).to_numpy(zero_copy_only=False).astype(float)
+            except (TypeError, ValueError, pa.ArrowException):
+                raise StreamError(f"column '{c}' is not numeric") from None
+        return cols, rest
+
+    for b in batches:
+        if b.num_rows == 0:
+            continue
+        pending.append(pa.Table.from_batches([b]))
+        n_pending += b.num_rows
+        while n_pending >= rows:
+            cols, rest = cut(pending, rows)
+            yield cols
+            pending, n_pending = ([rest] if rest.num_rows else []), rest.num_rows
+    if n_pending:
+        cols, _ = cut(pending, n_pending)
+        yield cols
 
 
 def read_stream(
@@ -250,44 +322,96 @@ def read_stream(
 
     Raises StreamError for a file that is not a stream. Returns the stream and a report whose
     warnings the caller prints (extra columns, NaN/inf readings, saturation, time gaps).
+    The same as joining the blocks of :func:`iter_stream`.
     """
+    blocks, report = iter_stream(path, units, ranges, reference, check_units)
+    parts = list(blocks)
+    return (parts[0] if len(parts) == 1 else concat_streams(parts)), report
+
+
+def iter_stream(
+    path,
+    units: Units = Units(),
+    ranges: SensorRanges = SensorRanges(),
+    reference: Optional[ReferenceField] = None,
+    check_units: bool = True,
+    block_rows: int = None,
+):
+    """Read a sensor stream file block by block, for files of any length: returns (blocks,
+    report), ``blocks`` an iterator of SensorStream of ``block_rows`` rows each (BLOCK_ROWS;
+    the last shorter) whose concatenation is what :func:`read_stream` returns, validated as
+    they are read. ``report`` is complete once the iterator is exhausted; a StreamError can
+    come from any block (a bad cell far into the file).
+
+    What is judged over the file rather than per row is judged the same way however the file
+    is read: the nominal sample period (for the gap flags) and the unit checks from the first
+    block, a clipped channel's extreme within each block (so a sensor that clips for one hour
+    of a ten-day run is still found)."""
     path = Path(path)
     if not path.exists():
         raise StreamError(f"{path}: no such file")
     if path.is_dir():
         raise StreamError(f"{path}: is a directory, not a stream file")
     report = ReadReport()
+    block_rows = int(block_rows or BLOCK_ROWS)
     if path.suffix.lower() in (".parquet", ".pq"):
-        import pyarrow as pa
-
-        table = _table_from_parquet(path)
-        names = list(table.column_names)
+        names, batches = _parquet_batches(path)
         _check_columns(path, names, report)
-        cols = {}
-        for c in REQUIRED_COLUMNS + OPTIONAL_COLUMNS:
-            if c in names:
-                arr = table.column(c)
-                # a timestamp or a boolean casts to numbers, but not to seconds or readings
-                if not (pa.types.is_floating(arr.type) or pa.types.is_integer(arr.type)
-                        or pa.types.is_decimal(arr.type) or pa.types.is_null(arr.type)):
-                    raise StreamError(f"{path}: column '{c}' is {arr.type}, not a number"
-                                      + (" (time_s is seconds from any origin, as numbers)" if c == "time_s" else ""))
-                try:
-                    cols[c] = arr.to_numpy(zero_copy_only=False).astype(float)
-                except (TypeError, ValueError):
-                    raise StreamError(f"{path}: column '{c}' is not numeric") from None
+        line_of = None
     else:
         if os.path.getsize(path) == 0:
             raise StreamError(f"{path}: empty file (no header row)")
         names = _read_header(path)
         _check_columns(path, names, report)
-        table = _table_from_csv(path, names)
-        cols = {c: table.column(c).to_numpy(zero_copy_only=False).astype(float) for c in table.column_names}
-    n = len(cols["time_s"])
-    if n == 0:
-        raise StreamError(f"{path}: header only, no data rows")
-    line_of = None if path.suffix.lower() in (".parquet", ".pq") else (lambda i: _csv_line_of_row(path, i))
-    return _build_stream(path, cols, units, ranges, reference, report, check_units, line_of)
+        batches = _csv_batches(path, names)
+        line_of = lambda i: _csv_line_of_row(path, i)  # noqa: E731
+
+    builder = _StreamBuilder(path, units, ranges, reference, report, check_units, line_of)
+
+    def blocks():
+        try:
+            for cols in _blocks_of(batches, block_rows):
+                yield builder.block(cols)
+        except StreamError as exc:
+            text = str(exc)
+            raise StreamError(text if text.startswith(str(path)) else f"{path}: {text}") from None
+        if builder.n_rows == 0:
+            raise StreamError(f"{path}: header only, no data rows")
+        builder.finish()
+
+    return _Primed(blocks()), report
+
+
+class _Primed:
+    """An iterator whose first item is read at once, so that a file whose header or first
+    block is wrong fails where it is opened, before anything is written."""
+
+    def __init__(self, it):
+        self._it = iter(it)
+        try:
+            self._first = [next(self._it)]
+        except StopIteration:
+            self._first = []
+
+    def __iter__(self):
+        return self
+
+    def __next__(self):
+        if self._first:
+            return self._first.pop()
+        return next(self._it)
+
+
+def concat_streams(parts) -> SensorStream:
+    """Consecutive blocks of one stream joined into one."""
+    first = parts[0]
+    md = None if first.md is None else np.concatenate([p.md for p in parts])
+    return SensorStream(
+        time=np.concatenate([p.time for p in parts]), acc=np.concatenate([p.acc for p in parts]),
+        mag=np.concatenate([p.mag for p in parts]), gyr=np.concatenate([p.gyr for p in parts]), md=md,
+        flags=np.concatenate([p.flags for p in parts]), reference=first.reference, source=first.source,
+        units=dict(first.units),
+    )
 
 
 def _csv_line_of_row(path: Path, i: int) -> int:
@@ -313,9 +437,13 @@ def stream_from_columns(cols: dict, source="<memory>", units: Units = Units(),
     names = list(cols)
     _check_columns(Path(source), names, report)
     arrays = {c: np.asarray(cols[c], dtype=float) for c in REQUIRED_COLUMNS + OPTIONAL_COLUMNS if c in cols}
-    if len(arrays["time_s"]) == 0:
+    n = len(arrays["time_s"])
+    if n == 0:
         raise StreamError(f"{source}: header only, no data rows")
-    return _build_stream(Path(source), arrays, units, ranges, reference, report, check_units)
+    builder = _StreamBuilder(Path(source), units, ranges, reference, report, check_units)
+    parts = [builder.block({c: a[i:i + BLOCK_ROWS] for c, a in arrays.items()}) for i in range(0, n, BLOCK_ROWS)]
+    builder.finish()
+    return (parts[0] if len(parts) == 1 else concat_streams(parts)), report
 
 
 def _stuck_at_extreme(x: np.ndarray, min_level: float) -> np.ndarray:
@@ -346,80 +474,110 @@ def _stuck_at_extreme(x: np.ndarray, min_level: float) -> np.ndarray:
     return out
 
 
-def _build_stream(path, cols, units, ranges, reference, report, check_units, line_of=None):
-    """Validate columns and build the stream. line_of(i): the file line of data row i
-    (default i + 2: one header line, no blank lines)."""
-    line = line_of or (lambda i: i + 2)
-    n = len(cols["time_s"])
-    t = cols["time_s"]
-    if not np.isfinite(t).all():
-        i = int(np.flatnonzero(~np.isfinite(t))[0])
-        raise StreamError(f"{path}: line {line(i)}, column 'time_s': missing or non-finite time")
-    dt = np.diff(t)
-    if (dt <= 0).any():
-        i = int(np.flatnonzero(dt <= 0)[0])
-        raise StreamError(
-            f"{path}: line {line(i + 1)}, column 'time_s': time not strictly increasing "
-            f"({float(t[i + 1])!r} after {float(t[i])!r})"
+class _StreamBuilder:
+    """Validates a stream's columns block by block and builds each block's SensorStream; the
+    blocks of one file are handed in order, and :meth:`finish` writes the report's one warning
+    line. line_of(i): the file line of data row i (default i + 2: one header line, no blank
+    lines)."""
+
+    def __init__(self, path, units, ranges, reference, report, check_units, line_of=None):
+        self.path, self.units, self.ranges, self.reference = path, units, ranges, reference
+        self.report, self.check_units = report, check_units
+        self.line = line_of or (lambda i: i + 2)
+        self.n_rows = 0
+        self.period = None  # nominal sample period, from the first block
+        self.t_last = None
+        self.first = {}  # kind -> (global row, time) of its first flagged row
+        self.longest_gap = 0.0
+
+    def block(self, cols) -> SensorStream:
+        path, line, units, ranges = self.path, self.line, self.units, self.ranges
+        off = self.n_rows
+        n = len(cols["time_s"])
+        t = cols["time_s"]
+        if not np.isfinite(t).all():
+            i = int(np.flatnonzero(~np.isfinite(t))[0])
+            raise StreamError(f"{path}: line {line(off + i)}, column 'time_s': missing or non-finite time")
+        # the steps into this block's rows (the first from the previous block's last time)
+        tt = t if self.t_last is None else np.concatenate([[self.t_last], t])
+        dt = np.diff(tt)
+        if (dt <= 0).any():
+            i = int(np.flatnonzero(dt <= 0)[0]) + (1 if self.t_last is None else 0)  # row of this block
+            before = float(tt[i - 1 + (0 if self.t_last is None else 1)])
+            raise StreamError(
+                f"{path}: line {line(off + i)}, column 'time_s': time not strictly increasing "
+                f"({float(t[i])!r} after {before!r})"
+            )
+        acc = np.column_stack([cols[c] for c in SENSOR_COLUMNS[0:3]]) * ACCEL_UNITS[units.accel]
+        mag = np.column_stack([cols[c] for c in SENSOR_COLUMNS[3:6]]) * MAG_UNITS[units.mag]
+        gyr = np.column_stack([cols[c] for c in SENSOR_COLUMNS[6:9]]) * GYRO_UNITS[units.gyro]
+        md = cols["md_m"] * DEPTH_UNITS[units.depth] if "md_m" in cols else None
+
+        if self.check_units and off == 0:
+            _check_unit_sizes(path, acc, mag, units)
+            _check_rotation_units(path, t, mag, gyr, units)
+            _check_gravity_size(path, t, acc, gyr, units)
+
+        flags = np.zeros(n, dtype=np.uint8)
+        bad = ~np.isfinite(np.hstack([acc, mag, gyr])).all(axis=1)
+        flags[bad] |= FLAG_NAN
+        sat = np.zeros(n, bool)
+        # plausibility floors: a clip is at least this far out (a ±2 g accelerometer quantised
+        # with its top code below 2 g still clips above 1.5 g)
+        for arr, rng, floor in ((acc, ranges.accel, 1.5 * G_STANDARD), (mag, ranges.mag, 200.0),
+                                (gyr, ranges.gyro, 10.0)):
+            for k in range(3):
+                x = arr[:, k]
+                if rng is not None:
+                    sat |= np.abs(x) >= rng * (1.0 - SATURATION_REL_TOL)
+                else:
+                    sat |= _stuck_at_extreme(x, floor)
+        flags[sat] |= FLAG_SATURATED
+        if off == 0 and n > 2:
+            self.period = float(np.median(dt))
+        gap = np.zeros(n, bool)
+        if self.period is not None:
+            steps = dt if self.t_last is not None else np.concatenate([[0.0], dt])
+            gap = steps > GAP_FACTOR * self.period
+            if self.t_last is None:
+                gap[0] = False
+            flags[gap] |= FLAG_GAP
+            if gap.any():
+                self.longest_gap = max(self.longest_gap, float(steps[gap].max()))
+        for kind, rows in (("nan", bad), ("sat", sat), ("gap", gap)):
+            if kind not in self.first and rows.any():
+                i = int(np.flatnonzero(rows)[0])
+                prev = float(t[i - 1]) if i else self.t_last
+                self.first[kind] = (off + i, float(t[i]), prev)
+        self.report.n_nan += int(bad.sum())
+        self.report.n_saturated += int(sat.sum())
+        self.report.n_gap += int(gap.sum())
+        self.n_rows += n
+        self.t_last = float(t[-1])
+        return SensorStream(
+            time=t, acc=acc, mag=mag, gyr=gyr, md=md, flags=flags, reference=self.reference,
+            source=str(path), units={"acc": units.accel, "mag": units.mag, "gyr": units.gyro, "md": units.depth},
         )
-    acc = np.column_stack([cols[c] for c in SENSOR_COLUMNS[0:3]]) * ACCEL_UNITS[units.accel]
-    mag = np.column_stack([cols[c] for c in SENSOR_COLUMNS[3:6]]) * MAG_UNITS[units.mag]
-    gyr = np.column_stack([cols[c] for c in SENSOR_COLUMNS[6:9]]) * GYRO_UNITS[units.gyro]
-    md = cols["md_m"] * DEPTH_UNITS[units.depth] if "md_m" in cols else None
 
-    if check_units:
-        _check_unit_sizes(path, acc, mag, units)
-        _check_rotation_units(path, t, mag, gyr, units)
-        _check_gravity_size(path, t, acc, gyr, units)
-
-    flags = np.zeros(n, dtype=np.uint8)
-    bad = ~np.isfinite(np.hstack([acc, mag, gyr])).all(axis=1)
-    flags[bad] |= FLAG_NAN
-    sat = np.zeros(n, bool)
-    # plausibility floors: a clip is at least this far out (a ±2 g accelerometer quantised
-    # with its top code below 2 g still clips above 1.5 g)
-    for arr, rng, floor in ((acc, ranges.accel, 1.5 * G_STANDARD), (mag, ranges.mag, 200.0),
-                            (gyr, ranges.gyro, 10.0)):
-        for k in range(3):
-            x = arr[:, k]
-            if rng is not None:
-                sat |= np.abs(x) >= rng * (1.0 - SATURATION_REL_TOL)
-            else:
-                sat |= _stuck_at_extreme(x, floor)
-    flags[sat] |= FLAG_SATURATED
-    if n > 2:
-        period = float(np.median(dt))
-        gap = np.zeros(n, bool)
-        gap[1:] = dt > GAP_FACTOR * period
-        flags[gap] |= FLAG_GAP
-    else:
-        gap = np.zeros(n, bool)
-
-    report.n_nan, report.n_saturated, report.n_gap = int(bad.sum()), int(sat.sum()), int(gap.sum())
-    # one warning line for every kind of flagged row
-    parts = []
-    if report.n_nan:
-        i = int(np.flatnonzero(bad)[0])
-        parts.append(f"{report.n_nan} row(s) with NaN or inf readings, first at line {line(i)} "
-                     f"(t = {t[i]:.6g} s), flagged 'nan_reading'")
-    if report.n_saturated:
-        i = int(np.flatnonzero(sat)[0])
-        parts.append(f"{report.n_saturated} row(s) with saturated readings, first at line {line(i)} "
-                     f"(t = {t[i]:.6g} s), flagged 'saturated'")
-    if report.n_gap:
-        idx = np.flatnonzero(gap)
-        i = int(idx[0])
-        longest = float(dt[idx - 1].max())
-        parts.append(f"{report.n_gap} time gap(s), first at line {line(i)} "
-                     f"({t[i - 1]:.6g} s to {t[i]:.6g} s, {t[i] - t[i - 1]:.6g} s), longest {longest:.6g} s, "
-                     f"rows flagged 'time_gap'")
-    if parts:
-        report.warnings.append(f"{path}: " + "; ".join(parts) + "; all kept")
-    stream = SensorStream(
-        time=t, acc=acc, mag=mag, gyr=gyr, md=md, flags=flags, reference=reference,
-        source=str(path), units={"acc": units.accel, "mag": units.mag, "gyr": units.gyro, "md": units.depth},
-    )
-    return stream, report
+    def finish(self) -> None:
+        """The report's one warning line for every kind of flagged row."""
+        report, line = self.report, self.line
+        parts = []
+        if report.n_nan:
+            i, ti, _ = self.first["nan"]
+            parts.append(f"{report.n_nan} row(s) with NaN or inf readings, first at line {line(i)} "
+                         f"(t = {ti:.6g} s), flagged 'nan_reading'")
+        if report.n_saturated:
+            i, ti, _ = self.first["sat"]
+            parts.append(f"{report.n_saturated} row(s) with saturated readings, first at line {line(i)} "
+                         f"(t = {ti:.6g} s), flagged 'saturated'")
+        if report.n_gap:
+            i, ti, tp = self.first["gap"]
+            parts.append(f"{report.n_gap} time gap(s), first at line {line(i)} "
+                         f"({tp:.6g} s to {ti:.6g} s, {ti - tp:.6g} s), longest {self.longest_gap:.6g} s, "
+                         f"rows flagged 'time_gap'")
+        if parts:
+            report.warnings.append(f"{self.path}: " + "; ".join(parts) + "; all kept")
 
 
 def _check_rotation_units(path, t, mag, gyr, units):
@@ -539,26 +697,93 @@ def _write_table(columns: dict, path: Path, null_masks: Optional[dict] = None) -
     """Write columns atomically (temp file then rename) as CSV or Parquet by extension, so a
     failure never leaves a partial file that looks complete. NaN in a masked column is written
     as an empty field."""
-    import pyarrow as pa
-    import pyarrow.csv as pacsv
-    import pyarrow.parquet as pq
+    with TableWriter(path) as out:
+        out.write(columns, null_masks)
 
-    arrays = {}
-    for name, values in columns.items():
-        values = np.asarray(values)
-        if values.dtype == object:
-            arrays[name] = pa.array(values.tolist(), type=pa.string())
-        elif null_masks and name in null_masks:
-            arrays[name] = pa.array(values, mask=null_masks[name])
+
+class TableWriter:
+    """A table written piece by piece (CSV or Parquet by the path's extension), for results
+    of any length: each ``write(columns)`` appends rows (the first fixes the columns and
+    their types); the rows go to a hidden temporary that is renamed onto ``path`` when the
+    writer closes without an error and removed otherwise, so a failure never leaves a
+    partial file that looks complete. NaN in a column named in ``null_masks`` is written as an
+    empty field. Use as a context manager."""
+
+    def __init__(self, path):
+        self.path = Path(path)
+        self._stack = contextlib.ExitStack()
+        self._tmp = self._stack.enter_context(atomic_path(self.path))
+        self._writer = None
+        self._schema = None
+        self.rows = 0
+
+    def write(self, columns: dict, null_masks: Optional[dict] = None) -> None:
+        import pyarrow as pa
+        import pyarrow.csv as pacsv
+        import pyarrow.parquet as pq
+
+        arrays = {}
+        for name, values in columns.items():
+            values = np.asarray(values)
+            if values.dtype == object:
+                arrays[name] = pa.array(values.tolist(), type=pa.string())
+            elif null_masks and name in null_masks:
+                arrays[name] = pa.array(values, mask=null_masks[name])
+            else:
+                arrays[name] = pa.array(values)
+        table = pa.table(arrays)
+        try:
+            if self._writer is None:
+                self._schema = table.schema
+                if self.path.suffix.lower() in (".parquet", ".pq"):
+                    self._writer = pq.ParquetWriter(self._tmp, self._schema)
+                else:
+                    self._writer = pacsv.CSVWriter(self._tmp, self._schema,
+                                                   write_options=pacsv.WriteOptions(quoting_style="none"))
+            elif table.schema != self._schema:
+                table = table.cast(self._schema)
+            self._writer.write_table(table)
+        except OSError as exc:
+            raise StreamError(f"{self.path}: cannot write: {exc.strerror or exc}") from None
+        self.rows += table.num_rows
+
+    def close(self, failed: bool = False) -> None:
+        """Finish the file (rename it into place), or with ``failed`` remove the temporary."""
+        if self._writer is not None:
+            writer, self._writer = self._writer, None
+            try:
+                writer.close()
+            except OSError as exc:
+                self._abort()
+                raise StreamError(f"{self.path}: cannot write: {exc.strerror or exc}") from None
+        if failed:
+            self._abort()
         else:
-            arrays[name] = pa.array(values)
-    table = pa.table(arrays)
-    path = Path(path)
-    with atomic_path(path) as tmp:
-        if path.suffix.lower() in (".parquet", ".pq"):
-            pq.write_table(table, tmp)
-        else:
-            pacsv.write_csv(table, tmp, write_options=pacsv.WriteOptions(quoting_style="none"))
+            self._stack.close()
+
+    def _abort(self) -> None:
+        try:
+            raise _Abort()
+        except _Abort:
+            self._stack.__exit__(*sys.exc_info())
+
+    def __enter__(self):
+        return self
+
+    def __exit__(self, exc_type, exc, tb):
+        if exc_type is None:
+            self.close()
+            return False
+        if self._writer is not None:
+            with contextlib.suppress(Exception):
+                self._writer.close()
+            self._writer = None
+        self._stack.__exit__(exc_type, exc, tb)
+        return False
+
+
+class _Abort(Exception):
+    """Unwinds an atomic write without renaming its temporary."""
 
 
 @contextlib.contextmanager

@@ -11,7 +11,7 @@ from typing import Optional
 import numpy as np
 
 from ..conventions.formulas import wrap_deg
-from .io import StreamError, read_table, write_table
+from .io import StreamError, read_table
 from .stream import ReferenceField
 
 ANGLE_COLUMNS = ("inc_deg", "azi_deg", "gtf_deg", "mtf_deg")
@@ -110,9 +110,18 @@ class SurveyResult:
         return pd.DataFrame(self.columns())
 
     def write(self, path) -> None:
+        from .io import TableWriter
+
+        with TableWriter(path) as out:
+            self.write_to(out)
+
+    def write_to(self, out) -> None:
+        """Append these rows to an open :class:`~nearbit.streams.io.TableWriter` (a result
+        written piece by piece is the same file as one written whole)."""
         cols = self.columns()
-        empty = [k for k, v in cols.items() if k not in ("time_s", "status") and np.asarray(v).dtype != object]
-        write_table(cols, path, empty_where_nan=empty)
+        masks = {k: ~np.isfinite(np.asarray(v, float)) for k, v in cols.items()
+                 if k not in ("time_s", "status") and np.asarray(v).dtype != object}
+        out.write(cols, masks)
 
 
 def read_result(path) -> SurveyResult:

@@ -27,6 +27,8 @@
  *     set to t after every sample so a later batch continues;
  *   - batch path (nb_kf2_batch, DepthFilter.batch): dt[k] = time[k] - time[k-1], the first
  *     row's from st->t_last when finite, else 0; st->t_last ends at time[n-1].
+ * dt is an nb_time (a difference of two nb_time stamps): the drilling-time clocks add it up
+ * in double in both builds; the filter arithmetic uses it as nb_real.
  *
  * Plain C99 in nb_real (nb_real.h), no heap, no static mutable data; the state is the
  * caller's and can be copied with memcpy. The drilling-time clocks are nb_time (double in

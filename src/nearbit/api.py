@@ -35,6 +35,24 @@ def process(
     return StreamProcessor(method, reference, accel_offset_m, config).process(stream)
 
 
+def process_blocks(blocks, method: str = DEFAULT_METHOD, reference: Optional[ReferenceField] = None,
+                   accel_offset_m=(0.0, 0.0), config=None):
+    """Survey angles for a stream handed as consecutive blocks (e.g. the blocks of
+    :func:`nearbit.streams.io.iter_stream`), in bounded memory whatever its length: yields
+    each block's rows in order; joined, they equal :func:`process` over the whole stream.
+    The real-time methods run block by block; ``nearbit-offline`` makes its passes over the
+    blocks (the backward pass over state spilled to a temporary folder)."""
+    if reference is None:
+        raise ValueError("a reference field is needed (total field, dip, declination)")
+    if method == "nearbit-offline":
+        from .fusion.smoother import process_offline_blocks
+
+        settings = _settings(method, config)
+        return process_offline_blocks((_clean(b, reference) for b in blocks), reference, accel_offset_m, settings)
+    runner = StreamProcessor(method, reference, accel_offset_m, config)
+    return (runner.process(b) for b in blocks)
+
+
 class StreamProcessor:
     """A real-time method run over a stream handed in consecutive pieces (blocks of a long
     file, packets of a live feed): ``process(piece)`` returns that piece's rows, and the

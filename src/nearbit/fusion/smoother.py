@@ -63,55 +63,221 @@ def fuse_two_filters(q_f, p_f, q_b, p_b):
 
 def process_offline(stream: SensorStream, reference: ReferenceField, accel_offset_m=(0.0, 0.0),
                     settings: PaperSettings | None = None) -> SurveyResult:
-    """Survey angles of recorded data with the forward-backward attitude smoother."""
+    """Survey angles of recorded data with the forward-backward attitude smoother (one
+    stream in memory: :func:`process_offline_blocks` over one block)."""
+    pieces = list(process_offline_blocks([stream], reference, accel_offset_m, settings))
+    return pieces[0] if len(pieces) == 1 else concat_results(pieces)
+
+
+def concat_results(pieces) -> SurveyResult:
+    """Consecutive pieces of one result joined into one."""
+    first = pieces[0]
+    md = None if all(p.md is None for p in pieces) else np.concatenate(
+        [p.md if p.md is not None else np.full(len(p), np.nan) for p in pieces])
+    return SurveyResult(
+        time=np.concatenate([p.time for p in pieces]), inc=np.concatenate([p.inc for p in pieces]),
+        azi=np.concatenate([p.azi for p in pieces]), gtf=np.concatenate([p.gtf for p in pieces]),
+        mtf=np.concatenate([p.mtf for p in pieces]), status=np.concatenate([p.status for p in pieces]), md=md,
+        method=first.method, reference=first.reference,
+        extra={k: np.concatenate([p.extra[k] for p in pieces]) for k in first.extra},
+    )
+
+
+class _Spill:
+    """Per-block arrays kept between the passes: in memory up to ``memory_bytes``, then in
+    .npy files of a private temporary folder (removed when the run ends), so a run of any
+    length holds a few blocks in memory, never the whole."""
+
+    def __init__(self, memory_bytes=256 << 20):
+        self.limit = memory_bytes
+        self.held = 0
+        self.mem = {}
+        self.dir = None
+
+    def put(self, k, name, arr):
+        arr = np.ascontiguousarray(arr)
+        if self.dir is None and self.held + arr.nbytes > self.limit:
+            import tempfile
+
+            self.dir = tempfile.TemporaryDirectory(prefix="nearbit-offline-")
+            for key, a in self.mem.items():  # everything goes to disk from here on
+                np.save(self._file(key), a)
+            self.mem.clear()
+            self.held = 0
+        if self.dir is None:
+            self.mem[(k, name)] = arr
+            self.held += arr.nbytes
+        else:
+            np.save(self._file((k, name)), arr)
+
+    def get(self, k, name):
+        if self.dir is None:
+            return self.mem[(k, name)]
+        return np.load(self._file((k, name)))
+
+    def _file(self, key):
+        from pathlib import Path
+
+        return Path(self.dir.name) / f"{key[0]}-{key[1]}.npy"
+
+    def close(self):
+        self.mem.clear()
+        if self.dir is not None:
+            self.dir.cleanup()
+            self.dir = None
+
+
+def process_offline_blocks(blocks, reference: ReferenceField, accel_offset_m=(0.0, 0.0),
+                           settings: PaperSettings | None = None, spill_memory_bytes=256 << 20):
+    """The forward-backward smoother over a stream handed as consecutive blocks (e.g.
+    :func:`nearbit.streams.io.iter_stream`), in bounded memory: yields the result block by
+    block, in order, identical to :func:`process_offline` over the whole stream (tested).
+
+    Three passes over the blocks: (1) forward as read: M8 and M3 (causal), the first
+    interference fit and the first dead axis; (2) backward, blocks in reverse order: M2 and KF1
+    on the reversed stream; (3) forward: M2 and KF1, fused per row with the backward pass, and
+    the rows written. What the passes hand on per row (the corrected readings, the backward
+    attitude and covariance) is spilled to a temporary folder once it exceeds
+    ``spill_memory_bytes``; the file is read once."""
     s = settings or PaperSettings.nearbit()
     pipe = PaperPipeline(reference, accel_offset_m, s)
-    t = stream.time
-    acc, mag, gyr = _usable(stream.acc, stream.mag, stream.gyr, stream.flags)
-    mag_c, corr, valid = pipe.magnetic.batch(t, mag, gyr[:, 2], (stream.flags & FLAG_GAP) != 0)
-    if valid.any() and not valid[0]:
-        # rows before the first fit: apply that fit (memory data know it)
-        k = int(np.argmax(valid))
-        ox, oy, sx, sy = corr[k]
-        early = np.arange(len(t)) < k
-        mag_c[early, 0] = (mag[early, 0] - ox) * sx
-        mag_c[early, 1] = (mag[early, 1] - oy) * sy
-        corr[early] = corr[k]
-        valid[early] = True
-    # a radial fluxgate found dead: KF1 must not use the fluxgates on those rows (as online)
-    dead = pipe.magnetic.dead_rows.copy()
-    if dead.any():
-        first = int(np.argmax(dead))
-        if not valid[:first].any():
-            # no live fit before it was found: the axis was dead from the start (memory data
-            # know it), its first revolutions too
-            dead[:first] = True
-        mag_c = np.where(dead[:, None], np.nan, mag_c)
-    acc_c = pipe.rotation.batch(acc, gyr, t)
-    gap = (stream.flags & FLAG_GAP) != 0
+    spill = _Spill(spill_memory_bytes)
+    try:
+        yield from _offline_passes(blocks, reference, s, pipe, spill)
+    finally:
+        spill.close()
 
-    # M2 as a pre-filter in each direction (it is causal: run it backward for the backward pass)
-    acc_f = FluxgateAssistedAccel(s.accel_assist).batch(acc_c, mag_c, gyr, t)
-    s = pipe.s  # the pipeline's copy (the reference's dip σ applied)
-    fwd = AttitudeEKF(pipe.m_n, reference.gravity, s.kf1)
+
+def _offline_passes(blocks, reference, s_given, pipe, spill):
+    # pass 1: forward as read -------------------------------------------------------------
+    n_blocks = 0
+    offset = 0
+    first_fit = None  # (global row, correction) of the first interference fit
+    first_dead = None  # global row where a radial axis was first found dead
+    md_known = []  # (time, md) of the first and last known depths
+    prev_known = []  # per block: the last known (time, md) before it (None)
+    carry = None
+    meta = None
+    for stream in blocks:
+        if len(stream) == 0:
+            continue
+        if meta is None:
+            meta = stream
+        t = stream.time
+        acc, mag, gyr = _usable(stream.acc, stream.mag, stream.gyr, stream.flags)
+        mag_c, corr, valid = pipe.magnetic.batch(t, mag, gyr[:, 2], (stream.flags & FLAG_GAP) != 0)
+        dead = pipe.magnetic.dead_rows.copy()
+        acc_c = pipe.rotation.batch(acc, gyr, t)
+        if first_fit is None and valid.any():
+            k = int(np.argmax(valid))
+            first_fit = (offset + k, corr[k].copy())
+        if first_dead is None and dead.any():
+            first_dead = offset + int(np.argmax(dead))
+        md = stream.md
+        prev_known.append(carry)
+        if md is not None and np.isfinite(md).any():
+            ok = np.flatnonzero(np.isfinite(md))
+            if not md_known:
+                md_known.append((t[ok[0]], md[ok[0]]))
+            md_known[1:] = [(t[ok[-1]], md[ok[-1]])]
+            carry = (t[ok[-1]], md[ok[-1]])
+        for name, arr in (("t", t), ("acc_c", acc_c), ("mag", mag[:, :2]), ("mag_c", mag_c), ("gyr", gyr),
+                          ("corr", corr), ("valid", valid), ("dead", dead), ("flags", stream.flags),
+                          ("md", np.full(len(t), np.nan) if md is None else md)):
+            spill.put(n_blocks, name, arr)
+        n_blocks += 1
+        offset += len(t)
+    if n_blocks == 0:
+        return
+    # rows before the first fit take that fit (memory data know it); a radial axis found dead
+    # with no live fit before it was dead from the start, its first revolutions too
+    dead_from_start = first_dead is not None and not (first_fit is not None and first_dead > 0)
+
+    def block(k, start):
+        b = {name: spill.get(k, name) for name in ("t", "acc_c", "mag_c", "gyr", "corr", "valid", "dead", "flags",
+                                                    "md")}
+        n = len(b["t"])
+        if first_fit is not None and first_fit[0] > start:
+            early = np.arange(start, start + n) < first_fit[0]
+            if early.any():
+                ox, oy, sx, sy = first_fit[1]
+                raw = spill.get(k, "mag")
+                b["mag_c"] = b["mag_c"].copy()
+                b["mag_c"][early, 0] = (raw[early, 0] - ox) * sx
+                b["mag_c"][early, 1] = (raw[early, 1] - oy) * sy
+                b["corr"] = b["corr"].copy()
+                b["corr"][early] = first_fit[1]
+                b["valid"] = b["valid"] | early
+        if first_dead is not None:
+            dead = b["dead"].copy()
+            if dead_from_start:
+                dead |= np.arange(start, start + n) < first_dead
+            b["dead"] = dead
+            if dead.any():
+                b["mag_c"] = np.where(dead[:, None], np.nan, b["mag_c"])
+        b["gap"] = (b["flags"] & FLAG_GAP) != 0
+        return b
+
+    starts = []
+    pos = 0
+    for k in range(n_blocks):
+        starts.append(pos)
+        pos += len(spill.get(k, "t"))
     # a change of the interference correction reopens KF1 as online (heading, toolface, the
     # axial bias, the disturbance tests); rows before the first fit already carry it
-    _, reopen = pipe._mag_state(corr, valid, gyr[:, 2])
-    q_f, p_f, st_f, _ = fwd.batch(t, gyr, acc_f, mag_c, acc_raw=acc_c, gap=gap, reopen=reopen)
-    # backward: reversed time, negated gyro; a gap flagged on row k (step k−1 → k) belongs to
-    # row k−1 in reverse order
-    r = slice(None, None, -1)
-    gap_b = np.zeros_like(gap)
-    gap_b[:-1] = gap[1:]
-    # likewise a correction that changed at row k changed between k − 1 and k
-    reopen_b = np.zeros_like(reopen)
-    reopen_b[:-1] = reopen[1:]
-    bwd = AttitudeEKF(pipe.m_n, reference.gravity, s.kf1)
-    acc_b = FluxgateAssistedAccel(s.accel_assist).batch(acc_c[r], mag_c[r], -gyr[r], -t[r])
-    q_b, p_b, st_b, _ = bwd.batch(-t[r], -gyr[r], acc_b, mag_c[r], acc_raw=acc_c[r], gap=gap_b[r],
-                                  reopen=reopen_b[r])
-    q_b, p_b, st_b = q_b[r], p_b[r], st_b[r]
+    for k in range(n_blocks):
+        b = block(k, starts[k])
+        _, reopen = pipe._mag_state(b["corr"], b["valid"], b["gyr"][:, 2])
+        spill.put(k, "reopen", reopen)
 
+    s = pipe.s  # the pipeline's copy (the reference's dip σ applied)
+    # pass 2: backward ------------------------------------------------------------------------
+    # reversed time, negated gyro; a gap flagged on row k (step k−1 → k) belongs to row k−1 in
+    # reverse order, and likewise a change of the correction at row k
+    bwd = AttitudeEKF(pipe.m_n, reference.gravity, s.kf1)
+    m2_b = FluxgateAssistedAccel(s_given.accel_assist)
+    r = slice(None, None, -1)
+    next_gap, next_reopen = False, False
+    next_known = [None] * n_blocks  # per block: the first known (time, md) after it
+    carry = None
+    for k in reversed(range(n_blocks)):
+        b = block(k, starts[k])
+        reopen = spill.get(k, "reopen")
+        gap_b = np.empty_like(b["gap"])
+        gap_b[:-1] = b["gap"][1:]
+        gap_b[-1] = next_gap
+        reopen_b = np.empty_like(reopen)
+        reopen_b[:-1] = reopen[1:]
+        reopen_b[-1] = next_reopen
+        next_gap, next_reopen = bool(b["gap"][0]), bool(reopen[0])
+        next_known[k] = carry
+        ok = np.flatnonzero(np.isfinite(b["md"]))
+        if len(ok):
+            carry = (b["t"][ok[0]], b["md"][ok[0]])
+        t, gyr = b["t"], b["gyr"]
+        acc_b = m2_b.batch(b["acc_c"][r], b["mag_c"][r], -gyr[r], -t[r])
+        q_b, p_b, st_b, _ = bwd.batch(-t[r], -gyr[r], acc_b, b["mag_c"][r], acc_raw=b["acc_c"][r], gap=gap_b[r],
+                                      reopen=reopen_b[r])
+        spill.put(k, "q_b", q_b[r])
+        spill.put(k, "p_b", p_b[r])
+        spill.put(k, "st_b", st_b[r].astype(str))
+
+    # pass 3: forward, fused, written ---------------------------------------------------------
+    fwd = AttitudeEKF(pipe.m_n, reference.gravity, s.kf1)
+    m2_f = FluxgateAssistedAccel(s_given.accel_assist)
+    for k in range(n_blocks):
+        b = block(k, starts[k])
+        t, gyr = b["t"], b["gyr"]
+        acc_f = m2_f.batch(b["acc_c"], b["mag_c"], gyr, t)
+        q_f, p_f, st_f, _ = fwd.batch(t, gyr, acc_f, b["mag_c"], acc_raw=b["acc_c"], gap=b["gap"],
+                                      reopen=spill.get(k, "reopen"))
+        q_b, p_b, st_b = spill.get(k, "q_b"), spill.get(k, "p_b"), spill.get(k, "st_b")
+        md = _depth(t, b["md"], md_known, prev_known[k], next_known[k])
+        yield _offline_rows(t, b, q_f, p_f, st_f, q_b, p_b, st_b, pipe, s, reference, md)
+
+
+def _offline_rows(t, b, q_f, p_f, st_f, q_b, p_b, st_b, pipe, s, reference, md):
+    """One block of the smoother's result from the two passes' estimates."""
     q, p = fuse_two_filters(q_f, p_f, q_b, p_b)
     inc, azi, gtf = angles_from_quat(q)
     hm = np.einsum("nji,j->ni", dcm_from_quat(q), pipe.m_n)
@@ -126,18 +292,19 @@ def process_offline(stream: SensorStream, reference: ReferenceField, accel_offse
                                                                         & (st_b != "no_heading"))
     no_heading = have & ~heading
     along &= ~no_heading
-
+    dead = b["dead"]
+    corr, valid = b["corr"], b["valid"]
     # a fluxgate reading either pass rejected as disturbed gave that pass no heading: say so
     disturbed = (st_f == "mag_disturbed") | (st_b == "mag_disturbed")
-    status = join_status(flag_reasons(stream.flags), np.where(~have, "no_estimate", ""),
+    status = join_status(flag_reasons(b["flags"]), np.where(~have, "no_estimate", ""),
                          np.where(have & disturbed, "mag_disturbed", ""), np.where(no_heading, "no_heading", ""),
                          np.where(have & vertical, "near_vertical", ""), np.where(have & along, "along_field", ""),
                          np.where(dead, "mag_dead_axis", ""))
     deg = np.degrees
-    res = SurveyResult(
+    return SurveyResult(
         time=t, inc=deg(inc), azi=np.where(vertical | no_heading, np.nan, deg(azi)),
-        gtf=np.where(vertical, np.nan, deg(gtf)), mtf=np.where(along | no_heading, np.nan, deg(mtf)), status=status, md=_depth(pipe, stream, inc), method="nearbit-offline",
-        reference=reference,
+        gtf=np.where(vertical, np.nan, deg(gtf)), mtf=np.where(along | no_heading, np.nan, deg(mtf)),
+        status=status, md=md, method="nearbit-offline", reference=reference,
         extra={
             "inc_sigma_deg": deg(sig[:, 0]), "azi_sigma_deg": deg(sig[:, 1]), "gtf_sigma_deg": deg(sig[:, 2]),
             "mtf_sigma_deg": deg(sig[:, 3]),
@@ -145,17 +312,21 @@ def process_offline(stream: SensorStream, reference: ReferenceField, accel_offse
             "mag_scale_y": corr[:, 3], "mag_corrected": valid.astype(np.int8),
         },
     )
-    return res
 
 
-def _depth(pipe, stream, inc):
+def _depth(t, md, md_known, before, after):
     """Measured depth for memory data: a known md channel interpolated linearly in time
-    between its samples (the depth tally is what the rig knows); NaN without one."""
-    if stream.md is None or not np.isfinite(stream.md).any():
+    between its samples (the depth tally is what the rig knows); NaN before the first and
+    after the last known depth, None without any. ``before``/``after``: the known (time, md)
+    nearest outside this block, which bracket its first and last rows."""
+    if not md_known:
         return None
-    md = stream.md
     ok = np.isfinite(md)
-    out = np.interp(stream.time, stream.time[ok], md[ok])
-    out[stream.time < stream.time[ok][0]] = np.nan
-    out[stream.time > stream.time[ok][-1]] = np.nan
+    xp = ([before[0]] if before else []) + list(t[ok]) + ([after[0]] if after else [])
+    fp = ([before[1]] if before else []) + list(md[ok]) + ([after[1]] if after else [])
+    if not xp:
+        return np.full(len(t), np.nan)
+    out = np.interp(t, np.asarray(xp, float), np.asarray(fp, float))
+    out[t < md_known[0][0]] = np.nan
+    out[t > md_known[-1][0]] = np.nan
     return out

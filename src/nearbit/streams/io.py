@@ -172,7 +172,9 @@ def _first_bad_cell(path: Path, column: str, names: list) -> str:
                 try:
                     float(cell)
                 except ValueError:
-                    return f"{path}: line {lineno}, column '{column}': non-numeric value '{cell[:40]}'"
+                    # a cell that a stray quote ran over several lines stays on one line here
+                    shown = cell[:40].replace("\r", "\\r").replace("\n", "\\n")
+                    return f"{path}: line {lineno}, column '{column}': non-numeric value '{shown}'"
         except csv.Error as exc:
             return _csv_error(path, reader, exc)
     return f"{path}: column '{column}' is not numeric"

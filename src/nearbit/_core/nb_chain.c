@@ -1,0 +1,243 @@
+/*
+ * nb_chain.c: the whole real-time chain (see nb_chain.h); the reference is
+ * nearbit.fusion.pipeline.PaperPipeline.batch with nearbit.api's screen before it.
+ */
+#include "nb_chain.h"
+
+#include <math.h>
+
+/* np.degrees: x * (180 / pi) */
+#define NB_R2D (NB_R(180.0) / NB_PI)
+
+static const char *const status_names[NB_CHAIN_NSTATUS] = {
+    "nan_reading", "saturated", "time_gap",       "outlier",     "warm_up",      "predicted",
+    "mag_disturbed", "no_heading", "near_vertical", "along_field", "trajectory_lag", "mag_dead_axis"};
+
+const char *nb_chain_status_name(int bit) {
+    return (bit >= 0 && bit < NB_CHAIN_NSTATUS) ? status_names[bit] : "";
+}
+
+void nb_chain_init(nb_chain_state *st, const nb_chain_settings *settings) {
+    static const nb_chain_settings defaults = NB_CHAIN_SETTINGS_DEFAULT;
+    const nb_chain_settings *s = settings ? settings : &defaults;
+    nb_m3_settings m3 = s->m3;
+    nb_kf1_settings kf1 = s->kf1;
+    double dip, dec, m_n[3];
+    nb_real m_n_r[3];
+    int i;
+
+    st->total = (nb_real)s->total_ut;
+    st->g = (nb_real)s->gravity;
+    nb_m8_init(&st->m8, &s->m8, st->total);
+    m3.offset_m[0] = (nb_real)s->accel_offset_m[0];
+    m3.offset_m[1] = (nb_real)s->accel_offset_m[1];
+    nb_m3_init(&st->m3, &m3);
+    nb_m2_init(&st->m2, &s->m2);
+    /* PaperPipeline.__init__: the reference's dip sigma (if it says one), and the triads'
+     * misalignment on top: hypot(dip sigma, mag_misalignment_deg) */
+    if (isfinite(s->dip_sigma_deg)) kf1.mag_dip_sigma_deg = s->dip_sigma_deg;
+    kf1.mag_dip_sigma_deg = hypot(kf1.mag_dip_sigma_deg, s->mag_misalignment_deg);
+    /* ReferenceField.ned_ut: F (cos t cos d, cos t sin d, sin t), t, d = radians(dip, decl) */
+    dip = s->dip_deg * (3.14159265358979323846 / 180.0);
+    dec = s->declination_deg * (3.14159265358979323846 / 180.0);
+    m_n[0] = s->total_ut * (cos(dip) * cos(dec));
+    m_n[1] = s->total_ut * (cos(dip) * sin(dec));
+    m_n[2] = s->total_ut * sin(dip);
+    for (i = 0; i < 3; ++i) st->m_n[i] = m_n_r[i] = (nb_real)m_n[i];
+    nb_kf1_init(&st->kf1, &kf1, m_n_r, st->g);
+    nb_kf2_init(&st->kf2, &s->kf2);
+    nb_stations_init(&st->stations, &s->kf3);
+    nb_toolface_init(&st->toolface, &s->toolface, (nb_real)s->dip_deg);
+    st->declination = (nb_real)dec;
+    st->tilt_floor = (nb_real)(s->accel_bias_ms2 / s->gravity);
+    st->rest_rpm = (nb_real)s->rest_rpm;
+    st->rest_var3 = (nb_real)(3.0 * ((s->rest_vibration_g * s->gravity) * (s->rest_vibration_g * s->gravity)));
+    st->reopen_thr = (nb_real)s->reopen_correction_ut;
+    st->min_rpm = s->m8.min_rpm;
+    st->gross_acc = (nb_real)(NB_CHAIN_GROSS_ACC_G * s->gravity);
+    st->gross_mag = (nb_real)(NB_CHAIN_GROSS_MAG_FACTOR * s->total_ut);
+    for (i = 0; i < 4; ++i) st->corr_prev[i] = NB_NAN;
+    st->t_prev = (nb_time)NAN;
+    st->have_corr_prev = 0;
+    st->md_known_ever = 0;
+    st->use_kf3 = s->use_kf3 != 0;
+    st->screen = s->screen != 0;
+    st->m8_off = s->m8.method == NB_M8_OFF;
+    st->m3_active = nb_m3_active(&st->m3);
+}
+
+static int finite3(const nb_real v[3]) { return nb_isfinite(v[0]) && nb_isfinite(v[1]) && nb_isfinite(v[2]); }
+
+static void set_nan3(nb_real v[3]) { v[0] = v[1] = v[2] = NB_NAN; }
+
+/* sqrt(sum of squares), as numpy's row norm (summed left to right) */
+static nb_real norm3(const nb_real v[3]) { return nb_sqrt(v[0] * v[0] + v[1] * v[1] + v[2] * v[2]); }
+
+static int zero3(const nb_real v[3]) { return v[0] == NB_R(0.0) && v[1] == NB_R(0.0) && v[2] == NB_R(0.0); }
+
+/* formulas.wrap_deg: [0, 360) */
+static nb_real wrap_deg(nb_real a) {
+    nb_real o = nb_mod(a, NB_R(360.0));
+    return o >= NB_R(360.0) ? NB_R(0.0) : o;
+}
+
+/* |w| in rpm, as the reference writes it: abs(w) * 60 / 2 pi */
+static nb_real rpm_of(nb_real w) { return nb_fabs(w) * NB_R(60.0) / NB_TWO_PI; }
+
+void nb_chain_step(nb_chain_state *st, const nb_chain_sample *in, nb_chain_row *out) {
+    nb_real acc[3], mag[3], gyr[3], mag_c[3], mag_k1[3], acc_c[3], acc_a[3];
+    nb_real corr[4], q[4], P[NB_KF1_NX * NB_KF1_NX], p3[9], vib[3], a4[4], sig[4];
+    nb_real inc1, azi1, gtf1, mtf1, inc3, azi3, gtf, mtf, azi, md_est, rop, md_out, wz, a_ax, vsum, v;
+    const nb_time t = in->t;
+    nb_time dt;
+    uint32_t flags = in->flags, status;
+    int i, j, valid, dead, gap, trusted, reopen, have, k1, no_heading, vertical = 0, along = 0, lag, rest;
+
+    for (i = 0; i < 3; ++i) {
+        acc[i] = in->acc[i];
+        mag[i] = in->mag[i];
+        gyr[i] = in->gyr[i];
+    }
+    /* api._flag_nonfinite and api.flag_gross_errors (a row already flagged an outlier has
+     * been screened: left as it is) */
+    if (st->screen && !(flags & NB_FLAG_OUTLIER)) {
+        const int fa = finite3(acc), fm = finite3(mag), fg = finite3(gyr);
+        int bad_acc, bad_mag, bad_gyr;
+        if (!(fa && fm && fg)) flags |= NB_FLAG_NAN;
+        bad_acc = fa && (norm3(acc) > st->gross_acc || zero3(acc));
+        bad_mag = fm && (norm3(mag) > st->gross_mag || zero3(mag));
+        bad_gyr = fg && (nb_fabs(gyr[0]) > (nb_real)NB_CHAIN_GROSS_GYRO_RAD_S ||
+                         nb_fabs(gyr[1]) > (nb_real)NB_CHAIN_GROSS_GYRO_RAD_S ||
+                         nb_fabs(gyr[2]) > (nb_real)NB_CHAIN_GROSS_GYRO_RAD_S);
+        if (bad_acc) set_nan3(acc);
+        if (bad_mag) set_nan3(mag);
+        if (bad_gyr) set_nan3(gyr);
+        if (bad_acc || bad_mag || bad_gyr) flags |= NB_FLAG_OUTLIER;
+    }
+    /* _usable: a row flagged NaN or saturated gives no accelerometer or fluxgate reading */
+    if (flags & (NB_FLAG_NAN | NB_FLAG_SATURATED)) {
+        set_nan3(acc);
+        set_nan3(mag);
+    }
+    for (i = 0; i < 3; ++i)
+        if (!nb_isfinite(gyr[i])) gyr[i] = NB_NAN;
+    gap = (flags & NB_FLAG_GAP) != 0;
+    wz = gyr[2];
+    /* every stage's batch: dt = t - t_prev, 0 on the first row */
+    dt = nb_isfinite(st->t_prev) ? t - st->t_prev : 0.0;
+
+    /* M8, then no fluxgates for M2 and KF1 while a radial axis is dead */
+    nb_m8_update(&st->m8, t, mag, wz, (nb_real)dt, gap, mag_c);
+    valid = nb_m8_correction(&st->m8, corr);
+    dead = nb_m8_dead(&st->m8) != 0;
+    for (i = 0; i < 3; ++i) mag_k1[i] = dead ? NB_NAN : mag_c[i];
+    /* M3 (the first row's dt is not used: the tracker starts there), M2 */
+    if (st->m3_active)
+        nb_m3_step(&st->m3, acc, gyr, (nb_real)dt, acc_c);
+    else
+        for (i = 0; i < 3; ++i) acc_c[i] = acc[i];
+    nb_m2_step(&st->m2, acc_c, mag_k1, gyr, (nb_real)dt, acc_a);
+
+    /* PaperPipeline._mag_state */
+    trusted = st->m8_off || valid || !(nb_isfinite(wz) && rpm_of(wz) >= st->min_rpm);
+    reopen = 0;
+    if (valid) {
+        const nb_real *p = st->corr_prev;
+        if (!st->have_corr_prev ||
+            (nb_fabs(corr[0] - p[0]) + nb_fabs(corr[1] - p[1]) +
+             st->total * (nb_fabs(corr[2] - p[2]) + nb_fabs(corr[3] - p[3]))) > st->reopen_thr) {
+            reopen = 1;
+            st->have_corr_prev = 1;
+            for (i = 0; i < 4; ++i) st->corr_prev[i] = corr[i];
+        }
+    }
+
+    /* KF1 */
+    if (reopen) nb_kf1_reopen(&st->kf1);
+    have = nb_kf1_update(&st->kf1, t, gyr, acc_a, mag_k1, acc_c, gap, trusted);
+    k1 = nb_kf1_status(&st->kf1);
+    if (have) {
+        nb_kf1_get_q(&st->kf1, q);
+        nb_kf1_get_P(&st->kf1, P);
+        for (i = 0; i < 3; ++i)
+            for (j = 0; j < 3; ++j) p3[3 * i + j] = P[NB_KF1_NX * i + j];
+        nb_kf1_get_vib(&st->kf1, vib);
+    } else {
+        for (i = 0; i < 4; ++i) q[i] = NB_NAN;
+        for (i = 0; i < 9; ++i) p3[i] = NB_NAN;
+        set_nan3(vib);
+    }
+
+    /* _finish: KF1's angles and their sigma */
+    nb_attitude_angles(q, st->m_n, a4);
+    inc1 = a4[0];
+    azi1 = a4[1];
+    gtf1 = a4[2];
+    mtf1 = a4[3];
+    nb_angle_sigmas(q, p3, st->m_n, NB_ANGLE_SIGMAS_EPS, st->tilt_floor, sig);
+
+    /* KF2 on a = g cos I - acc_z, at rest below rest_rpm with little vibration */
+    a_ax = st->g * nb_cos(inc1) - acc_c[2];
+    vsum = NB_R(0.0);
+    for (i = 0; i < 3; ++i) {
+        v = nb_isfinite(vib[i]) ? vib[i] : (nb_real)INFINITY;
+        vsum = i ? vsum + v : v;
+    }
+    rest = rpm_of(wz) < st->rest_rpm && vsum < st->rest_var3;
+    nb_kf2_step(&st->kf2, dt, a_ax, nb_isfinite(vib[2]) ? vib[2] : NB_R(1.0), in->md, rest, &md_est, &rop);
+    if (nb_isfinite(in->md)) st->md_known_ever = 1;
+    md_out = st->md_known_ever ? md_est : NB_NAN;
+
+    /* KF3 on stations (rows without a heading give none and keep KF1's inclination) */
+    no_heading = k1 == NB_KF1_NO_HEADING;
+    if (!st->use_kf3) {
+        inc3 = inc1;
+        azi3 = azi1;
+    } else {
+        nb_stations_step(&st->stations, t, md_out, no_heading ? NB_NAN : inc1, azi1, sig[0], sig[1], &inc3, &azi3);
+        if (no_heading) inc3 = inc1;
+    }
+
+    /* M7 */
+    nb_toolface_update(&st->toolface, inc3, nb_mod(azi3 - st->declination, NB_TWO_PI), mtf1, gtf1, sig[0], &gtf,
+                       &vertical, &along);
+    if (no_heading) along = 0;
+    if (no_heading && !vertical) gtf = gtf1;
+    mtf = (along || no_heading) ? NB_NAN : mtf1;
+    azi = (vertical || no_heading) ? NB_NAN : azi3;
+    lag = nb_fabs(inc3 - inc1) > NB_R(3.0) * sig[0] ||
+          (!vertical && !no_heading && nb_fabs(nb_mod(azi3 - azi1 + NB_PI, NB_TWO_PI) - NB_PI) > NB_R(3.0) * sig[1]);
+
+    /* the status: flag reasons, KF1's status, the row's tests (where KF1 is ok), dead axis */
+    status = flags & (NB_FLAG_NAN | NB_FLAG_SATURATED | NB_FLAG_GAP | NB_FLAG_OUTLIER);
+    switch (k1) {
+    case NB_KF1_OK:
+        if (vertical) status |= NB_CHAIN_ST_NEAR_VERTICAL;
+        if (along) status |= NB_CHAIN_ST_ALONG_FIELD;
+        if (lag) status |= NB_CHAIN_ST_TRAJECTORY_LAG;
+        break;
+    case NB_KF1_WARM_UP: status |= NB_CHAIN_ST_WARM_UP; break;
+    case NB_KF1_PREDICTED: status |= NB_CHAIN_ST_PREDICTED; break;
+    case NB_KF1_MAG_DISTURBED: status |= NB_CHAIN_ST_MAG_DISTURBED; break;
+    default: status |= NB_CHAIN_ST_NO_HEADING; break;
+    }
+    if (dead) status |= NB_CHAIN_ST_MAG_DEAD_AXIS;
+
+    /* _Rows.columns_deg */
+    out->t = t;
+    out->inc = inc3 * NB_R2D;
+    out->azi = azi * NB_R2D;
+    out->gtf = gtf * NB_R2D;
+    out->mtf = mtf * NB_R2D;
+    out->md = md_out;
+    for (i = 0; i < 4; ++i) out->sig[i] = sig[i] * NB_R2D;
+    out->inc1 = inc1 * NB_R2D;
+    out->azi1 = wrap_deg(azi1 * NB_R2D);
+    out->gtf1 = wrap_deg(gtf1 * NB_R2D);
+    out->rop = rop * NB_R(3600.0);
+    for (i = 0; i < 4; ++i) out->corr[i] = corr[i];
+    out->mag_corrected = valid != 0;
+    out->status = status;
+    out->flags = flags;
+    st->t_prev = t;
+}

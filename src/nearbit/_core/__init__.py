@@ -5,6 +5,12 @@ are the allocation-free core (firmware-ready), ``_kf1.c`` the thin CPython layer
 class stays the reference and the owner of the state: each call reads the object's attributes
 into a C struct, runs the core and writes the state back, so ``update`` and ``batch`` can be
 mixed freely on one object. ``HAVE_KF1`` says whether the extension was built.
+
+``_chain`` is the whole real-time chain (nearbit.fusion.pipeline.PaperPipeline, M8 -> M3 -> M2 ->
+KF1 -> KF2 -> KF3 -> M7, with the api's NaN / gross-error screen) in one C struct
+(``nb_chain.h``), linked with every stage's core; its ``Chain`` type owns that state.
+``HAVE_CHAIN`` says whether it was built; :func:`chain_status_strings` turns its status bit
+masks into the pipeline's status strings.
 """
 from __future__ import annotations
 
@@ -16,6 +22,13 @@ except ImportError:  # no compiler when installed: the pure-Python path serves
     _kf1 = None
 
 HAVE_KF1 = _kf1 is not None
+
+try:
+    from . import _chain
+except ImportError:  # not built: PaperPipeline runs its Python stages
+    _chain = None
+
+HAVE_CHAIN = _chain is not None
 
 #: status codes of the C core, indexed as the strings AttitudeEKF uses
 KF1_STATUS = np.array(["warm_up", "ok", "predicted", "mag_disturbed", "no_heading"], dtype=object)
@@ -67,3 +80,18 @@ def kf1_sizeof_state() -> int:
 def kf1_sizeof_settings() -> int:
     """Bytes of nb_kf1_settings."""
     return _kf1.sizeof_settings()
+
+
+def chain_status_strings(codes) -> np.ndarray:
+    """The chain's status bit masks (n,) as the pipeline's strings: the reasons of the set bits
+    in bit order (STATUS_NAMES: flag reasons, KF1's status, near_vertical, along_field,
+    trajectory_lag, mag_dead_axis) joined by '+', 'ok' where none is set (the same strings,
+    in the same order, as _Rows.status with join_status and flag_reasons)."""
+    codes = np.asarray(codes)
+    names = _chain.STATUS_NAMES
+    uniq, inverse = np.unique(codes, return_inverse=True)
+    text = np.empty(len(uniq), dtype=object)
+    for j, c in enumerate(uniq.tolist()):
+        parts = [names[i] for i in range(len(names)) if (c >> i) & 1]
+        text[j] = "+".join(parts) if parts else "ok"
+    return text[inverse.reshape(codes.shape)] if len(uniq) else np.empty(codes.shape, dtype=object)

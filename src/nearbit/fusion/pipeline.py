@@ -12,14 +12,31 @@ arrays; every stage is causal and feeds only forward, so running the stages' bat
 the other equals running the whole chain sample by sample (tested), and the chain runs in
 real time. Settings come from :class:`PaperSettings` (TOML table ``[paper]`` with sub-tables
 ``magnetic``, ``rotation``, ``accel_assist``, ``kf1``, ``kf2``, ``kf3``, ``toolface``).
+
+The compiled chain: when ``nearbit._core._chain`` was built and NEARBIT_PURE_PYTHON is not set
+(the switch KF1 uses), ``PaperPipeline.batch`` and ``update`` run on one C ``Chain`` object
+(nb_chain.h: every stage's core in one struct), so they mix and chunks equal one batch; the
+Python stages below stay the reference and run otherwise (tests/test_core_chain.py holds the
+two together). The chain also runs nearbit.api's screen (NaN rows flagged, gross errors set to
+NaN and flagged 'outlier') inside each step, as a firmware must; on a stream the api has
+already screened this changes nothing (a row flagged 'outlier' is taken as screened). The
+chain follows the batch path's time steps (dt = t - t_prev, 0 on the first row): for repeated
+or backward times the Python per-sample ``update`` (which takes 1e-3 s or 0 there) differs from
+the Python ``batch``, and the chain gives the batch's rows for both. The Python stage objects
+(``magnetic``, ``kf1``, ...) are kept for the offline smoother and for direct use; on the chain
+they are not advanced by ``batch``/``update``. A pipeline decides at its first call which path
+it runs and keeps it; it runs the Python path if a reference function of this module was
+replaced (instrumented, e.g. by a test recording its inputs).
 """
 from __future__ import annotations
 
 import copy
+import os
 from dataclasses import dataclass, field, fields
 
 import numpy as np
 
+from .._core import HAVE_CHAIN, _chain, chain_status_strings
 from ..config import ConfigError
 from ..conventions.formulas import wrap_deg
 from ..conventions.rotations import angles_from_quat, dcm_from_quat
@@ -305,6 +322,10 @@ class PaperPipeline:
         # a copy: the offset (and any stage's use) must not change the caller's settings
         self.s = copy.deepcopy(settings) if settings is not None else PaperSettings()
         self.s.rotation.offset_m = tuple(accel_offset_m)
+        # the settings as given (before the reference's dip σ is folded in): the chain's input
+        self._given = copy.deepcopy(self.s)
+        self._path = None  # 'chain' or 'python', fixed at the first batch or update
+        self._chain = None
         self.m_n = reference.ned_ut()
         self.magnetic = MagneticInterferenceCorrector(reference.total_ut, self.s.magnetic)
         self.rotation = RotationCompensator(self.s.rotation)
@@ -324,6 +345,12 @@ class PaperPipeline:
     # per-sample path -----------------------------------------------------------------
     def update(self, t, acc, mag, gyr, md=np.nan, flags=0):
         """One sample; returns a dict of the row's outputs (angles in degrees)."""
+        chain = self._compiled()
+        if chain is not None:
+            r = chain.update(t, acc, mag, gyr, md, int(flags))
+            out = {"time_s": r[0], "status": _status_text(r[-1])}
+            out.update(zip(_chain.COLUMNS, r[1:-1]))
+            return out
         acc, mag, gyr = _usable(np.asarray(acc, float), np.asarray(mag, float), np.asarray(gyr, float), flags)
         dt = 0.0 if not np.isfinite(self._t_prev) else t - self._t_prev
         self._t_prev = t
@@ -350,6 +377,10 @@ class PaperPipeline:
 
     # batch path ----------------------------------------------------------------------
     def batch(self, stream: SensorStream) -> SurveyResult:
+        chain = self._compiled()
+        if chain is not None:
+            cols, status = chain.batch(stream.time, stream.acc, stream.mag, stream.gyr, stream.md, stream.flags)
+            return _chain_result(stream.time, dict(zip(_chain.COLUMNS, cols)), chain_status_strings(status), self.ref)
         t = stream.time
         acc, mag, gyr = _usable(stream.acc, stream.mag, stream.gyr, stream.flags)
         mag_c, corr, corr_valid = self.magnetic.batch(t, mag, gyr[:, 2], (stream.flags & FLAG_GAP) != 0)
@@ -369,6 +400,14 @@ class PaperPipeline:
             # the per-sample path continues from here
             self._t_prev = self._t_kf2 = float(t[-1])
         return out.result(self.ref)
+
+    def _compiled(self):
+        """The Chain this pipeline runs on, or None for the Python stages (decided once)."""
+        if self._path is None:
+            self._path = "chain" if _use_chain() else "python"
+            if self._path == "chain":
+                self._chain = _chain.Chain(self._given, self.ref, self._given.rotation.offset_m)
+        return self._chain
 
     def _mag_state(self, corr, valid, omega_z):
         """Per row: may KF1 trust the fluxgates (a correction exists, or the tool is not
@@ -528,7 +567,49 @@ class _Rows:
         )
 
 
+def _chain_result(time, cols, status, ref) -> SurveyResult:
+    """The chain's columns as the SurveyResult _Rows.result builds."""
+    cols["mag_corrected"] = cols["mag_corrected"].astype(np.int8)
+    extra = {k: v for k, v in cols.items() if k not in ("inc_deg", "azi_deg", "gtf_deg", "mtf_deg", "md_m")}
+    md = cols["md_m"]
+    return SurveyResult(
+        time=np.atleast_1d(np.asarray(time, float)), inc=cols["inc_deg"], azi=cols["azi_deg"], gtf=cols["gtf_deg"],
+        mtf=cols["mtf_deg"], status=status, md=None if not np.isfinite(md).any() else md, method="paper",
+        reference=ref, extra=extra,
+    )
+
+
+_STATUS_TEXT: dict = {}
+
+
+def _status_text(code: int) -> str:
+    text = _STATUS_TEXT.get(code)
+    if text is None:
+        text = _STATUS_TEXT[code] = str(chain_status_strings(np.array([code]))[0])
+    return text
+
+
+def _use_chain() -> bool:
+    """The compiled chain runs when it was built, NEARBIT_PURE_PYTHON is not set to a non-empty
+    value, and this module's reference code is the code the chain is a port of (not replaced
+    by an instrumented copy)."""
+    if not HAVE_CHAIN or os.environ.get("NEARBIT_PURE_PYTHON"):
+        return False
+    g = globals()
+    return all(g.get(name) is obj for name, obj in _REFERENCE_FUNCS.items()) and all(
+        getattr(cls, name) is obj for (cls, name), obj in _REFERENCE_METHODS.items())
+
+
 def process_paper(stream: SensorStream, reference: ReferenceField, accel_offset_m=(0.0, 0.0),
                   settings: PaperSettings | None = None) -> SurveyResult:
     """Run the paper pipeline over a whole stream (batch path)."""
     return PaperPipeline(reference, accel_offset_m, settings).batch(stream)
+
+
+#: the reference code the compiled chain ports (see _use_chain)
+_REFERENCE_FUNCS = {name: globals()[name] for name in (
+    "angle_sigmas", "dynamic_toolface", "angles_from_quat", "dcm_from_quat", "extrapolate_arc", "angles_of", "axis",
+    "_usable", "join_status", "flag_reasons")}
+_REFERENCE_METHODS = {(cls, name): getattr(cls, name) for cls, names in (
+    (StationDriver, ("batch", "update", "_advance")), (PaperPipeline, ("_finish", "_mag_state")),
+    (_Rows, ("status", "columns_deg"))) for name in names}

@@ -44,13 +44,28 @@ def process_blocks(blocks, method: str = DEFAULT_METHOD, reference: Optional[Ref
     blocks (the backward pass over state spilled to a temporary folder)."""
     if reference is None:
         raise ValueError("a reference field is needed (total field, dip, declination)")
+    pieces = (_clean(p, reference) for b in blocks for p in _pieces(b, PIECE_ROWS))
     if method == "nearbit-offline":
         from .fusion.smoother import process_offline_blocks
 
         settings = _settings(method, config)
-        return process_offline_blocks((_clean(b, reference) for b in blocks), reference, accel_offset_m, settings)
+        return process_offline_blocks(pieces, reference, accel_offset_m, settings)
     runner = StreamProcessor(method, reference, accel_offset_m, config)
-    return (runner.process(b) for b in blocks)
+    return (runner.process(p) for p in pieces)
+
+
+#: rows the methods compute at a time in :func:`process_blocks` (their per-row intermediates
+#: are about 1 KB a row in the Python stages)
+PIECE_ROWS = 1 << 15
+
+
+def _pieces(stream: SensorStream, rows: int):
+    """A stream as consecutive slices of at most ``rows`` rows."""
+    if len(stream) <= rows:
+        yield stream
+        return
+    for i in range(0, len(stream), rows):
+        yield stream.slice(i, i + rows)
 
 
 class StreamProcessor:

@@ -36,12 +36,13 @@ GAP_FACTOR = 2.5
 #: with a full-scale range given, a reading within this fraction of it is saturated: an ADC's
 #: top code sits up to one LSB below the nominal range (a 12-bit ±FS converter: 5e-4 FS)
 SATURATION_REL_TOL = 1e-3
-#: rows per block of a stream read block by block (1.5 h at 100 Hz, about 40 MB of readings):
+#: rows per block of a stream read block by block (22 min at 100 Hz, 10 MB of readings):
 #: the unit of what is judged over many rows (see :func:`iter_stream`) and of the chunked
 #: processing, so memory stays flat whatever the file's length
-BLOCK_ROWS = 1 << 19
-#: bytes pyarrow's CSV reader parses at a time
-CSV_BLOCK_BYTES = 16 << 20
+BLOCK_ROWS = 1 << 17
+#: bytes pyarrow's CSV reader parses at a time (larger blocks read no faster here and hold
+#: several times their size in the reader's threads: 16 MiB held 280 MB, 1 MiB 110 MB)
+CSV_BLOCK_BYTES = 1 << 20
 
 
 class StreamError(ValueError):
@@ -283,34 +284,40 @@ def _parquet_batches(path: Path):
 
 def _blocks_of(batches, rows: int):
     """Re-cut record batches into column dicts (float64 numpy) of exactly ``rows`` rows (the
-    last one shorter), whatever sizes the reader chose."""
+    last one shorter), whatever sizes the reader chose; each batch becomes numpy at once, so
+    the reader's own buffers are freed as it goes."""
     import pyarrow as pa
 
     pending, n_pending = [], 0
 
-    def cut(tables, n):
-        t = pa.Table.from_batches(tables) if tables and isinstance(tables[0], pa.RecordBatch) else pa.concat_tables(tables)
-        head, rest = t.slice(0, n), t.slice(n)
+    def numbers(batch):
         cols = {}
-        for c in head.column_names:
+        for c, arr in zip(batch.schema.names, batch.columns):
             try:
-                cols[c] = head.column(c).to_numpy(zero_copy_only=False).astype(float)
+                cols[c] = arr.to_numpy(zero_copy_only=False).astype(float)
             except (TypeError, ValueError, pa.ArrowException):
                 raise StreamError(f"column '{c}' is not numeric") from None
-        return cols, rest
+        return cols
+
+    def cut(n):
+        nonlocal pending, n_pending
+        names = list(pending[0])
+        joined = {c: np.concatenate([p[c] for p in pending]) if len(pending) > 1 else pending[0][c] for c in names}
+        head = {c: joined[c][:n] for c in names}
+        rest = {c: joined[c][n:] for c in names}
+        n_pending -= n
+        pending = [rest] if n_pending else []
+        return head
 
     for b in batches:
         if b.num_rows == 0:
             continue
-        pending.append(pa.Table.from_batches([b]))
+        pending.append(numbers(b))
         n_pending += b.num_rows
         while n_pending >= rows:
-            cols, rest = cut(pending, rows)
-            yield cols
-            pending, n_pending = ([rest] if rest.num_rows else []), rest.num_rows
+            yield cut(rows)
     if n_pending:
-        cols, _ = cut(pending, n_pending)
-        yield cols
+        yield cut(n_pending)
 
 
 def read_stream(

@@ -21,6 +21,9 @@ between stations in time); GTF and MTF come from the smoothed attitude.
 """
 from __future__ import annotations
 
+import dataclasses
+import os
+
 import numpy as np
 
 from ..conventions.rotations import angles_from_quat, dcm_from_quat, quat_from_rotvec, quat_multiply, \
@@ -148,7 +151,42 @@ def process_offline_blocks(blocks, reference: ReferenceField, accel_offset_m=(0.
         spill.close()
 
 
+def _compiled_stages():
+    """The compiled M8 and M3/M2 cores (nearbit._core._m8, _prefilter) when they were built
+    and NEARBIT_PURE_PYTHON is not set; else None (the Python stages run). They follow the
+    Python stages to rounding (tests/test_core_m8.py, test_core_prefilter.py)."""
+    if os.environ.get("NEARBIT_PURE_PYTHON"):
+        return None
+    try:
+        from .._core import _m8, _prefilter
+    except ImportError:
+        return None
+    return _m8, _prefilter
+
+
+class _Stages:
+    """M8, M3 and M2 for the smoother's passes: the compiled cores where built, the Python
+    stages otherwise (same calls, same numbers to rounding)."""
+
+    def __init__(self, pipe, s_given):
+        core = _compiled_stages()
+        self.accel_assist = s_given.accel_assist
+        self._core = core
+        if core is None:
+            self.magnetic, self.rotation = pipe.magnetic, pipe.rotation
+            return
+        m8, pre = core
+        self.magnetic = m8.MagneticCorrector(pipe.ref.total_ut, **dataclasses.asdict(pipe.s.magnetic))
+        self.rotation = pre.RotationCompensator(pipe.s.rotation)
+
+    def assist(self):
+        if self._core is None:
+            return FluxgateAssistedAccel(self.accel_assist)
+        return self._core[1].FluxgateAssistedAccel(self.accel_assist)
+
+
 def _offline_passes(blocks, reference, s_given, pipe, spill):
+    stages = _Stages(pipe, s_given)
     # pass 1: forward as read -------------------------------------------------------------
     n_blocks = 0
     offset = 0
@@ -165,9 +203,9 @@ def _offline_passes(blocks, reference, s_given, pipe, spill):
             meta = stream
         t = stream.time
         acc, mag, gyr = _usable(stream.acc, stream.mag, stream.gyr, stream.flags)
-        mag_c, corr, valid = pipe.magnetic.batch(t, mag, gyr[:, 2], (stream.flags & FLAG_GAP) != 0)
-        dead = pipe.magnetic.dead_rows.copy()
-        acc_c = pipe.rotation.batch(acc, gyr, t)
+        mag_c, corr, valid = stages.magnetic.batch(t, mag, gyr[:, 2], (stream.flags & FLAG_GAP) != 0)
+        dead = np.array(stages.magnetic.dead_rows, bool)
+        acc_c = stages.rotation.batch(acc, gyr, t)
         if first_fit is None and valid.any():
             k = int(np.argmax(valid))
             first_fit = (offset + k, corr[k].copy())
@@ -235,7 +273,7 @@ def _offline_passes(blocks, reference, s_given, pipe, spill):
     # reversed time, negated gyro; a gap flagged on row k (step k−1 → k) belongs to row k−1 in
     # reverse order, and likewise a change of the correction at row k
     bwd = AttitudeEKF(pipe.m_n, reference.gravity, s.kf1)
-    m2_b = FluxgateAssistedAccel(s_given.accel_assist)
+    m2_b = stages.assist()
     r = slice(None, None, -1)
     next_gap, next_reopen = False, False
     next_known = [None] * n_blocks  # per block: the first known (time, md) after it
@@ -264,7 +302,7 @@ def _offline_passes(blocks, reference, s_given, pipe, spill):
 
     # pass 3: forward, fused, written ---------------------------------------------------------
     fwd = AttitudeEKF(pipe.m_n, reference.gravity, s.kf1)
-    m2_f = FluxgateAssistedAccel(s_given.accel_assist)
+    m2_f = stages.assist()
     for k in range(n_blocks):
         b = block(k, starts[k])
         t, gyr = b["t"], b["gyr"]

@@ -25,6 +25,7 @@ EXTENSIONS = {
     "_prefilter": ["nb_m3.c", "nb_m2.c", "nb_kf2.c"],
     "_kf3": ["nb_kf3.c"],
     "_angles": ["nb_angles.c"],
+    "_smoother": ["nb_smoother.c", "nb_angles.c", "nb_kf1.c", "nb_m2.c"],
     "_chain": ["nb_chain.c", "nb_kf1.c", "nb_m8.c", "nb_m3.c", "nb_m2.c", "nb_kf2.c", "nb_kf3.c", "nb_angles.c"],
 }
 

@@ -18,6 +18,14 @@ first fit (in memory data it is known). M2 pre-filters the accelerometers in eac
 (forward for the forward pass, backward for the backward one); KF3 is not needed (the
 smoothed attitude already uses every sample; the constant-curvature model adds nothing
 between stations in time); GTF and MTF come from the smoothed attitude.
+
+The compiled path: where ``nearbit._core._smoother`` was built and NEARBIT_PURE_PYTHON is not
+set, passes 2 and 3 run their M2 + KF1 loops in C (``Pass``, owning its nb_m2 and nb_kf1
+state: the backward pass reverses and negates inside), pass 3's rows (the fusion, angles,
+MTF, their σ, the near-vertical and along-field tests and the statuses) are ``Smoother``'s
+(nb_smoother.h), and the reopen rows are found by :func:`_reopen_rows` (only rows where the
+correction changed can reopen). The Python code stays the reference; tests/test_core_smoother.py
+holds the two together.
 """
 from __future__ import annotations
 
@@ -185,8 +193,56 @@ class _Stages:
         return self._core[1].FluxgateAssistedAccel(self.accel_assist)
 
 
+def _compiled_smoother():
+    """nearbit._core._smoother when it was built and NEARBIT_PURE_PYTHON is not set; else None."""
+    if os.environ.get("NEARBIT_PURE_PYTHON"):
+        return None
+    try:
+        from .._core import _smoother
+    except ImportError:
+        return None
+    return _smoother
+
+
+def _reopen_rows(pipe, corr, valid):
+    """The reopen rows of ``pipe._mag_state(corr, valid, ...)``, identically, advancing
+    ``pipe._corr_prev`` as it does: a row can reopen only where it is valid and the
+    correction differs from the row before (or the row before was not valid, or it is the
+    call's first row); elsewhere the change against the last reopened correction is the row
+    before's, which did not reopen or set it. Only those rows are tested, in order."""
+    thr = pipe.s.reopen_correction_ut
+    n = len(valid)
+    reopen = np.zeros(n, bool)
+    if n == 0:
+        return reopen
+    if not thr >= 0.0:  # the argument above needs a change of 0 not to reopen
+        return pipe._mag_state(corr, valid, np.zeros(n))[1]
+    valid = np.asarray(valid, bool)
+    cand = valid.copy()
+    cand[1:] &= ~valid[:-1] | (corr[1:] != corr[:-1]).any(axis=1)
+    total = pipe.ref.total_ut
+    for k in np.flatnonzero(cand).tolist():
+        prev = pipe._corr_prev
+        if prev is None or (abs(corr[k, 0] - prev[0]) + abs(corr[k, 1] - prev[1])
+                            + total * (abs(corr[k, 2] - prev[2]) + abs(corr[k, 3] - prev[3]))) > thr:
+            reopen[k] = True
+            pipe._corr_prev = corr[k].copy()
+    return reopen
+
+
+def _status_text(codes, names):
+    """Status bit masks (n,) as '+'-joined reason strings in bit order, 'ok' where none."""
+    uniq, inverse = np.unique(codes, return_inverse=True)
+    text = np.empty(len(uniq), dtype=object)
+    for j, c in enumerate(uniq.tolist()):
+        parts = [names[i] for i in range(len(names)) if (c >> i) & 1]
+        text[j] = "+".join(parts) if parts else "ok"
+    return text[inverse.reshape(codes.shape)] if len(uniq) else np.empty(codes.shape, dtype=object)
+
+
 def _offline_passes(blocks, reference, s_given, pipe, spill):
     stages = _Stages(pipe, s_given)
+    core = _compiled_smoother()
     # pass 1: forward as read -------------------------------------------------------------
     n_blocks = 0
     offset = 0
@@ -265,15 +321,21 @@ def _offline_passes(blocks, reference, s_given, pipe, spill):
     # axial bias, the disturbance tests); rows before the first fit already carry it
     for k in range(n_blocks):
         b = block(k, starts[k])
-        _, reopen = pipe._mag_state(b["corr"], b["valid"], b["gyr"][:, 2])
+        if core is None:
+            _, reopen = pipe._mag_state(b["corr"], b["valid"], b["gyr"][:, 2])
+        else:
+            reopen = _reopen_rows(pipe, b["corr"], b["valid"])
         spill.put(k, "reopen", reopen)
 
     s = pipe.s  # the pipeline's copy (the reference's dip σ applied)
     # pass 2: backward ------------------------------------------------------------------------
     # reversed time, negated gyro; a gap flagged on row k (step k−1 → k) belongs to row k−1 in
     # reverse order, and likewise a change of the correction at row k
-    bwd = AttitudeEKF(pipe.m_n, reference.gravity, s.kf1)
-    m2_b = stages.assist()
+    if core is None:
+        bwd = AttitudeEKF(pipe.m_n, reference.gravity, s.kf1)
+        m2_b = stages.assist()
+    else:
+        bwd = core.Pass(pipe.m_n, reference.gravity, s.kf1, s_given.accel_assist)
     r = slice(None, None, -1)
     next_gap, next_reopen = False, False
     next_known = [None] * n_blocks  # per block: the first known (time, md) after it
@@ -293,6 +355,12 @@ def _offline_passes(blocks, reference, s_given, pipe, spill):
         if len(ok):
             carry = (b["t"][ok[0]], b["md"][ok[0]])
         t, gyr = b["t"], b["gyr"]
+        if core is not None:
+            q_b, p_b, st_b = _core_pass(bwd, b, gap_b, reopen_b, reverse=True)
+            spill.put(k, "q_b", q_b)
+            spill.put(k, "p_b", p_b)
+            spill.put(k, "st_b", st_b)
+            continue
         acc_b = m2_b.batch(b["acc_c"][r], b["mag_c"][r], -gyr[r], -t[r])
         q_b, p_b, st_b, _ = bwd.batch(-t[r], -gyr[r], acc_b, b["mag_c"][r], acc_raw=b["acc_c"][r], gap=gap_b[r],
                                       reopen=reopen_b[r])
@@ -301,6 +369,22 @@ def _offline_passes(blocks, reference, s_given, pipe, spill):
         spill.put(k, "st_b", st_b[r].astype(str))
 
     # pass 3: forward, fused, written ---------------------------------------------------------
+    if core is not None:
+        fwd = core.Pass(pipe.m_n, reference.gravity, s.kf1, s_given.accel_assist)
+        rows = core.Smoother(pipe.m_n, reference.gravity, s.accel_bias_ms2, reference.dip_deg,
+                             reference.declination_deg, s.toolface.vertical_inc_deg, s.toolface.along_field_deg)
+        for k in range(n_blocks):
+            b = block(k, starts[k])
+            t = b["t"]
+            q_f, p_f, st_f = _core_pass(fwd, b, b["gap"], spill.get(k, "reopen"), reverse=False)
+            n = len(t)
+            out = np.empty((8, n))
+            codes = np.empty(n, np.uint32)
+            rows.batch(q_f, p_f, st_f, spill.get(k, "q_b"), spill.get(k, "p_b"), spill.get(k, "st_b"),
+                       np.ascontiguousarray(b["flags"], np.uint8), np.ascontiguousarray(b["dead"], bool), out, codes)
+            md = _depth(t, b["md"], md_known, prev_known[k], next_known[k])
+            yield _core_result(t, b, out, _status_text(codes, core.STATUS_NAMES), reference, md)
+        return
     fwd = AttitudeEKF(pipe.m_n, reference.gravity, s.kf1)
     m2_f = stages.assist()
     for k in range(n_blocks):
@@ -312,6 +396,36 @@ def _offline_passes(blocks, reference, s_given, pipe, spill):
         q_b, p_b, st_b = spill.get(k, "q_b"), spill.get(k, "p_b"), spill.get(k, "st_b")
         md = _depth(t, b["md"], md_known, prev_known[k], next_known[k])
         yield _offline_rows(t, b, q_f, p_f, st_f, q_b, p_b, st_b, pipe, s, reference, md)
+
+
+def _core_pass(flt, b, gap, reopen, reverse):
+    """One block through a compiled Pass (M2 then KF1; reverse: the backward pass, rows from
+    last to first with time and gyro negated, gap/reopen the reversed stream's per original
+    row). Returns q (n, 4), P (n, 3, 3) (NaN where no estimate) and KF1's status codes (n,)
+    int8, at the original rows."""
+    n = len(b["t"])
+    q = np.empty((n, 4))
+    p = np.empty((n, 3, 3))
+    st = np.empty(n, np.int8)
+    c64 = np.ascontiguousarray
+    flt.batch(c64(b["t"], float), c64(b["acc_c"], float), c64(b["mag_c"], float), c64(b["gyr"], float),
+              c64(gap, bool), c64(reopen, bool), q, p, st, reverse)
+    return q, p, st
+
+
+def _core_result(t, b, out, status, reference, md):
+    """A block of the smoother's result from the compiled rows (out: (8, n), the columns
+    _offline_rows computes, in degrees)."""
+    corr, valid = b["corr"], b["valid"]
+    return SurveyResult(
+        time=t, inc=out[0], azi=out[1], gtf=out[2], mtf=out[3], status=status, md=md, method="nearbit-offline",
+        reference=reference,
+        extra={
+            "inc_sigma_deg": out[4], "azi_sigma_deg": out[5], "gtf_sigma_deg": out[6], "mtf_sigma_deg": out[7],
+            "mag_offset_x_ut": corr[:, 0], "mag_offset_y_ut": corr[:, 1], "mag_scale_x": corr[:, 2],
+            "mag_scale_y": corr[:, 3], "mag_corrected": valid.astype(np.int8),
+        },
+    )
 
 
 def _offline_rows(t, b, q_f, p_f, st_f, q_b, p_b, st_b, pipe, s, reference, md):

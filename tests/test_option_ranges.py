@@ -116,8 +116,9 @@ class _NoBar:
 
 def test_result_and_json_are_both_or_neither(tmp_path, monkeypatch):
     import json as _json
+    import os
 
-    from nearbit.cli import main as climain
+    from nearbit.cli import commands as climain
     from nearbit.cli.errors import UserError
 
     out = tmp_path / "r.csv"
@@ -127,7 +128,7 @@ def test_result_and_json_are_both_or_neither(tmp_path, monkeypatch):
     lines = out.read_text().splitlines()
     assert len(lines) == 7 and lines[0].startswith('"time_s","inc_deg","azi_deg"') and lines[1].startswith("0,10,,5,6")
 
-    real = climain.os.replace
+    real = os.replace
 
     def broken(src, dst):
         if str(dst).endswith(".json"):
@@ -135,7 +136,7 @@ def test_result_and_json_are_both_or_neither(tmp_path, monkeypatch):
         return real(src, dst)
 
     out2 = tmp_path / "s.csv"
-    monkeypatch.setattr(climain.os, "replace", broken)
+    monkeypatch.setattr(os, "replace", broken)
     monkeypatch.setattr("nearbit.streams.io.os.replace", broken)
     from nearbit.streams.io import StreamError
 
@@ -157,7 +158,7 @@ def test_result_and_json_are_both_or_neither(tmp_path, monkeypatch):
 def test_a_stale_temporary_or_a_folder_in_its_place_is_not_in_the_way(tmp_path):
     # before: a folder named like the old fixed temporary (.RESULT.json.partial) ended in a
     # traceback; the temporaries' names are now unique
-    from nearbit.cli import main as climain
+    from nearbit.cli import commands as climain
 
     (tmp_path / ".r.json.partial").mkdir()
     (tmp_path / ".r.csv.partial").write_text("stale")

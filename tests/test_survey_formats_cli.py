@@ -8,7 +8,8 @@ from click.testing import CliRunner
 from nearbit.cli.main import cli
 from nearbit.streams.io import StreamError, write_table
 from nearbit.survey.las import read_las_stations, write_las_stations
-from nearbit.survey.stations import Stations, read_stations
+from nearbit.survey.formats import read_stations
+from nearbit.survey.stations import Stations
 from nearbit.survey.trajectory import TieIn, minimum_curvature
 from nearbit.survey.witsml import read_trajectory, write_trajectory
 

@@ -15,7 +15,8 @@ from hypothesis import strategies as st  # noqa: E402
 
 from nearbit.streams.io import StreamError, write_table  # noqa: E402
 from nearbit.survey.las import write_las_stations  # noqa: E402
-from nearbit.survey.stations import Stations, read_stations  # noqa: E402
+from nearbit.survey.formats import read_stations  # noqa: E402
+from nearbit.survey.stations import Stations  # noqa: E402
 from nearbit.survey.trajectory import TieIn, minimum_curvature  # noqa: E402
 from nearbit.survey.witsml import write_trajectory  # noqa: E402
 

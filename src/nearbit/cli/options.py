@@ -1,12 +1,15 @@
-"""Options shared by several commands: the geomagnetic reference of a run."""
+"""Options shared by several commands and the parsing of their values: the accepted range of
+every numeric option (:data:`RANGES`, :func:`check_range`, :func:`in_range` for --help), lists
+of numbers (:func:`parse_pair`, :func:`parse_numbers`), the geomagnetic reference of a run
+(:func:`reference_options`, :func:`reference_from_options`), the input's units and sensor
+ranges (:func:`with_unit_options`) and the output-is-not-an-input check
+(:func:`check_not_input`)."""
 from __future__ import annotations
 
 import click
 import numpy as np
 
 from .errors import UserError
-
-
 
 #: the range every numeric option must lie in: (low, high, low is allowed, high is allowed);
 #: checked where the value is parsed, with one line naming the option
@@ -117,6 +120,54 @@ def reference_from_options(field_ut, dip_deg, declination_deg, lat, lon, date_te
     return None
 
 
+def parse_pair(text, name):
+    """Two finite numbers ``"X,Y"`` (each within RANGES[name] when it has one), else a UserError."""
+    try:
+        parts = [float(x) for x in str(text).split(",")]
+    except ValueError:
+        raise UserError(f"{name} takes two numbers separated by a comma, got '{text}'") from None
+    if len(parts) != 2 or not all(np.isfinite(parts)):
+        raise UserError(f"{name} takes two numbers separated by a comma, got '{text}'")
+    if name in RANGES:
+        for x in parts:
+            check_range(name, x)
+    return tuple(parts)
+
+
+def parse_numbers(text, name, counts):
+    """A list of finite numbers ``"A,B,..."``, as many as one of ``counts``, else a UserError."""
+    try:
+        parts = [float(x) for x in str(text).split(",")]
+    except ValueError:
+        raise UserError(f"{name} takes {' or '.join(map(str, counts))} numbers separated by commas, got '{text}'") from None
+    if len(parts) not in counts or not all(np.isfinite(parts)):
+        raise UserError(f"{name} takes {' or '.join(map(str, counts))} numbers separated by commas, got '{text}'")
+    return parts
+
+
+#: the input's units and sensor full scales, shared by process, qc and axial
+unit_options = [
+    click.option("--accel-unit", type=click.Choice(["m/s2", "g"]), default="m/s2", show_default=True,
+                 help="unit of acc_x/y/z in the input"),
+    click.option("--mag-unit", type=click.Choice(["uT", "nT", "gauss"]), default="uT", show_default=True,
+                 help="unit of mag_x/y/z in the input"),
+    click.option("--gyro-unit", type=click.Choice(["rad/s", "deg/s"]), default="rad/s", show_default=True,
+                 help="unit of gyr_x/y/z in the input"),
+    click.option("--depth-unit", type=click.Choice(["m", "ft"]), default="m", show_default=True,
+                 help="unit of md_m in the input"),
+    click.option("--accel-range-g", type=float, default=None,
+                 help="accelerometer full scale (g); readings at it are saturated (default: detect clipping), "
+                      f"{in_range('--accel-range-g')}"),
+    click.option("--mag-range-ut", type=float, default=None, help=f"fluxgate full scale (µT), {in_range('--mag-range-ut')}"),
+    click.option("--gyro-range-dps", type=float, default=None, help=f"gyro full scale (deg/s), {in_range('--gyro-range-dps')}"),
+]
+
+
+def with_unit_options(fn):
+    """Add :data:`unit_options` to a command (their values go to :func:`nearbit.cli.inputs.load_stream`)."""
+    for opt in reversed(unit_options):
+        fn = opt(fn)
+    return fn
 
 
 def check_not_input(output, *inputs) -> None:

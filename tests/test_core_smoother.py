@@ -9,9 +9,9 @@ What agrees how:
   (smoother._compiled_smoother replaced by None, the Python pass loops on AttitudeEKF's core,
   fuse_two_filters, _offline_rows): inc, azi, gtf, mtf to 1e-9 degrees, NaN where the reference
   has NaN, the M8 columns exactly, identical status strings; the four 1 sigma columns to 1e-7
-  relative (angle_sigmas' forward differences of 1e-6 rad turn the last bit of an angle into
-  1e-10 of a Jacobian entry, see tests/test_core_angles.py; the reference's eigen solver is the
-  C one, as in test_core_chain.py, for repeated eigenvalues after a reopen). The near-vertical
+  relative (what nb_angle_sigmas and kf1.angle_sigmas agree to, see tests/test_core_angles.py;
+  the reference's eigen solver, where it takes one, is the C one, as in test_core_chain.py, for
+  repeated eigenvalues after a reopen). The near-vertical
   and along-field flags depend on the sigma only through I < 4 sigma_I: none of these streams
   has a row within 1e-7 of that edge, so they agree;
 * the same fully in Python (NEARBIT_PURE_PYTHON: M8, M3, M2, KF1 in Python too) on one stream;

@@ -100,12 +100,20 @@ class _Spill:
     length holds a few blocks in memory, never the whole."""
 
     def __init__(self, memory_bytes=256 << 20):
+        import threading
+
         self.limit = memory_bytes
         self.held = 0
         self.mem = {}
         self.dir = None
+        self.pool = None  # the compiled path's worker thread pool, if any
+        self.lock = threading.RLock()  # the compiled path's forward pass puts from a worker thread
 
     def put(self, k, name, arr):
+        with self.lock:
+            self._put(k, name, arr)
+
+    def _put(self, k, name, arr):
         arr = np.ascontiguousarray(arr)
         if self.dir is None and self.held + arr.nbytes > self.limit:
             import tempfile
@@ -122,9 +130,10 @@ class _Spill:
             np.save(self._file((k, name)), arr)
 
     def get(self, k, name):
-        if self.dir is None:
-            return self.mem[(k, name)]
-        return np.load(self._file((k, name)))
+        with self.lock:
+            if self.dir is None:
+                return self.mem[(k, name)]
+            return np.load(self._file((k, name)))
 
     def _file(self, key):
         from pathlib import Path
@@ -132,10 +141,11 @@ class _Spill:
         return Path(self.dir.name) / f"{key[0]}-{key[1]}.npy"
 
     def close(self):
-        self.mem.clear()
-        if self.dir is not None:
-            self.dir.cleanup()
-            self.dir = None
+        with self.lock:
+            self.mem.clear()
+            if self.dir is not None:
+                self.dir.cleanup()
+                self.dir = None
 
 
 def process_offline_blocks(blocks, reference: ReferenceField, accel_offset_m=(0.0, 0.0),
@@ -156,6 +166,8 @@ def process_offline_blocks(blocks, reference: ReferenceField, accel_offset_m=(0.
     try:
         yield from _offline_passes(blocks, reference, s, pipe, spill)
     finally:
+        if spill.pool is not None:  # the compiled path's worker: done before the spill goes
+            spill.pool.shutdown(wait=True)
         spill.close()
 
 
@@ -336,6 +348,20 @@ def _offline_passes(blocks, reference, s_given, pipe, spill):
         m2_b = stages.assist()
     else:
         bwd = core.Pass(pipe.m_n, reference.gravity, s.kf1, s_given.accel_assist)
+        # pass 3's filter (forward M2 + KF1) needs nothing of pass 2: with a second core it runs
+        # beside it (the compiled batches release the GIL), its rows spilled as pass 2's are
+        pool = spill.pool = _pool()
+
+        def forward_pass():
+            fwd = core.Pass(pipe.m_n, reference.gravity, s.kf1, s_given.accel_assist)
+            for k in range(n_blocks):
+                b = block(k, starts[k])
+                q_f, p_f, st_f = _core_pass(fwd, b, b["gap"], spill.get(k, "reopen"), reverse=False)
+                spill.put(k, "q_f", q_f)
+                spill.put(k, "p_f", p_f)
+                spill.put(k, "st_f", st_f)
+
+        forward = pool.submit(forward_pass) if pool is not None else None
     r = slice(None, None, -1)
     next_gap, next_reopen = False, False
     next_known = [None] * n_blocks  # per block: the first known (time, md) after it
@@ -370,20 +396,38 @@ def _offline_passes(blocks, reference, s_given, pipe, spill):
 
     # pass 3: forward, fused, written ---------------------------------------------------------
     if core is not None:
-        fwd = core.Pass(pipe.m_n, reference.gravity, s.kf1, s_given.accel_assist)
-        rows = core.Smoother(pipe.m_n, reference.gravity, s.accel_bias_ms2, reference.dip_deg,
-                             reference.declination_deg, s.toolface.vertical_inc_deg, s.toolface.along_field_deg)
-        for k in range(n_blocks):
-            b = block(k, starts[k])
-            t = b["t"]
-            q_f, p_f, st_f = _core_pass(fwd, b, b["gap"], spill.get(k, "reopen"), reverse=False)
-            n = len(t)
-            out = np.empty((8, n))
-            codes = np.empty(n, np.uint32)
-            rows.batch(q_f, p_f, st_f, spill.get(k, "q_b"), spill.get(k, "p_b"), spill.get(k, "st_b"),
-                       np.ascontiguousarray(b["flags"], np.uint8), np.ascontiguousarray(b["dead"], bool), out, codes)
-            md = _depth(t, b["md"], md_known, prev_known[k], next_known[k])
-            yield _core_result(t, b, out, _status_text(codes, core.STATUS_NAMES), reference, md)
+        if forward is None:
+            forward_pass()
+        else:
+            forward.result()
+        args = (pipe.m_n, reference.gravity, s.accel_bias_ms2, reference.dip_deg, reference.declination_deg,
+                s.toolface.vertical_inc_deg, s.toolface.along_field_deg)
+        rows = [core.Smoother(*args), core.Smoother(*args)]
+        try:
+            for k in range(n_blocks):
+                b = block(k, starts[k])
+                t = b["t"]
+                n = len(t)
+                ins = [spill.get(k, name) for name in ("q_f", "p_f", "st_f", "q_b", "p_b", "st_b")]
+                ins += [np.ascontiguousarray(b["flags"], np.uint8), np.ascontiguousarray(b["dead"], bool)]
+                out = np.empty((8, n))
+                codes = np.empty(n, np.uint32)
+                # the rows are independent: with a second core, two halves side by side
+                half = n // 2 if (pool is not None and n >= 4096) else n
+                job = None
+                if half < n:
+                    out_hi = np.empty((8, n - half))
+                    job = pool.submit(rows[1].batch, *[a[half:] for a in ins], out_hi, codes[half:])
+                out_lo = out if half == n else np.empty((8, half))
+                rows[0].batch(*[a[:half] for a in ins], out_lo, codes[:half])
+                if job is not None:
+                    job.result()
+                    out[:, :half], out[:, half:] = out_lo, out_hi
+                md = _depth(t, b["md"], md_known, prev_known[k], next_known[k])
+                yield _core_result(t, b, out, _status_text(codes, core.STATUS_NAMES), reference, md)
+        finally:
+            if pool is not None:
+                pool.shutdown(wait=True)
         return
     fwd = AttitudeEKF(pipe.m_n, reference.gravity, s.kf1)
     m2_f = stages.assist()
@@ -396,6 +440,15 @@ def _offline_passes(blocks, reference, s_given, pipe, spill):
         q_b, p_b, st_b = spill.get(k, "q_b"), spill.get(k, "p_b"), spill.get(k, "st_b")
         md = _depth(t, b["md"], md_known, prev_known[k], next_known[k])
         yield _offline_rows(t, b, q_f, p_f, st_f, q_b, p_b, st_b, pipe, s, reference, md)
+
+
+def _pool():
+    """A one-worker thread pool for the compiled path where there is a second core, else None."""
+    if (os.cpu_count() or 1) < 2:
+        return None
+    from concurrent.futures import ThreadPoolExecutor
+
+    return ThreadPoolExecutor(max_workers=1, thread_name_prefix="nearbit-offline")
 
 
 def _core_pass(flt, b, gap, reopen, reverse):

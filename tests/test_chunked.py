@@ -88,13 +88,15 @@ def test_the_offline_method_is_not_a_stream_processor():
         api.StreamProcessor("kalman", ReferenceField(total_ut=50.0, dip_deg=60.0))
 
 
-def test_cli_result_is_the_same_file_whatever_the_block_size(run_files, tmp_path, monkeypatch, cli_in_process):
+@pytest.mark.parametrize("method", ["nearbit", "nearbit-offline"])
+def test_cli_result_is_the_same_file_whatever_the_block_size(run_files, tmp_path, monkeypatch, cli_in_process, method):
     d, ref = run_files
     args = ["process", d / "sensors.csv", "--field-ut", ref.total_ut, "--dip-deg", ref.dip_deg,
-            "--declination-deg", ref.declination_deg, "--accel-offset-m", "0.02,-0.01"]
+            "--declination-deg", ref.declination_deg, "--accel-offset-m", "0.02,-0.01", "--method", method]
     code, err = cli_in_process(args + ["-o", tmp_path / "whole.csv"])
     assert code == 0, err
     monkeypatch.setattr(nio, "BLOCK_ROWS", 256)
+    monkeypatch.setattr(api, "PIECE_ROWS", 100)
     code, err2 = cli_in_process(args + ["-o", tmp_path / "blocks.csv"])
     assert code == 0, err2
     assert (tmp_path / "whole.csv").read_bytes() == (tmp_path / "blocks.csv").read_bytes()

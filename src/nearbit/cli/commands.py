@@ -16,7 +16,7 @@ import numpy as np
 from ..config import ConfigError
 from ..streams.io import StreamError
 from .errors import UserError, report_user_errors
-from .inputs import load_stream, load_stream_blocks, progress_of
+from .inputs import load_stream_blocks, progress_of
 from .options import (check_not_input, check_range, in_range, parse_pair, reference_from_options, reference_options,
                       with_unit_options)
 
@@ -112,15 +112,11 @@ def process(sensors, output, field_ut, dip_deg, declination_deg, lat, lon, date_
         "settings_changed": config or {},  # the --config tables; everything else is the method's default
     }
     try:
-        if method == "nearbit-offline":
-            # the memory method needs the whole stream (a forward and a backward pass)
-            stream = load_stream(sensors, reference=reference, **units)
-            pieces = iter([api.process(stream, method=method, reference=reference, accel_offset_m=offset,
-                                       config=config)])
-        else:
-            blocks = load_stream_blocks(sensors, reference=reference, **units)
-            runner = api.StreamProcessor(method, reference, offset, config)
-            pieces = (runner.process(b) for b in blocks)
+        # block by block whatever the method: the memory method makes its passes over the
+        # blocks, with its per-row state spilled to a temporary folder
+        blocks = load_stream_blocks(sensors, reference=reference, **units)
+        pieces = api.process_blocks(blocks, method=method, reference=reference, accel_offset_m=offset,
+                                    config=config)
         n_rows, n_no = _write_pieces(pieces, output, meta, progress_of(sensors))
     except ConfigError as exc:
         raise UserError(f"{config_path}: {exc}") from None

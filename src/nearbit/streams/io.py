@@ -263,6 +263,7 @@ def _parquet_batches(path: Path):
     except (pa.ArrowException, OSError) as exc:
         raise StreamError(f"{path}: cannot read as Parquet: {str(exc).splitlines()[0]}") from None
     schema = pf.schema_arrow
+    _check_columns(path, list(schema.names), ReadReport())  # duplicates first: a field lookup would be ambiguous
     for c in REQUIRED_COLUMNS + OPTIONAL_COLUMNS:
         if c in schema.names:
             typ = schema.field(c).type

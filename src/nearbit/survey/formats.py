@@ -63,7 +63,9 @@ def read_numeric_table(path, required=()) -> dict:
                 try:
                     float(cell)
                 except ValueError:
-                    raise StreamError(f"{path}: line {lineno}, column '{name}': non-numeric value '{cell[:40]}'") from None
+                    # a cell that a stray quote ran over several lines stays on one line here
+                    shown = cell[:40].replace("\r", "\\r").replace("\n", "\\n")
+                    raise StreamError(f"{path}: line {lineno}, column '{name}': non-numeric value '{shown}'") from None
         raise
 
 

@@ -40,6 +40,26 @@ static nb_real np_minimum(nb_real a, nb_real b) {
 }
 static int finite3(const nb_real v[3]) { return isfinite(v[0]) && isfinite(v[1]) && isfinite(v[2]); }
 
+/* out = init (NULL: 0) + sum_t coef[t] rows[t], over NX-vectors, the terms in order (out may
+ * be init; the rows are read before out is written) */
+static void lincomb(nb_real out[NX], const nb_real *init, int n, const nb_real *coef, const nb_real *const *rows) {
+    nb_real y0, y1, y2, y3, y4, y5, y6, y7;
+    int t;
+    if (init) {
+        y0 = init[0]; y1 = init[1]; y2 = init[2]; y3 = init[3];
+        y4 = init[4]; y5 = init[5]; y6 = init[6]; y7 = init[7];
+    } else {
+        y0 = y1 = y2 = y3 = y4 = y5 = y6 = y7 = NB_R(0.0);
+    }
+    for (t = 0; t < n; ++t) {
+        const nb_real a = coef[t], *r = rows[t];
+        y0 += a * r[0]; y1 += a * r[1]; y2 += a * r[2]; y3 += a * r[3];
+        y4 += a * r[4]; y5 += a * r[5]; y6 += a * r[6]; y7 += a * r[7];
+    }
+    out[0] = y0; out[1] = y1; out[2] = y2; out[3] = y3;
+    out[4] = y4; out[5] = y5; out[6] = y6; out[7] = y7;
+}
+
 /* ------------------------------------------------------------------ quaternions */
 /* _qmul: Hamilton product r = p (x) q (r may not alias p or q) */
 static void qmul(const nb_real p[4], const nb_real q[4], nb_real r[4]) {
@@ -319,48 +339,46 @@ static int mean_rate(nb_kf1_state *st, const nb_real gyr[3], nb_real w[3]) {
     return ok;
 }
 
-/* _propagate: exact rotation of q and of the attitude error */
+/* _propagate: exact rotation of q and of the attitude error.
+ * phi = [[R, -dt I, 0], [0, I, 0], [0, 0, I]] (R = Exp(-[v x]), 3 x 3), so phi P phi^T needs
+ * only the attitude rows and columns: with M = R P[0:3, :] - dt P[3:6, :] (the first three
+ * rows of phi P), P[0:3, 0:3] <- M[:, 0:3] R^T - dt M[:, 3:6], P[0:3, 3:8] <- M[:, 3:8] and
+ * its mirror, the rest unchanged. Every sum keeps the dense product's nonzero terms in the
+ * dense order (the terms left out are exact zeros), so the result is the dense product's
+ * for finite P; the off-attitude blocks of P are exact mirrors (every step keeps them so),
+ * which lets P[3:8, 0:3] be copied from M. */
 static void propagate(nb_kf1_state *st, const nb_real w[3], nb_real dt, int gyro_ok, int gap) {
-    nb_real phi[NX][NX], tmp[NX][NX], r[3][3];
+    nb_real r[3][3], M[3][NX], ndt = -dt;
     nb_real vx = (w[0] - st->bias[0]) * dt, vy = (w[1] - st->bias[1]) * dt, vz = (w[2] - st->bias[2]) * dt;
     nb_real q_th, q_b, a;
-    int i, j, k;
+    int i, j;
     rotate_by(st->q, vx, vy, vz);
-    for (i = 0; i < NX; ++i)
-        for (j = 0; j < NX; ++j) phi[i][j] = (i == j) ? NB_R(1.0) : NB_R(0.0);
     rot_from_vec(-vx, -vy, -vz, r);
-    for (i = 0; i < 3; ++i)
-        for (j = 0; j < 3; ++j) {
-            phi[i][j] = r[i][j];
-            phi[i][3 + j] = (i == j) ? -dt * NB_R(1.0) : -dt * NB_R(0.0);
-        }
     a = st->s.gyro_noise_dps * NB_DEG * dt;
     q_th = a * a;
     a = st->s.gyro_bias_walk_dps_per_sqrt_s * NB_DEG;
     q_b = a * a * dt;
     /* P <- phi P phi^T */
-    for (i = 0; i < NX; ++i)
-        for (j = 0; j < NX; ++j) {
-            nb_real acc = NB_R(0.0);
-            for (k = 0; k < NX; ++k) acc += phi[i][k] * st->P[k][j];
-            tmp[i][j] = acc;
-        }
-    for (i = 0; i < NX; ++i)
-        for (j = 0; j < NX; ++j) {
-            nb_real acc = NB_R(0.0);
-            for (k = 0; k < NX; ++k) acc += tmp[i][k] * phi[j][k];
-            st->P[i][j] = acc;
-        }
+    for (i = 0; i < 3; ++i) {
+        const nb_real *p3 = st->P[3 + i];
+        for (j = 0; j < NX; ++j)
+            M[i][j] = r[i][0] * st->P[0][j] + r[i][1] * st->P[1][j] + r[i][2] * st->P[2][j] + ndt * p3[j];
+    }
+    for (i = 0; i < 3; ++i)
+        for (j = 0; j < 3; ++j)
+            st->P[i][j] = M[i][0] * r[j][0] + M[i][1] * r[j][1] + M[i][2] * r[j][2] + M[i][3 + j] * ndt;
+    for (i = 0; i < 3; ++i)
+        for (j = 3; j < NX; ++j) st->P[i][j] = st->P[j][i] = M[i][j];
 #ifdef NB_SINGLE
-    /* float rounds P[i][j] and P[j][i] apart; between the (symmetrising) Joseph updates, e.g.
-     * through a run of shocks, keep P symmetric */
-    for (i = 0; i < NX; ++i)
-        for (j = i + 1; j < NX; ++j) st->P[i][j] = st->P[j][i] = NB_R(0.5) * (st->P[i][j] + st->P[j][i]);
+    /* float rounds P[i][j] and P[j][i] of the attitude block apart; between the
+     * (symmetrising) Joseph updates, e.g. through a run of shocks, keep P symmetric */
+    for (i = 0; i < 3; ++i)
+        for (j = i + 1; j < 3; ++j) st->P[i][j] = st->P[j][i] = NB_R(0.5) * (st->P[i][j] + st->P[j][i]);
 #endif
     /* the low-passed fluxgate reading turns with the tool */
     {
         nb_real m0 = st->mag_avg[0], m1 = st->mag_avg[1], m2 = st->mag_avg[2];
-        for (i = 0; i < 3; ++i) st->mag_avg[i] = phi[i][0] * m0 + phi[i][1] * m1 + phi[i][2] * m2;
+        for (i = 0; i < 3; ++i) st->mag_avg[i] = r[i][0] * m0 + r[i][1] * m1 + r[i][2] * m2;
     }
     st->P[0][0] += q_th;
     st->P[1][1] += q_th;
@@ -572,119 +590,150 @@ static int finish_gravity_alignment(nb_kf1_state *st) {
 }
 
 /* ------------------------------------------------------------------ update */
-/* Solve S X = B for X (m x m, m x NX) by Gaussian elimination with partial pivoting (as
- * LAPACK's dgesv). S and B are overwritten. */
-static void solve(int m, nb_real S[6][6], nb_real B[6][NX]) {
-    int col, row, i, j, p;
-    for (col = 0; col < m; ++col) {
+/* Both updates have NM = 3 rows; their Jacobians (NM x NX) can be nonzero only in the columns
+ * listed here, ascending: the attitude (accelerometers), and the attitude, axial bias and dip
+ * (fluxgates). The products below run over these columns only, each sum keeping the dense
+ * product's nonzero terms in the dense order (a term left out is an exact zero), so the
+ * results are the dense products' for finite values. */
+#define NM 3
+#define NC_MAX 5
+static const unsigned char cols_acc[3] = {0, 1, 2};
+static const unsigned char cols_mag[5] = {0, 1, 2, 6, 7};
+
+/* Solve S X = B for X (NM x NM, NM x NX) by Gaussian elimination with partial pivoting (as
+ * LAPACK's dgesv), written out for NM = 3 (nr right-hand sides of NX: 1 or NX). S and B are
+ * overwritten. */
+static void solve_n(nb_real S[NM][NM], nb_real B[NM][NX], int nr) {
+    int col, row, j, p;
+    for (col = 0; col < NM - 1; ++col) {
         nb_real best = nb_fabs(S[col][col]);
         p = col;
-        for (row = col + 1; row < m; ++row)
+        for (row = col + 1; row < NM; ++row)
             if (nb_fabs(S[row][col]) > best) {
                 best = nb_fabs(S[row][col]);
                 p = row;
             }
         if (p != col) {
-            for (j = 0; j < m; ++j) { nb_real t = S[col][j]; S[col][j] = S[p][j]; S[p][j] = t; }
-            for (j = 0; j < NX; ++j) { nb_real t = B[col][j]; B[col][j] = B[p][j]; B[p][j] = t; }
+            for (j = 0; j < NM; ++j) { nb_real t = S[col][j]; S[col][j] = S[p][j]; S[p][j] = t; }
+            for (j = 0; j < nr; ++j) { nb_real t = B[col][j]; B[col][j] = B[p][j]; B[p][j] = t; }
         }
-        for (row = col + 1; row < m; ++row) {
+        for (row = col + 1; row < NM; ++row) {
             nb_real f = S[row][col] / S[col][col];
-            for (j = col + 1; j < m; ++j) S[row][j] -= f * S[col][j];
-            for (j = 0; j < NX; ++j) B[row][j] -= f * B[col][j];
+            for (j = col + 1; j < NM; ++j) S[row][j] -= f * S[col][j];
+            for (j = 0; j < nr; ++j) B[row][j] -= f * B[col][j];
         }
     }
-    for (i = m - 1; i >= 0; --i)
-        for (j = 0; j < NX; ++j) {
-            nb_real acc = B[i][j];
-            for (p = i + 1; p < m; ++p) acc -= S[i][p] * B[p][j];
-            B[i][j] = acc / S[i][i];
-        }
-}
-
-/* Solve S x = b in place (m x m, one right-hand side), as solve() */
-static void solve_vec(int m, nb_real S[6][6], nb_real b[6]) {
-    nb_real B[6][NX];
-    int i, j;
-    for (i = 0; i < m; ++i)
-        for (j = 0; j < NX; ++j) B[i][j] = (j == 0) ? b[i] : NB_R(0.0);
-    solve(m, S, B);
-    for (i = 0; i < m; ++i) b[i] = B[i][0];
-}
-
-/* _kalman: one EKF update on m rows (Joseph form, valid for any gain); proj (NX x NX, or
- * NULL) scales the gain's rows; dx receives the state correction */
-static void kalman(nb_kf1_state *st, int m, nb_real Hs[6][NX], const nb_real Rs[6], const nb_real zs[6],
-                   nb_real proj[NX][NX], nb_real dx[NX]) {
-    /* the stack is the firmware's RAM: PHt is reused for proj K, and the Joseph sum is
-     * formed in P itself (P is read only before it) */
-    nb_real PHt[NX][6], S[6][6], X[6][NX], K[NX][6];
-    nb_real ikh[NX][NX], tmp[NX][NX];
-    int i, j, k;
-    /* PHt = P Hs^T; S = Hs PHt + Rs; K = (S^-1 PHt^T)^T */
-    for (i = 0; i < NX; ++i)
-        for (j = 0; j < m; ++j) {
-            nb_real acc_ = NB_R(0.0);
-            for (k = 0; k < NX; ++k) acc_ += st->P[i][k] * Hs[j][k];
-            PHt[i][j] = acc_;
-        }
-    for (i = 0; i < m; ++i)
-        for (j = 0; j < m; ++j) {
-            nb_real acc_ = NB_R(0.0);
-            for (k = 0; k < NX; ++k) acc_ += Hs[i][k] * PHt[k][j];
-            S[i][j] = acc_ + ((i == j) ? Rs[i] : NB_R(0.0));
-        }
-    for (i = 0; i < m; ++i)
-        for (j = 0; j < NX; ++j) X[i][j] = PHt[j][i];
-    solve(m, S, X);
-    for (i = 0; i < NX; ++i)
-        for (j = 0; j < m; ++j) K[i][j] = X[j][i];
-    if (proj) {
-        for (i = 0; i < NX; ++i)
-            for (j = 0; j < m; ++j) {
-                nb_real acc_ = NB_R(0.0);
-                for (k = 0; k < NX; ++k) acc_ += proj[i][k] * K[k][j];
-                PHt[i][j] = acc_;
-            }
-        for (i = 0; i < NX; ++i)
-            for (j = 0; j < m; ++j) K[i][j] = PHt[i][j];
+    for (j = 0; j < nr; ++j) {
+        nb_real b2 = B[2][j] / S[2][2];
+        nb_real b1 = (B[1][j] - S[1][2] * b2) / S[1][1];
+        B[0][j] = ((B[0][j] - S[0][1] * b1) - S[0][2] * b2) / S[0][0];
+        B[1][j] = b1;
+        B[2][j] = b2;
     }
+}
+
+static void solve(nb_real S[NM][NM], nb_real B[NM][NX]) { solve_n(S, B, NX); }
+
+/* Solve S x = b in place (NM x NM, one right-hand side): solve() on one column */
+static void solve_vec(nb_real S[NM][NM], nb_real b[NM]) {
+    nb_real B[NM][NX];
+    int i;
+    for (i = 0; i < NM; ++i) B[i][0] = b[i];
+    solve_n(S, B, 1);
+    for (i = 0; i < NM; ++i) b[i] = B[i][0];
+}
+
+/* S = H P H^T + diag(R) for H (NM x NX) nonzero only in the columns cols (P symmetric):
+ * HP = H P at cols, S = HP H^T; the upper triangle, mirrored */
+static void hph(nb_real P[NX][NX], nb_real H[NM][NX], const unsigned char *cols, int nc,
+                const nb_real R[NM], nb_real S[NM][NM]) {
+    nb_real HP[NM][NC_MAX];
+    int i, j, t, u;
+    for (i = 0; i < NM; ++i)
+        for (u = 0; u < nc; ++u) {
+            nb_real acc_ = NB_R(0.0);
+            for (t = 0; t < nc; ++t) acc_ += H[i][cols[t]] * P[cols[t]][cols[u]];
+            HP[i][u] = acc_;
+        }
+    for (i = 0; i < NM; ++i)
+        for (j = i; j < NM; ++j) {
+            nb_real acc_ = NB_R(0.0);
+            for (u = 0; u < nc; ++u) acc_ += HP[i][u] * H[j][cols[u]];
+            S[i][j] = S[j][i] = acc_;
+        }
+    for (i = 0; i < NM; ++i) S[i][i] += R[i];
+}
+
+/* _kalman: one EKF update on the NM rows Hs (nonzero only in the nc columns cols; Joseph form,
+ * valid for any gain). proj3 (or NULL: identity) scales the attitude rows of the gain;
+ * axial = 0 zeroes its axial-bias row (proj of the Python method: identity elsewhere). dx
+ * receives the state correction.
+ * P is symmetric, so its columns at cols are its rows there. A = I - K H is the identity but
+ * in the columns cols: A = I + G E^T with G = -K H[:, cols] (NX x nc; its columns the rows
+ * GT[t]) and E the columns cols of I, so A x = x + G (x at cols): the Joseph product
+ * A P A^T + K R K^T is W = P A^T, row by row W[i] = P[i] + sum_t P[i][cols[t]] GT[t], then
+ * row j of the new P: W[j] + sum_t G[j][t] W[cols[t]] + sum_k (K R)[j][k] K^T[k]. */
+static void kalman(nb_kf1_state *st, nb_real Hs[NM][NX], const nb_real Rs[NM], const nb_real zs[NM],
+                   const unsigned char *cols, int nc, nb_real proj3[3][3], int axial, nb_real dx[NX]) {
+    /* the stack is the firmware's RAM: the new P is formed in P itself (P is read only
+     * before it) */
+    nb_real (*P)[NX] = st->P;
+    nb_real S[NM][NM], KT[NM][NX], GT[NC_MAX][NX], W[NX][NX], Hc[NM][NC_MAX], coef[NC_MAX + NM];
+    const nb_real *rows[NC_MAX + NM];
+    int i, j, k, t;
+    for (t = 0; t < nc; ++t) {
+        for (k = 0; k < NM; ++k) Hc[k][t] = Hs[k][cols[t]];
+        rows[t] = P[cols[t]];
+    }
+    /* K^T = S^-1 (P Hs^T)^T with S = Hs P Hs^T + Rs; (P Hs^T)^T = Hs P */
+    for (j = 0; j < NM; ++j) lincomb(KT[j], NULL, nc, Hc[j], rows);
+    for (i = 0; i < NM; ++i)
+        for (j = i; j < NM; ++j) {
+            nb_real acc_ = NB_R(0.0);
+            for (t = 0; t < nc; ++t) acc_ += Hc[i][t] * KT[j][cols[t]];
+            S[i][j] = S[j][i] = acc_;
+        }
+    for (i = 0; i < NM; ++i) S[i][i] += Rs[i];
+    solve(S, KT);
+    if (proj3)
+        for (j = 0; j < NM; ++j) {
+            nb_real k0 = KT[j][0], k1 = KT[j][1], k2 = KT[j][2];
+            for (i = 0; i < 3; ++i) KT[j][i] = proj3[i][0] * k0 + proj3[i][1] * k1 + proj3[i][2] * k2;
+        }
+    if (!axial)
+        for (j = 0; j < NM; ++j) KT[j][6] = NB_R(0.0);
+    for (k = 0; k < NM; ++k) rows[k] = KT[k];
+    lincomb(dx, NULL, NM, zs, rows);
+    /* GT[t] = -(K Hs)[:, cols[t]] */
+    for (t = 0; t < nc; ++t) {
+        for (k = 0; k < NM; ++k) coef[k] = -Hc[k][t];
+        lincomb(GT[t], NULL, NM, coef, rows);
+    }
+    /* W = P A^T */
+    for (t = 0; t < nc; ++t) rows[t] = GT[t];
     for (i = 0; i < NX; ++i) {
-        nb_real acc_ = NB_R(0.0);
-        for (j = 0; j < m; ++j) acc_ += K[i][j] * zs[j];
-        dx[i] = acc_;
+        for (t = 0; t < nc; ++t) coef[t] = P[i][cols[t]];
+        lincomb(W[i], P[i], nc, coef, rows);
     }
-    /* Joseph: P = (I - K H) P (I - K H)^T + K R K^T, then symmetrised */
+    /* P = A W + K R K^T, then symmetrised */
+    for (t = 0; t < nc; ++t) rows[t] = W[cols[t]];
+    for (k = 0; k < NM; ++k) rows[nc + k] = KT[k];
+    for (j = 0; j < NX; ++j) {
+        for (t = 0; t < nc; ++t) coef[t] = GT[t][j];
+        for (k = 0; k < NM; ++k) coef[nc + k] = KT[k][j] * Rs[k];
+        lincomb(P[j], W[j], nc + NM, coef, rows);
+    }
     for (i = 0; i < NX; ++i)
-        for (j = 0; j < NX; ++j) {
-            nb_real acc_ = NB_R(0.0);
-            for (k = 0; k < m; ++k) acc_ += K[i][k] * Hs[k][j];
-            ikh[i][j] = ((i == j) ? NB_R(1.0) : NB_R(0.0)) - acc_;
-        }
-    for (i = 0; i < NX; ++i)
-        for (j = 0; j < NX; ++j) {
-            nb_real acc_ = NB_R(0.0);
-            for (k = 0; k < NX; ++k) acc_ += ikh[i][k] * st->P[k][j];
-            tmp[i][j] = acc_;
-        }
-    for (i = 0; i < NX; ++i)
-        for (j = 0; j < NX; ++j) {
-            nb_real acc_ = NB_R(0.0), krk = NB_R(0.0);
-            for (k = 0; k < NX; ++k) acc_ += tmp[i][k] * ikh[j][k];
-            for (k = 0; k < m; ++k) krk += K[i][k] * Rs[k] * K[j][k];
-            st->P[i][j] = acc_ + krk;
-        }
-    for (i = 0; i < NX; ++i)
-        for (j = i; j < NX; ++j) { /* the same sums as 0.5 (Pn + Pn^T): addition commutes */
-            nb_real a = NB_R(0.5) * (st->P[i][j] + st->P[j][i]);
-            st->P[i][j] = a;
-            st->P[j][i] = a;
+        for (j = i + 1; j < NX; ++j) {
+            nb_real a = NB_R(0.5) * (P[i][j] + P[j][i]);
+            P[i][j] = a;
+            P[j][i] = a;
         }
 }
 
 /* _accel_update: 0 when the sample is a shock (only the vibration estimate learns) */
 static int accel_update(nb_kf1_state *st, const nb_real acc[3], const nb_real acc_raw[3]) {
-    nb_real c[3][3], hg[3], H[6][NX], Rd[6], z[6], dx[NX];
+    nb_real c[3][3], hg[3], H[NM][NX], Rd[NM], z[NM], dx[NX];
     /* vibration from the raw accelerometer innovation (before any pre-filter) */
     const nb_real *araw = acc_raw ? acc_raw : acc;
     /* at most a fifth per sample: after a gap dt/tc is large, and one sample must never
@@ -716,7 +765,7 @@ static int accel_update(nb_kf1_state *st, const nb_real acc[3], const nb_real ac
         Rd[i] = r_acc[i]; /* the estimate before this sample */
         z[i] = acc[i] - hg[i];
     }
-    kalman(st, 3, H, Rd, z, NULL, dx);
+    kalman(st, H, Rd, z, cols_acc, 3, NULL, 1, dx);
     rotate_by(st->q, dx[0], dx[1], dx[2]);
     for (i = 0; i < 3; ++i) st->bias[i] += dx[3 + i];
     st->mag_bias_z += dx[6];
@@ -746,7 +795,7 @@ static void field_nav(const nb_kf1_state *st, nb_real m_eff[3], nb_real dm[3]) {
 }
 
 /* _mag_model: predicted fluxgate reading hm and its Jacobian rows H (3 x NX) at C_bn = c */
-static void mag_model(const nb_kf1_state *st, nb_real c[3][3], nb_real hm[3], nb_real H[6][NX], nb_real m_eff[3]) {
+static void mag_model(const nb_kf1_state *st, nb_real c[3][3], nb_real hm[3], nb_real H[NM][NX], nb_real m_eff[3]) {
     nb_real dm[3], hm_field[3];
     int i, j;
     field_nav(st, m_eff, dm);
@@ -863,9 +912,9 @@ static int axial_observable(const nb_kf1_state *st, nb_real c[3][3]) {
 
 /* _axial_step: the axial-bias change that makes the low-passed field the reference (NaN: none) */
 static nb_real axial_step(const nb_kf1_state *st, const nb_real avg[3], nb_real c[3][3], nb_real F, nb_real tol_dip,
-                         const nb_real nu[3], nb_real S[6][6]) {
+                         const nb_real nu[3], nb_real S[NM][NM]) {
     const nb_kf1_tuning *s = &st->s;
-    nb_real h2, z_new, db, sin_dip, dip, v[6], Sc[6][6], d2;
+    nb_real h2, z_new, db, sin_dip, dip, v[NM], Sc[NM][NM], d2;
     int i, j;
     if (s->axial_mag_bias_ut <= NB_R(0.0)) return NAN;
     if (!axial_observable(st, c)) return NAN;
@@ -883,9 +932,9 @@ static nb_real axial_step(const nb_kf1_state *st, const nb_real avg[3], nb_real 
     for (i = 0; i < 3; ++i)
         for (j = 0; j < 3; ++j) Sc[i][j] = S[i][j];
     {
-        nb_real w[6];
+        nb_real w[NM];
         for (i = 0; i < 3; ++i) w[i] = v[i];
-        solve_vec(3, Sc, w);
+        solve_vec(Sc, w);
         d2 = v[0] * w[0] + v[1] * w[1] + v[2] * w[2];
     }
     return (d2 <= s->mag_gate_sigma * s->mag_gate_sigma) ? db : NAN;
@@ -894,12 +943,12 @@ static nb_real axial_step(const nb_kf1_state *st, const nb_real avg[3], nb_real 
 /* _mag_check: 1 when the reading is the reference field (see the Python docstring); c, hm, H
  * then hold the linearisation at the current state, for mag_update */
 static int mag_check(nb_kf1_state *st, nb_time t, const nb_real mag[3], nb_real c[3][3], nb_real hm[3],
-                     nb_real H[6][NX]) {
+                     nb_real H[NM][NX]) {
     const nb_kf1_tuning *s = &st->s;
-    nb_real gb[3], mc[3], mh[3], res[2], m_eff[3], S[6][6], Sw[6][6], nu[6], sol[6];
+    nb_real gb[3], mc[3], mh[3], res[2], m_eff[3], S[NM][NM], Sw[NM][NM], nu[NM], sol[NM];
     nb_real F, nb, sin_dip, lam, cos_dip, sig_bz, sig_tilt, ddip_db, tol_b, tol_d, d2, db;
     nb_real *avg = st->mag_avg;
-    int qc_ok, inno_ok, i, j, k;
+    int qc_ok, inno_ok, i, j;
     if (!isfinite(st->t_inno_good)) st->t_inno_good = t; /* a (re)start */
     dcm(st->q, c);
     for (i = 0; i < 3; ++i) gb[i] = c[2][i];
@@ -930,16 +979,15 @@ static int mag_check(nb_kf1_state *st, nb_time t, const nb_real mag[3], nb_real 
     tol_d = s->mag_dip_tol_deg * NB_DEG + NB_R(2.0) * (sig_tilt + ddip_db * sig_bz);
     qc_ok = nb_fabs(res[0]) <= tol_b && nb_fabs(res[1]) <= tol_d;
     mag_model(st, c, hm, H, m_eff);
-    for (i = 0; i < 3; ++i)
-        for (j = 0; j < 3; ++j) {
-            nb_real acc_ = NB_R(0.0);
-            int l;
-            for (k = 0; k < NX; ++k)
-                for (l = 0; l < NX; ++l) acc_ += H[i][k] * st->P[k][l] * H[j][l];
-            S[i][j] = Sw[i][j] = acc_ + ((i == j) ? s->mag_noise_ut * s->mag_noise_ut : NB_R(0.0));
-        }
+    {
+        nb_real r2 = s->mag_noise_ut * s->mag_noise_ut, R3[NM];
+        R3[0] = R3[1] = R3[2] = r2;
+        hph(st->P, H, cols_mag, 5, R3, S);
+        for (i = 0; i < 3; ++i)
+            for (j = 0; j < 3; ++j) Sw[i][j] = S[i][j];
+    }
     for (i = 0; i < 3; ++i) nu[i] = sol[i] = mag[i] - hm[i];
-    solve_vec(3, Sw, sol);
+    solve_vec(Sw, sol);
     d2 = nu[0] * sol[0] + nu[1] * sol[1] + nu[2] * sol[2];
     inno_ok = d2 <= s->mag_gate_sigma * s->mag_gate_sigma;
     if (!qc_ok) st->t_qc_bad = t;
@@ -978,17 +1026,17 @@ static int mag_check(nb_kf1_state *st, nb_time t, const nb_real mag[3], nb_real 
 /* _mag_update: fluxgate update of an accepted reading, linearised by mag_check (see the
  * Python docstring) */
 static void mag_update(nb_kf1_state *st, const nb_real mag[3], nb_real c[3][3], const nb_real hm[3],
-                       nb_real H[6][NX]) {
+                       nb_real H[NM][NX]) {
     static const nb_real sin_vertical = NB_R(0.052335956242943835); /* sin 3 deg */
-    nb_real gb[3], proj[NX][NX], u2[3] = {NB_R(0.0), NB_R(0.0), NB_R(0.0)};
-    nb_real Rd[6], z[6], dx[NX], ci, si;
-    int i, j;
+    nb_real gb[3], proj[3][3], u2[3] = {NB_R(0.0), NB_R(0.0), NB_R(0.0)};
+    nb_real Rd[NM], z[NM], dx[NX], ci, si;
+    int i, j, sharpens = st->s.mag_sharpens_inclination != NB_R(0.0);
+    /* the gain's projection: identity but in the attitude block (mag_sharpens_inclination
+     * off) and the axial bias (not observable) */
     for (i = 0; i < 3; ++i) gb[i] = c[2][i];
-    for (i = 0; i < NX; ++i)
-        for (j = 0; j < NX; ++j) proj[i][j] = (i == j) ? NB_R(1.0) : NB_R(0.0);
     ci = gb[2];
     si = nb_sqrt(py_max(NB_R(1.0) - ci * ci, NB_R(0.0)));
-    if (st->s.mag_sharpens_inclination == NB_R(0.0)) {
+    if (!sharpens) {
         nb_real w = (si >= sin_vertical) ? NB_R(1.0) : (si / sin_vertical) * (si / sin_vertical);
         for (i = 0; i < 3; ++i)
             for (j = 0; j < 3; ++j) proj[i][j] = gb[i] * gb[j];
@@ -1000,12 +1048,11 @@ static void mag_update(nb_kf1_state *st, const nb_real mag[3], nb_real c[3][3], 
                 for (j = 0; j < 3; ++j) proj[i][j] += w * (u2[i] * u2[j]);
         }
     }
-    if (!axial_observable(st, c)) proj[6][6] = NB_R(0.0);
     for (i = 0; i < 3; ++i) {
         Rd[i] = st->s.mag_noise_ut * st->s.mag_noise_ut;
         z[i] = mag[i] - hm[i];
     }
-    kalman(st, 3, H, Rd, z, proj, dx);
+    kalman(st, H, Rd, z, cols_mag, 5, sharpens ? NULL : proj, axial_observable(st, c), dx);
     if (st->s.mag_sharpens_inclination != NB_R(0.0)) {
         rotate_by(st->q, dx[0], dx[1], dx[2]);
     } else {
@@ -1036,7 +1083,7 @@ static int measure(nb_kf1_state *st, nb_time t, const nb_real acc[3], const nb_r
         return got ? NB_KF1_OK : NB_KF1_NO_HEADING;
     }
     if (use_mag) {
-        nb_real c[3][3], hm[3], H[6][NX];
+        nb_real c[3][3], hm[3], H[NM][NX];
         if (mag_check(st, t, mag, c, hm, H)) {
             mag_update(st, mag, c, hm, H);
             if (use_acc) accel_update(st, acc, acc_raw);

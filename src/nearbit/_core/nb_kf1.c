@@ -22,6 +22,14 @@
 #endif
 #define NB_TNAN ((nb_time)NAN) /* a time that is not set */
 
+/* isfinite of a time, from its exponent bits (nb_time is double in both builds: no soft-float
+ * comparisons on an FPU with single precision only) */
+static int time_set(nb_time t) {
+    union { nb_time d; uint64_t u; } b;
+    b.d = t;
+    return ((b.u >> 52) & 0x7ffu) != 0x7ffu;
+}
+
 /* the difference of two absolute times, formed in nb_time (double) and only then nb_real */
 static nb_real since(nb_time t, nb_time t0) { return (nb_real)(t - t0); }
 
@@ -597,8 +605,8 @@ static int finish_gravity_alignment(nb_kf1_state *st) {
  * results are the dense products' for finite values. */
 #define NM 3
 #define NC_MAX 5
-static const unsigned char cols_acc[3] = {0, 1, 2};
-static const unsigned char cols_mag[5] = {0, 1, 2, 6, 7};
+static const unsigned char cols_acc[3] = {0, 1, 2}, nons_acc[5] = {3, 4, 5, 6, 7};
+static const unsigned char cols_mag[5] = {0, 1, 2, 6, 7}, nons_mag[3] = {3, 4, 5};
 
 /* Solve S X = B for X (NM x NM, NM x NX) by Gaussian elimination with partial pivoting (as
  * LAPACK's dgesv), written out for NM = 3 (nr right-hand sides of NX: 1 or NX). S and B are
@@ -643,57 +651,72 @@ static void solve_vec(nb_real S[NM][NM], nb_real b[NM]) {
     for (i = 0; i < NM; ++i) b[i] = B[i][0];
 }
 
-/* S = H P H^T + diag(R) for H (NM x NX) nonzero only in the columns cols (P symmetric):
- * HP = H P at cols, S = HP H^T; the upper triangle, mirrored */
-static void hph(nb_real P[NX][NX], nb_real H[NM][NX], const unsigned char *cols, int nc,
-                const nb_real R[NM], nb_real S[NM][NM]) {
-    nb_real HP[NM][NC_MAX];
-    int i, j, t, u;
-    for (i = 0; i < NM; ++i)
-        for (u = 0; u < nc; ++u) {
+/* acc += sum_t a[t] b[t stride] over t < nc (nc = 3 or 5), the terms in order, unrolled */
+#define DOT_NC(acc, a, b, stride, nc)                                   \
+    do {                                                                \
+        (acc) += (a)[0] * (b)[0];                                       \
+        (acc) += (a)[1] * (b)[(stride)];                                \
+        (acc) += (a)[2] * (b)[2 * (stride)];                            \
+        if ((nc) > 3) {                                                 \
+            (acc) += (a)[3] * (b)[3 * (stride)];                        \
+            (acc) += (a)[4] * (b)[4 * (stride)];                        \
+        }                                                               \
+    } while (0)
+
+/* For H (NM x NX) nonzero only in the nc columns cols and P symmetric: HP = H P (= (P H^T)^T)
+ * and S = H P H^T + diag(R), its upper triangle mirrored */
+static void hph(nb_real P[NX][NX], nb_real H[NM][NX], const unsigned char *cols, int nc, const nb_real R[NM],
+                nb_real HP[NM][NX], nb_real S[NM][NM]) {
+    nb_real Hc[NM][NC_MAX], HPc[NC_MAX];
+    const nb_real *rows[NC_MAX];
+    int i, j, t;
+    for (t = 0; t < nc; ++t) {
+        for (i = 0; i < NM; ++i) Hc[i][t] = H[i][cols[t]];
+        rows[t] = P[cols[t]];
+    }
+    for (j = 0; j < NM; ++j) lincomb(HP[j], NULL, nc, Hc[j], rows);
+    for (j = 0; j < NM; ++j) {
+        for (t = 0; t < nc; ++t) HPc[t] = HP[j][cols[t]];
+        for (i = 0; i <= j; ++i) {
             nb_real acc_ = NB_R(0.0);
-            for (t = 0; t < nc; ++t) acc_ += H[i][cols[t]] * P[cols[t]][cols[u]];
-            HP[i][u] = acc_;
-        }
-    for (i = 0; i < NM; ++i)
-        for (j = i; j < NM; ++j) {
-            nb_real acc_ = NB_R(0.0);
-            for (u = 0; u < nc; ++u) acc_ += HP[i][u] * H[j][cols[u]];
+            DOT_NC(acc_, Hc[i], HPc, 1, nc);
             S[i][j] = S[j][i] = acc_;
         }
+    }
     for (i = 0; i < NM; ++i) S[i][i] += R[i];
 }
 
-/* _kalman: one EKF update on the NM rows Hs (nonzero only in the nc columns cols; Joseph form,
- * valid for any gain). proj3 (or NULL: identity) scales the attitude rows of the gain;
- * axial = 0 zeroes its axial-bias row (proj of the Python method: identity elsewhere). dx
- * receives the state correction.
+/* _kalman: one EKF update on the NM rows Hs (nonzero only in the nc columns cols, the other
+ * nn columns being nons; Joseph form, valid for any gain). proj3 (or NULL: identity) scales
+ * the attitude rows of the gain; axial = 0 zeroes its axial-bias row (proj of the Python
+ * method: identity elsewhere). dx receives the state correction.
  * P is symmetric, so its columns at cols are its rows there. A = I - K H is the identity but
  * in the columns cols: A = I + G E^T with G = -K H[:, cols] (NX x nc; its columns the rows
- * GT[t]) and E the columns cols of I, so A x = x + G (x at cols): the Joseph product
- * A P A^T + K R K^T is W = P A^T, row by row W[i] = P[i] + sum_t P[i][cols[t]] GT[t], then
- * row j of the new P: W[j] + sum_t G[j][t] W[cols[t]] + sum_k (K R)[j][k] K^T[k]. */
+ * GT[t]) and E the columns cols of I, so A x = x + G (x at cols). The Joseph product
+ * A P A^T + K R K^T is A W + K R K^T with W = P A^T, W[i] = P[i] + sum_t P[i][cols[t]] GT[t];
+ * row j of the new P is W[j] + sum_t G[j][t] W[cols[t]] + sum_k (K R)[j][k] K^T[k]. The new P
+ * is symmetric: its rows at cols in full, and of the block at nons x nons the upper triangle
+ * (for which W is needed only at nons x nons); the rest mirrored. */
 static void kalman(nb_kf1_state *st, nb_real Hs[NM][NX], const nb_real Rs[NM], const nb_real zs[NM],
-                   const unsigned char *cols, int nc, nb_real proj3[3][3], int axial, nb_real dx[NX]) {
-    /* the stack is the firmware's RAM: the new P is formed in P itself (P is read only
-     * before it) */
+                   const unsigned char *cols, int nc, const unsigned char *nons, int nn, nb_real proj3[3][3],
+                   int axial, nb_real HP0[NM][NX], nb_real S0[NM][NM], nb_real dx[NX]) {
+    /* the stack is the firmware's RAM: the new P is formed in P itself (each part of P is
+     * read before it is written) */
     nb_real (*P)[NX] = st->P;
-    nb_real S[NM][NM], KT[NM][NX], GT[NC_MAX][NX], W[NX][NX], Hc[NM][NC_MAX], coef[NC_MAX + NM];
+    nb_real S[NM][NM], KT[NM][NX], GT[NC_MAX][NX], W[NC_MAX][NX], Hc[NM][NC_MAX], coef[NC_MAX + NM];
     const nb_real *rows[NC_MAX + NM];
-    int i, j, k, t;
-    for (t = 0; t < nc; ++t) {
+    int i, j, k, t, u, v;
+    for (t = 0; t < nc; ++t)
         for (k = 0; k < NM; ++k) Hc[k][t] = Hs[k][cols[t]];
-        rows[t] = P[cols[t]];
+    /* K^T = S^-1 (P Hs^T)^T with S = Hs P Hs^T + Rs; (P Hs^T)^T = Hs P (given: HP0, S0) */
+    if (HP0) {
+        for (i = 0; i < NM; ++i)
+            for (j = 0; j < NX; ++j) KT[i][j] = HP0[i][j];
+        for (i = 0; i < NM; ++i)
+            for (j = 0; j < NM; ++j) S[i][j] = S0[i][j];
+    } else {
+        hph(P, Hs, cols, nc, Rs, KT, S);
     }
-    /* K^T = S^-1 (P Hs^T)^T with S = Hs P Hs^T + Rs; (P Hs^T)^T = Hs P */
-    for (j = 0; j < NM; ++j) lincomb(KT[j], NULL, nc, Hc[j], rows);
-    for (i = 0; i < NM; ++i)
-        for (j = i; j < NM; ++j) {
-            nb_real acc_ = NB_R(0.0);
-            for (t = 0; t < nc; ++t) acc_ += Hc[i][t] * KT[j][cols[t]];
-            S[i][j] = S[j][i] = acc_;
-        }
-    for (i = 0; i < NM; ++i) S[i][i] += Rs[i];
     solve(S, KT);
     if (proj3)
         for (j = 0; j < NM; ++j) {
@@ -709,26 +732,49 @@ static void kalman(nb_kf1_state *st, nb_real Hs[NM][NX], const nb_real Rs[NM], c
         for (k = 0; k < NM; ++k) coef[k] = -Hc[k][t];
         lincomb(GT[t], NULL, NM, coef, rows);
     }
-    /* W = P A^T */
+    /* W = P A^T at the rows cols */
     for (t = 0; t < nc; ++t) rows[t] = GT[t];
-    for (i = 0; i < NX; ++i) {
-        for (t = 0; t < nc; ++t) coef[t] = P[i][cols[t]];
-        lincomb(W[i], P[i], nc, coef, rows);
+    for (u = 0; u < nc; ++u) {
+        for (t = 0; t < nc; ++t) coef[t] = P[cols[u]][cols[t]];
+        lincomb(W[u], P[cols[u]], nc, coef, rows);
     }
-    /* P = A W + K R K^T, then symmetrised */
-    for (t = 0; t < nc; ++t) rows[t] = W[cols[t]];
+    /* the new P at nons x nons, upper triangle (reads P there and at nons x cols only) */
+    for (u = 0; u < nn; ++u) {
+        nb_real pj[NC_MAX], gj[NC_MAX], krj[NM];
+        j = nons[u];
+        for (t = 0; t < nc; ++t) {
+            pj[t] = P[j][cols[t]];
+            gj[t] = GT[t][j];
+        }
+        for (k = 0; k < NM; ++k) krj[k] = KT[k][j] * Rs[k];
+        for (v = u; v < nn; ++v) {
+            nb_real acc_;
+            i = nons[v];
+            acc_ = P[j][i];
+            DOT_NC(acc_, pj, &GT[0][i], NX, nc); /* W[j][i] */
+            DOT_NC(acc_, gj, &W[0][i], NX, nc);
+            DOT_NC(acc_, krj, &KT[0][i], NX, NM);
+            P[j][i] = P[i][j] = acc_;
+        }
+    }
+    /* the new P at the rows cols */
+    for (t = 0; t < nc; ++t) rows[t] = W[t];
     for (k = 0; k < NM; ++k) rows[nc + k] = KT[k];
-    for (j = 0; j < NX; ++j) {
+    for (u = 0; u < nc; ++u) {
+        j = cols[u];
         for (t = 0; t < nc; ++t) coef[t] = GT[t][j];
         for (k = 0; k < NM; ++k) coef[nc + k] = KT[k][j] * Rs[k];
-        lincomb(P[j], W[j], nc + NM, coef, rows);
+        lincomb(P[j], W[u], nc + NM, coef, rows);
     }
-    for (i = 0; i < NX; ++i)
-        for (j = i + 1; j < NX; ++j) {
-            nb_real a = NB_R(0.5) * (P[i][j] + P[j][i]);
-            P[i][j] = a;
-            P[j][i] = a;
+    /* symmetric: cols x cols the mean of the two sums, nons x cols mirrored */
+    for (u = 0; u < nc; ++u) {
+        j = cols[u];
+        for (t = u + 1; t < nc; ++t) {
+            i = cols[t];
+            P[j][i] = P[i][j] = NB_R(0.5) * (P[j][i] + P[i][j]);
         }
+        for (v = 0; v < nn; ++v) P[nons[v]][j] = P[j][nons[v]];
+    }
 }
 
 /* _accel_update: 0 when the sample is a shock (only the vibration estimate learns) */
@@ -765,7 +811,7 @@ static int accel_update(nb_kf1_state *st, const nb_real acc[3], const nb_real ac
         Rd[i] = r_acc[i]; /* the estimate before this sample */
         z[i] = acc[i] - hg[i];
     }
-    kalman(st, H, Rd, z, cols_acc, 3, NULL, 1, dx);
+    kalman(st, H, Rd, z, cols_acc, 3, nons_acc, 5, NULL, 1, NULL, NULL, dx);
     rotate_by(st->q, dx[0], dx[1], dx[2]);
     for (i = 0; i < 3; ++i) st->bias[i] += dx[3 + i];
     st->mag_bias_z += dx[6];
@@ -869,7 +915,7 @@ static int acquire_heading(nb_kf1_state *st, nb_time t, const nb_real mag[3]) {
         st->t_heading_since = NB_TNAN;
         return 0;
     }
-    if (!isfinite(st->t_heading_since)) st->t_heading_since = t;
+    if (!time_set(st->t_heading_since)) st->t_heading_since = t;
     if (since(t, st->t_heading_since) < s->mag_return_s) return 0;
     /* drop the unknown rotation about the vertical from P (the vertical in the tool frame is
      * kept), then solve the heading and give it reopen_deg */
@@ -941,15 +987,17 @@ static nb_real axial_step(const nb_kf1_state *st, const nb_real avg[3], nb_real 
 }
 
 /* _mag_check: 1 when the reading is the reference field (see the Python docstring); c, hm, H
- * then hold the linearisation at the current state, for mag_update */
+ * then hold the linearisation at the current state, for mag_update, and when *lin, also
+ * HP = H P and S = H P H^T + R there */
 static int mag_check(nb_kf1_state *st, nb_time t, const nb_real mag[3], nb_real c[3][3], nb_real hm[3],
-                     nb_real H[NM][NX]) {
+                     nb_real H[NM][NX], nb_real HP[NM][NX], nb_real S[NM][NM], int *lin) {
     const nb_kf1_tuning *s = &st->s;
-    nb_real gb[3], mc[3], mh[3], res[2], m_eff[3], S[NM][NM], Sw[NM][NM], nu[NM], sol[NM];
+    nb_real gb[3], mc[3], mh[3], res[2], m_eff[3], Sw[NM][NM], nu[NM], sol[NM];
     nb_real F, nb, sin_dip, lam, cos_dip, sig_bz, sig_tilt, ddip_db, tol_b, tol_d, d2, db;
     nb_real *avg = st->mag_avg;
     int qc_ok, inno_ok, i, j;
-    if (!isfinite(st->t_inno_good)) st->t_inno_good = t; /* a (re)start */
+    *lin = 0;
+    if (!time_set(st->t_inno_good)) st->t_inno_good = t; /* a (re)start */
     dcm(st->q, c);
     for (i = 0; i < 3; ++i) gb[i] = c[2][i];
     F = nb_sqrt(st->m_n[0] * st->m_n[0] + st->m_n[1] * st->m_n[1] + st->m_n[2] * st->m_n[2]);
@@ -982,9 +1030,10 @@ static int mag_check(nb_kf1_state *st, nb_time t, const nb_real mag[3], nb_real 
     {
         nb_real r2 = s->mag_noise_ut * s->mag_noise_ut, R3[NM];
         R3[0] = R3[1] = R3[2] = r2;
-        hph(st->P, H, cols_mag, 5, R3, S);
+        hph(st->P, H, cols_mag, 5, R3, HP, S);
         for (i = 0; i < 3; ++i)
             for (j = 0; j < 3; ++j) Sw[i][j] = S[i][j];
+        *lin = 1;
     }
     for (i = 0; i < 3; ++i) nu[i] = sol[i] = mag[i] - hm[i];
     solve_vec(Sw, sol);
@@ -998,6 +1047,7 @@ static int mag_check(nb_kf1_state *st, nb_time t, const nb_real mag[3], nb_real 
         /* QC has passed all along, the innovation failed all along: the heading is lost */
         reacquire_heading(st, mc, m_eff);
         st->t_inno_good = t;
+        *lin = 0;
         dcm(st->q, c);
         mag_model(st, c, hm, H, m_eff);
         return 1;
@@ -1007,10 +1057,11 @@ static int mag_check(nb_kf1_state *st, nb_time t, const nb_real mag[3], nb_real 
         st->t_axial_since = NB_TNAN;
         return 0;
     }
-    if (!isfinite(st->t_axial_since)) st->t_axial_since = t;
+    if (!time_set(st->t_axial_since)) st->t_axial_since = t;
     if (since(t, st->t_axial_since) < s->axial_refit_s) return 0;
     /* the string's magnetisation changed: take the new axial bias, with its prior sigma */
     st->mag_bias_z += db;
+    *lin = 0;
     for (i = 0; i < NX; ++i) {
         st->P[6][i] = NB_R(0.0);
         st->P[i][6] = NB_R(0.0);
@@ -1026,7 +1077,7 @@ static int mag_check(nb_kf1_state *st, nb_time t, const nb_real mag[3], nb_real 
 /* _mag_update: fluxgate update of an accepted reading, linearised by mag_check (see the
  * Python docstring) */
 static void mag_update(nb_kf1_state *st, const nb_real mag[3], nb_real c[3][3], const nb_real hm[3],
-                       nb_real H[NM][NX]) {
+                       nb_real H[NM][NX], nb_real HP[NM][NX], nb_real S[NM][NM], int lin) {
     static const nb_real sin_vertical = NB_R(0.052335956242943835); /* sin 3 deg */
     nb_real gb[3], proj[3][3], u2[3] = {NB_R(0.0), NB_R(0.0), NB_R(0.0)};
     nb_real Rd[NM], z[NM], dx[NX], ci, si;
@@ -1052,7 +1103,8 @@ static void mag_update(nb_kf1_state *st, const nb_real mag[3], nb_real c[3][3], 
         Rd[i] = st->s.mag_noise_ut * st->s.mag_noise_ut;
         z[i] = mag[i] - hm[i];
     }
-    kalman(st, H, Rd, z, cols_mag, 5, sharpens ? NULL : proj, axial_observable(st, c), dx);
+    kalman(st, H, Rd, z, cols_mag, 5, nons_mag, 3, sharpens ? NULL : proj, axial_observable(st, c), lin ? HP : NULL, S,
+           dx);
     if (st->s.mag_sharpens_inclination != NB_R(0.0)) {
         rotate_by(st->q, dx[0], dx[1], dx[2]);
     } else {
@@ -1076,25 +1128,27 @@ static void mag_update(nb_kf1_state *st, const nb_real mag[3], nb_real c[3][3], 
 /* _measure: the fluxgates' update if they pass mag_check, then the accelerometers'; the status */
 static int measure(nb_kf1_state *st, nb_time t, const nb_real acc[3], const nb_real mag[3], const nb_real acc_raw[3],
                    int use_acc, int use_mag) {
-    int used;
+    int status, used;
     if (!st->heading_known) {
-        int got = use_mag && acquire_heading(st, t, mag);
-        if (use_acc) accel_update(st, acc, acc_raw);
-        return got ? NB_KF1_OK : NB_KF1_NO_HEADING;
-    }
-    if (use_mag) {
-        nb_real c[3][3], hm[3], H[NM][NX];
-        if (mag_check(st, t, mag, c, hm, H)) {
-            mag_update(st, mag, c, hm, H);
-            if (use_acc) accel_update(st, acc, acc_raw);
-            return NB_KF1_OK;
+        status = (use_mag && acquire_heading(st, t, mag)) ? NB_KF1_OK : NB_KF1_NO_HEADING;
+    } else if (use_mag) {
+        /* the fluxgates' linearisation is dead before the accelerometers' update (the
+         * firmware's stack) */
+        nb_real c[3][3], hm[3], H[NM][NX], HP[NM][NX], S[NM][NM];
+        int lin;
+        if (mag_check(st, t, mag, c, hm, H, HP, S, &lin)) {
+            mag_update(st, mag, c, hm, H, HP, S, lin);
+            status = NB_KF1_OK;
+        } else {
+            st->n_mag_rejected += 1;
+            status = NB_KF1_MAG_DISTURBED;
         }
-        st->n_mag_rejected += 1;
-        if (use_acc) accel_update(st, acc, acc_raw);
-        return NB_KF1_MAG_DISTURBED;
+    } else {
+        status = -1;
     }
     used = use_acc ? accel_update(st, acc, acc_raw) : 0;
-    return used ? NB_KF1_OK : NB_KF1_PREDICTED;
+    if (status < 0) status = used ? NB_KF1_OK : NB_KF1_PREDICTED;
+    return status;
 }
 
 void nb_kf1_reopen(nb_kf1_state *st) {
@@ -1116,14 +1170,14 @@ void nb_kf1_reopen(nb_kf1_state *st) {
 
 int nb_kf1_update(nb_kf1_state *st, nb_time t, const nb_real gyr[3], const nb_real acc[3],
                   const nb_real mag[3], const nb_real acc_raw[3], int gap, int mag_trusted) {
-    nb_real dt = isfinite(st->t_prev) ? since(t, st->t_prev) : NB_R(0.0);
+    nb_real dt = time_set(st->t_prev) ? since(t, st->t_prev) : NB_R(0.0);
     nb_real w[3];
     int gyro_ok;
     st->t_prev = t;
     st->dt = (dt > 0) ? dt : NB_R(1e-3);
     gyro_ok = mean_rate(st, gyr, w);
     if (!st->aligned) {
-        if (!isfinite(st->t0)) {
+        if (!time_set(st->t0)) {
             st->t0 = t;
             st->t_first = t;
         }

@@ -10,16 +10,17 @@ Agreement, and why it is what it is:
 * angles agree to 1e-15 rad, not bit for bit: numpy computes arctan2, hypot, tan and arcsin
   with its own SIMD (AVX-512) kernels, which round differently from the C library in the last
   bit;
-* the σ of angle_sigmas take forward differences of eps = 1e-6 rad, so that last bit of an
-  angle (4e-16 rad) becomes 4e-10 of a Jacobian entry: they agree to 1e-7 relative plus
-  3e-8 rad per rad of the attitude's own σ (√trace P), measured 2e-8 relative at most (on a
-  pipeline run 3.4e-10 rad absolute at most);
-* where the attitude covariance has a repeated eigenvalue (an isotropic P, or one after the
-  tilt floor is added about the two axes normal to gravity) the eigenvectors, and with them
-  the unscented transform's sigma points, are an arbitrary basis of the eigenspace: LAPACK
-  and the Jacobi solver choose differently and the reference's own σ depends on that choice
-  (up to 65 % at 3-20° of isotropic error). Those cases are compared with the reference
-  running on the C eigenvectors.
+* the σ of angle_sigmas (the Jacobian in closed form, the sigma points from the Cholesky
+  factor of P + 1e-12·trace P·I) agree to 1e-12 relative plus 1e-14 rad (the unscented
+  deviations are differences of O(1) angles, each rounded to 1e-16 rad: on the pipeline run
+  an inclination σ of 9e-4 rad differs by 1.4e-15 rad, 1.5e-12 of itself), measured 7e-15
+  relative on positive definite P of σ above 1e-6 rad, isotropic ones and the tilt floor's
+  degenerate ones included; the exception is a rank-1 P of
+  tens of degrees at the inclination's fold (vertical, upside down): the ridge's 1e-6-long
+  columns follow a pivot of 1e-12 ± 1e-16 and inclination reads their length, so there 1e-10
+  (measured 5e-11). (Before: forward differences of eps = 1e-6 rad turned the last bit of an
+  angle into 4e-10 of a Jacobian entry, 2e-8 relative, and with a repeated eigenvalue the
+  reference's σ hung on LAPACK's arbitrary eigenvectors.)
 
 Skipped when the extension was not built; the standalone C99 checks need gcc on PATH.
 """
@@ -52,8 +53,9 @@ needs_core = pytest.mark.skipif(A is None, reason="the compiled angles core (nea
 CORE_DIR = Path(nearbit.__file__).resolve().parent / "_core"
 
 ANGLE_ATOL = 1e-12  # rad; measured 9e-16
-SIG_RTOL = 1e-7     # relative to σ ...
-SIG_PTOL = 3e-8     # ... plus this many rad per rad of √trace P (see the module docstring)
+SIG_RTOL = 1e-12    # relative to σ ...
+SIG_ATOL = 1e-14    # ... plus this (rad; see the module docstring)
+SIG_RTOL_FOLD = 1e-10  # a rank-1 P at the inclination's fold
 
 DIP = 63.5
 DEC = 7.25
@@ -70,13 +72,12 @@ def _wrapped_close(a, b, atol):
     assert d.size == 0 or d.max() <= atol, d.max()
 
 
-def _assert_sigmas(sc, sp, p, tilt):
+def _assert_sigmas(sc, sp, rtol=SIG_RTOL):
     np.testing.assert_array_equal(np.isnan(sc), np.isnan(sp))
-    tr = np.einsum("nii->n", p) + 2 * tilt**2
-    tol = SIG_RTOL * np.nan_to_num(sp) + SIG_PTOL * np.sqrt(np.abs(np.nan_to_num(tr)))[:, None]
+    tol = rtol * np.nan_to_num(sp) + SIG_ATOL
     d = np.nan_to_num(np.abs(sc - sp))
     assert np.all(d <= tol), (d.max(), np.unravel_index(np.argmax(d - tol), d.shape))
-    return d.max()
+    return np.max(d / (np.nan_to_num(sp) + SIG_ATOL), initial=0.0)
 
 
 # ------------------------------------------------------------------ inputs
@@ -189,29 +190,33 @@ def test_survey_angles_and_toolface_offset():
 
 # ------------------------------------------------------------------ σ of the angles
 @needs_core
-def test_ut_threshold_and_eps_are_the_reference_ones():
+def test_ut_threshold_and_constants_are_the_reference_ones():
     assert A.UT_MIN_TRACE_RAD2 == UT_MIN_TRACE_RAD2
-    assert A.ANGLE_SIGMAS_EPS == 1e-6
+    assert A.ANGLE_SIGMAS_EPS == 1e-6  # kept for the callers, unused
+    assert A.ANGLE_SIN_MIN == kf1_mod._SIN_MIN
+    assert A.CHOL_JITTER == kf1_mod._CHOL_JITTER
     assert A.VERTICAL_SIGMAS == tf_mod.VERTICAL_SIGMAS
     assert A.G_STANDARD == G_STANDARD
 
 
+KINDS = ["wide", "rank1", "rank2", "zero", "isotropic", "heading_only"]
+
+
 @needs_core
-@pytest.mark.parametrize("kind", ["wide", "rank1", "rank2", "zero", "isotropic", "heading_only"])
+@pytest.mark.parametrize("kind", KINDS)
 def test_angle_sigmas_equal_the_reference(kind):
-    rng = np.random.default_rng(["wide", "rank1", "rank2", "zero", "isotropic", "heading_only"].index(kind) + 20)
+    rng = np.random.default_rng(KINDS.index(kind) + 20)
     n = 300
     worst = 0.0
     for geometry, q in _quats(rng, n).items():
         p = _covs(rng, n, kind)
         q = q.copy()
         q[5] = np.nan  # a row before the alignment
-        for tilt in (0.0, 3.06e-4):
-            if tilt and kind in ("isotropic", "heading_only"):
-                continue  # a repeated eigenvalue once the floor is added: test_degenerate_covariances
+        fold = kind == "rank1" and geometry in ("vertical", "near_vertical", "upside_down")
+        for tilt in (0.0, 3.06e-4):  # with the floor isotropic and heading_only P have a repeated eigenvalue
             sp = angle_sigmas(q, p, M_N, tilt_floor_rad=tilt)
             sc = A.angle_sigmas(q, p, M_N, tilt_floor_rad=tilt)
-            worst = max(worst, _assert_sigmas(sc, sp, p, tilt))
+            worst = max(worst, _assert_sigmas(sc, sp, SIG_RTOL_FOLD if fold else SIG_RTOL))
             assert np.isnan(sc[5]).all() and np.isfinite(sc[np.arange(n) != 5]).all()
     if kind == "wide":  # both branches are exercised
         tr = np.einsum("nii->n", p)
@@ -219,13 +224,16 @@ def test_angle_sigmas_equal_the_reference(kind):
 
 
 @needs_core
-def test_angle_sigmas_keep_the_eps_and_reject_bad_shapes():
+def test_angle_sigmas_ignore_the_eps_and_reject_bad_shapes():
     rng = np.random.default_rng(4)
     q = R.quat_normalize(rng.normal(size=(50, 4)))
     p = _covs(rng, 50, "wide")
+    ref = angle_sigmas(q, p, M_N, tilt_floor_rad=1e-3)
     for eps in (1e-5, 1e-7):
-        _assert_sigmas(A.angle_sigmas(q, p, M_N, eps=eps, tilt_floor_rad=1e-3),
-                       angle_sigmas(q, p, M_N, eps=eps, tilt_floor_rad=1e-3), p, 1e-3)
+        np.testing.assert_array_equal(angle_sigmas(q, p, M_N, eps=eps, tilt_floor_rad=1e-3), ref)
+        np.testing.assert_array_equal(A.angle_sigmas(q, p, M_N, eps=eps, tilt_floor_rad=1e-3),
+                                      A.angle_sigmas(q, p, M_N, tilt_floor_rad=1e-3))
+    _assert_sigmas(A.angle_sigmas(q, p, M_N, tilt_floor_rad=1e-3), ref)
     assert A.angle_sigmas(q[:0], p[:0], M_N).shape == (0, 4)
     with pytest.raises(ValueError, match="angle_sigmas"):
         A.angle_sigmas(q, p[:-1], M_N)
@@ -237,19 +245,57 @@ def test_angle_sigmas_keep_the_eps_and_reject_bad_shapes():
 
 @needs_core
 def test_degenerate_covariances(monkeypatch):
-    """A repeated eigenvalue: the σ of the reference itself depends on LAPACK's arbitrary basis
-    of the eigenspace, so the reference is run on the Jacobi solver's eigenvectors."""
+    """A repeated eigenvalue (s I, and s I or a heading-only P with the floor about the two
+    axes normal to gravity), a P within 1e-18 of isotropic, and covariances that are not
+    positive semidefinite (the eigen fallback, which then also runs in the C core), NaN and Inf:
+    C and reference agree, and the reference never asks an eigen solver for a positive definite
+    P."""
     rng = np.random.default_rng(5)
     n = 300
     qs = _quats(rng, n)
-    cases = [(_covs(rng, n, "isotropic"), 3.06e-4),  # s I + floor (I − g gᵀ): two equal eigenvalues
+    cases = [(_covs(rng, n, "isotropic"), 3.06e-4),
              (_covs(rng, n, "heading_only"), 3.06e-4),
              (10 ** rng.uniform(-2, 0, size=(n, 1, 1)) * (np.eye(3)[None] + 1e-18 * rng.normal(size=(n, 3, 3))), 0.0)]
     c_results = [[A.angle_sigmas(q, p, M_N, tilt_floor_rad=t) for q in qs.values()] for p, t in cases]
-    monkeypatch.setattr(np.linalg, "eigh", A.eigh3)
-    for (p, t), cs in zip(cases, c_results):
-        for q, sc in zip(qs.values(), cs):
-            _assert_sigmas(sc, angle_sigmas(q, p, M_N, tilt_floor_rad=t), p, t)
+
+    def no_eigh(*a, **k):
+        raise AssertionError("eigh asked for a positive definite P")
+
+    with monkeypatch.context() as mp:
+        mp.setattr(np.linalg, "eigh", no_eigh)
+        for (p, t), cs in zip(cases, c_results):
+            for q, sc in zip(qs.values(), cs):
+                _assert_sigmas(sc, angle_sigmas(q, p, M_N, tilt_floor_rad=t))
+    # not positive semidefinite: a negative eigenvalue of a tenth (garbage in: the eigen
+    # square root with it taken as zero, distinct eigenvalues so the basis is the same up to
+    # sign), and non-finite rows
+    q = qs["random"][:40]
+    v = R.dcm_from_quat(R.quat_normalize(rng.normal(size=(40, 4))))
+    w = np.radians(rng.uniform(5.0, 20.0, size=(40, 3))) ** 2 * np.array([-0.1, 1.0, 2.0])
+    p = np.einsum("nij,nj,nkj->nik", v, w, v)
+    p[3, 1, 1] = np.nan
+    p[4, 2, 2] = np.inf
+    _assert_sigmas(A.angle_sigmas(q, p, M_N), angle_sigmas(q, p, M_N))
+    assert np.isnan(angle_sigmas(q, p, M_N)[3]).all()
+
+
+@needs_core
+def test_chol3_is_the_cholesky_factor():
+    rng = np.random.default_rng(9)
+    n = 2000
+    a = _covs(rng, n, "wide") + 1e-12 * np.eye(3)[None]
+    l, ok = A.chol3(a)
+    assert ok.all() and l.dtype == float and ok.dtype == bool
+    scale = np.abs(a).max(axis=(1, 2))[:, None, None]
+    assert np.all(np.abs(l @ np.swapaxes(l, 1, 2) - a) <= 1e-15 * scale)
+    # LAPACK's factor to rounding times the condition (the last pivot of an ill-conditioned P)
+    cond = np.linalg.cond(a)[:, None, None]
+    assert np.all(np.abs(l - np.linalg.cholesky(a)) <= 1e-15 * np.sqrt(scale) * cond)
+    np.testing.assert_array_equal(np.triu(l, 1), 0.0)
+    bad = np.stack([np.diag([1.0, -1.0, 1.0]), np.zeros((3, 3)), np.full((3, 3), np.nan), np.eye(3)])
+    l, ok = A.chol3(bad)
+    np.testing.assert_array_equal(ok, [False, False, False, True])
+    assert np.isnan(l[:3]).all() and np.array_equal(l[3], np.eye(3))
 
 
 @needs_core
@@ -349,8 +395,9 @@ def test_pipeline_run_sigmas_and_kf1_angles(pipeline_run):
     tr = np.einsum("nii->n", p[have])
     assert (tr > UT_MIN_TRACE_RAD2).any()  # the sigma points are exercised
     sc = A.angle_sigmas(q, p, m_n, **kw)
-    d = _assert_sigmas(sc, sp, p, kw["tilt_floor_rad"])
-    assert d < 1e-8
+    _assert_sigmas(sc, sp)
+    d, sp = np.nan_to_num(np.abs(sc - sp)), np.nan_to_num(sp)
+    assert np.all(d <= 1e-13 * sp + 3e-15), (d / sp).max()  # measured 1.5e-12 relative = 1.4e-15 rad at most
     # KF1's angles and MTF as _finish takes them
     inc, azi, gtf, mtf = A.attitude_angles(q, m_n)
     for c, py in zip((inc, azi, gtf), R.angles_from_quat(q)):
@@ -664,8 +711,10 @@ def test_core_compiles_strict_without_heap(tmp_path, single):
 @needs_core
 def test_plain_c_single_and_double_builds(tmp_path):
     """The core driven from a C program (as firmware would): the double build gives the
-    binding's numbers exactly; the single build (float, eps 3e-4) the reference's angles to
-    1e-5 rad and its σ to 2 % (0.5 % on 99 % of the rows)."""
+    binding's numbers exactly; the single build (float) the reference's angles to 1e-5 rad and
+    its σ to 3e-5 (5e-6 on 99 % of the rows; measured 2.6e-6 and 9e-7: with the Jacobian in
+    closed form there is no step to choose; with forward differences of a step of 3e-4 the
+    single build's σ were 1.5 % and 0.2 % off)."""
     src = tmp_path / "driver.c"
     src.write_text(DRIVER)
     rng = np.random.default_rng(10)
@@ -691,4 +740,4 @@ def test_plain_c_single_and_double_builds(tmp_path):
     _wrapped_close(s[:, :4], d[:, :4], 1e-5)
     sp = angle_sigmas(q, p, M_N, tilt_floor_rad=tilt)
     rel = np.abs(s[:, 4:] - sp) / sp
-    assert rel.max() < 0.02 and np.percentile(rel, 99) < 0.005, (rel.max(), np.percentile(rel, 99))
+    assert rel.max() < 3e-5 and np.percentile(rel, 99) < 5e-6, (rel.max(), np.percentile(rel, 99))

@@ -117,3 +117,100 @@ def test_the_first_estimates_under_heavy_vibration_are_within_a_few_sigma():
         ratio = np.abs(res.inc - np.degrees(truth.inclination))[have] / res.extra["inc_sigma_deg"][have]
         azi = np.abs(_wrap(res.azi - np.degrees(truth.azimuth)))[have] / res.extra["azi_sigma_deg"][have]
         assert ratio.max() < limit and np.nanmax(azi) < limit, (seed, ratio.max(), np.nanmax(azi))
+
+
+# ------------------------------------------------------------------ angle_sigmas' Jacobian and square root
+def _ang(q, m_n):
+    from nearbit.conventions.rotations import angles_from_quat, dcm_from_quat
+
+    i, a, g = angles_from_quat(q)
+    hm = np.einsum("nji,j->ni", dcm_from_quat(q), m_n)
+    return np.stack([i, a, g, np.arctan2(hm[:, 0], hm[:, 1])], axis=-1)
+
+
+def _central_jacobian(q, m_n, h=1e-3):
+    """∂(I, A, GTF, MTF)/∂δθ of q ⊗ Exp(δθ) by the five-point central difference (error ~h⁴)."""
+    from nearbit.conventions.rotations import quat_from_rotvec, quat_multiply
+
+    base = _ang(q, m_n)
+    jac = np.empty((len(q), 4, 3))
+    for j in range(3):
+        f = {}
+        for k in (-2, -1, 1, 2):
+            d = np.zeros((len(q), 3))
+            d[:, j] = k * h
+            diff = _ang(quat_multiply(q, quat_from_rotvec(d)), m_n) - base
+            diff[:, 1:] = np.mod(diff[:, 1:] + np.pi, 2 * np.pi) - np.pi
+            f[k] = diff
+        jac[:, :, j] = (8.0 * (f[1] - f[-1]) - (f[2] - f[-2])) / (12.0 * h)
+    return jac
+
+
+def test_closed_form_jacobian_equals_central_differences():
+    # random attitudes (also unnormalised quaternions: the angles do not see the scale) away
+    # from the singular points: the tool axis at least 15° from the vertical and from the field
+    from nearbit.conventions.rotations import dcm_from_quat, quat_normalize
+    from nearbit.fusion.kf1 import _angle_jacobian
+
+    rng = np.random.default_rng(7)
+    q = quat_normalize(rng.normal(size=(20000, 4))) * rng.uniform(0.5, 2.0, size=(20000, 1))
+    m_n = np.array([20.0, 2.0, 45.0])
+    c = dcm_from_quat(q)
+    hm = np.einsum("nji,j->ni", c, m_n)
+    sin_v = np.hypot(c[:, 2, 0], c[:, 2, 1]) / np.linalg.norm(c[:, 2], axis=1)
+    sin_f = np.hypot(hm[:, 0], hm[:, 1]) / np.linalg.norm(hm, axis=1)
+    ok = (sin_v > np.sin(np.radians(15.0))) & (sin_f > np.sin(np.radians(15.0)))
+    assert ok.sum() > 10000
+    jc = _angle_jacobian(c[ok], m_n)
+    jd = _central_jacobian(q[ok], m_n)
+    scale = np.abs(jc).max(axis=2, keepdims=True)  # per angle: relative to the row's largest entry
+    rel = np.abs(jc - jd) / scale
+    assert rel.max() < 1e-8, rel.max()
+    # the structure: inclination's gradient a unit vector normal to gravity, no slope of
+    # inclination or azimuth about the tool axis, unit slope of both toolfaces about it
+    np.testing.assert_allclose(np.linalg.norm(jc[:, 0], axis=1), 1.0, rtol=1e-14)
+    np.testing.assert_array_equal(jc[:, :2, 2], 0.0)
+    np.testing.assert_array_equal(jc[:, 2:, 2], 1.0)
+
+
+def test_jacobian_at_the_singular_points_is_finite():
+    # vertical, upside down and along the field, exactly and within 1e-12 rad: σ stay finite
+    # (KF3 weighs by them), the inclination's slope a unit vector, the divided sines held at
+    # _SIN_MIN
+    from nearbit.conventions.rotations import dcm_from_quat, quat_from_angles, quat_from_rotvec, quat_multiply
+    from nearbit.fusion.kf1 import _SIN_MIN, _angle_jacobian, angle_sigmas
+
+    dip = np.radians(60.0)
+    m_n = 50.0 * np.array([np.cos(dip), 0.0, np.sin(dip)])
+    q = np.array([[1.0, 0.0, 0.0, 0.0], [0.0, 1.0, 0.0, 0.0], [np.cos(0.3), 0.0, 0.0, np.sin(0.3)]])
+    q = np.concatenate([q, quat_multiply(q, quat_from_rotvec(np.array([[1e-12, 0.0, 0.0]] * 3))),
+                        quat_from_angles(np.array([np.pi / 2 - dip]), np.array([0.0]), np.array([1.0]))])
+    jac = _angle_jacobian(dcm_from_quat(q), m_n)
+    assert np.isfinite(jac).all()
+    np.testing.assert_allclose(np.linalg.norm(jac[:, 0], axis=1), 1.0, rtol=1e-12)
+    np.testing.assert_allclose(np.linalg.norm(jac[:6, 1], axis=1), 1.0 / _SIN_MIN, rtol=1e-12)  # 1 / sin I held
+    np.testing.assert_allclose(np.linalg.norm(jac[:6, 2, :2], axis=1), 1.0 / _SIN_MIN, rtol=1e-12)  # cot I likewise
+    assert 1e6 < np.abs(jac[6, 3, :2]).max() <= 1.0 / _SIN_MIN * (1 + 1e-12)  # MTF along the field
+    sig = angle_sigmas(q, np.broadcast_to(np.eye(3) * 1e-4, (len(q), 3, 3)), m_n, tilt_floor_rad=3e-4)
+    assert np.isfinite(sig).all()
+    np.testing.assert_allclose(sig[:6, 0], np.sqrt(1e-4 + 9e-8), rtol=1e-12)  # the tilt's own σ
+
+
+def test_unscented_sigma_are_continuous_in_a_degenerate_covariance():
+    # an isotropic P (the tilt floor on top: a repeated eigenvalue) moved by 1e-15 of itself:
+    # the eigenvectors the sigma points were taken from before jumped (σ by up to 65 %), the
+    # Cholesky factor moves by rounding
+    from nearbit.conventions.rotations import quat_normalize
+    from nearbit.fusion.kf1 import angle_sigmas
+
+    rng = np.random.default_rng(8)
+    n = 2000
+    q = quat_normalize(rng.normal(size=(n, 4)))
+    m_n = np.array([20.0, 2.0, 45.0])
+    p = np.radians(rng.uniform(3.0, 20.0, size=(n, 1, 1))) ** 2 * np.eye(3)[None]
+    e = rng.normal(size=(n, 3, 3))
+    p2 = p * (1.0 + 1e-15 * (e + np.swapaxes(e, 1, 2)))
+    for floor in (0.0, 3e-4):
+        a = angle_sigmas(q, p, m_n, tilt_floor_rad=floor)
+        b = angle_sigmas(q, p2, m_n, tilt_floor_rad=floor)
+        assert np.max(np.abs(a - b) / a) < 1e-11

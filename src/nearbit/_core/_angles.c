@@ -15,6 +15,8 @@
  *   toolface_offset(inc, azi_mag, dip) -> delta         formulas.toolface_offset
  *   survey_angles(g, b) -> dict                         formulas.survey_angles
  *   angle_sigmas(q, p_att, field_ned_ut, eps=1e-6, tilt_floor_rad=0.0) -> (n, 4)   kf1.angle_sigmas
+ *       (eps accepted and unused, as in the reference: the Jacobian is in closed form)
+ *   chol3(a) -> (l (..., 3, 3), ok (...) bool)          lower Cholesky factor (numpy.linalg.cholesky's role)
  *   eigh3(a) -> (w (..., 3), v (..., 3, 3))             the Jacobi solver (numpy.linalg.eigh's role)
  *   near_vertical(inc, inc_sigma, vertical_inc_deg) -> bool    toolface.near_vertical
  *   along_field(inc, azi_mag, dip, along_field_deg) -> bool    toolface.along_field
@@ -460,6 +462,30 @@ fail:
     return NULL;
 }
 
+static PyObject *f_chol3(PyObject *self, PyObject *arg) {
+    in_t a;
+    out_t o[2];
+    Py_ssize_t k;
+    (void)self;
+    in_init(&a);
+    out_init(&o[0]);
+    out_init(&o[1]);
+    if (in_get(arg, &a, 2, 3, 3, "a") < 0 || out_new(&o[0], &a, 2, 3, 3, str_float64) < 0 ||
+        out_new(&o[1], &a, 0, 0, 0, str_bool) < 0)
+        goto fail;
+    Py_BEGIN_ALLOW_THREADS
+    for (k = 0; k < a.rows; ++k)
+        ((unsigned char *)o[1].p)[k] = (unsigned char)(nb_chol3(a.p + 9 * k, (double *)o[0].p + 9 * k) == 0);
+    Py_END_ALLOW_THREADS
+    in_release(&a);
+    return tuple_of(o, 2);
+fail:
+    in_release(&a);
+    out_discard(&o[0]);
+    out_discard(&o[1]);
+    return NULL;
+}
+
 static PyObject *f_eigh3(PyObject *self, PyObject *arg) {
     in_t a;
     out_t o[2];
@@ -897,7 +923,8 @@ static PyMethodDef methods[] = {
     {"survey_angles", (PyCFunction)(void (*)(void))f_survey_angles, METH_FASTCALL,
      "survey_angles(g, b) -> dict (formulas.survey_angles)"},
     {"angle_sigmas", (PyCFunction)(void (*)(void))f_angle_sigmas, METH_VARARGS | METH_KEYWORDS,
-     "angle_sigmas(q, p_att, field_ned_ut, eps=1e-6, tilt_floor_rad=0.0) -> (n, 4) (kf1.angle_sigmas)"},
+     "angle_sigmas(q, p_att, field_ned_ut, eps=1e-6, tilt_floor_rad=0.0) -> (n, 4) (kf1.angle_sigmas; eps unused)"},
+    {"chol3", f_chol3, METH_O, "chol3(a) -> (l, ok): lower Cholesky factors of symmetric 3x3 matrices (l NaN where not ok)"},
     {"eigh3", f_eigh3, METH_O, "eigh3(a) -> (w, v): Jacobi eigen-decomposition of symmetric 3x3 matrices"},
     {"near_vertical", (PyCFunction)(void (*)(void))f_near_vertical, METH_FASTCALL,
      "near_vertical(inc, inc_sigma, vertical_inc_deg) -> bool (toolface.near_vertical)"},
@@ -945,6 +972,8 @@ PyMODINIT_FUNC PyInit__angles(void) {
         PyModule_AddIntConstant(m, "UNUSABLE", NB_DIRECT_UNUSABLE) < 0 ||
         PyModule_AddObject(m, "UT_MIN_TRACE_RAD2", PyFloat_FromDouble(NB_UT_MIN_TRACE_RAD2)) < 0 ||
         PyModule_AddObject(m, "ANGLE_SIGMAS_EPS", PyFloat_FromDouble(NB_ANGLE_SIGMAS_EPS)) < 0 ||
+        PyModule_AddObject(m, "ANGLE_SIN_MIN", PyFloat_FromDouble(NB_ANGLE_SIN_MIN)) < 0 ||
+        PyModule_AddObject(m, "CHOL_JITTER", PyFloat_FromDouble(NB_CHOL_JITTER)) < 0 ||
         PyModule_AddObject(m, "VERTICAL_SIGMAS", PyFloat_FromDouble(NB_VERTICAL_SIGMAS)) < 0 ||
         PyModule_AddObject(m, "G_STANDARD", PyFloat_FromDouble(NB_G_STANDARD)) < 0) {
         Py_DECREF(m);

@@ -255,33 +255,118 @@ int nb_eigh3(const nb_real a_in[9], nb_real w[3], nb_real v_out[9]) {
     return conv;
 }
 
-/* kf1.angle_sigmas for one row */
+/* kf1._angle_jacobian: d(I, A, GTF, MTF)/d dtheta (q (x) Exp(dtheta)) in closed form, from the
+ * vertical g = C^T e_D (row 2 of C) and the field hm = C^T m_n in the tool frame:
+ * J_I = (n1, -n0, 0), J_A = (n0, n1, 0) / sin I, J_GTF = (-n0 cot I, -n1 cot I, 1),
+ * J_MTF = (-m0 h2 / r, -m1 h2 / r, 1), n = (g0, g1) / rho, m = (h0, h1) / r; the sines held at
+ * NB_ANGLE_SIN_MIN, and exactly on a singular point n (m) the unit vector of the reported GTF
+ * (MTF). */
+static void angle_jacobian(const nb_real c[9], const nb_real m_n[3], nb_real jac[4][3]) {
+    nb_real g0 = c[6], g1 = c[7], g2 = c[8], hm[3], h0, h1, h2, rho, r, ng, nh, n0, n1, m0, m1, k_azi, k_gtf, k_mtf;
+    field_tool(c, m_n, hm);
+    h0 = hm[0];
+    h1 = hm[1];
+    h2 = hm[2];
+    rho = nb_hypot(g0, g1);
+    r = nb_hypot(h0, h1);
+    ng = nb_sqrt(g0 * g0 + g1 * g1 + g2 * g2);
+    nh = nb_sqrt(h0 * h0 + h1 * h1 + h2 * h2);
+    if (rho == NB_R(0.0)) { /* GTF: (-g0, -g1) = rho (sin T, cos T) */
+        nb_real t = nb_atan2(-g0, -g1);
+        n0 = -nb_sin(t);
+        n1 = -nb_cos(t);
+    } else {
+        n0 = g0 / rho;
+        n1 = g1 / rho;
+    }
+    if (r == NB_R(0.0)) { /* MTF: (h0, h1) = r (sin M, cos M) */
+        nb_real t = nb_atan2(h0, h1);
+        m0 = nb_sin(t);
+        m1 = nb_cos(t);
+    } else {
+        m0 = h0 / r;
+        m1 = h1 / r;
+    }
+    k_azi = ng / np_maximum(rho, NB_ANGLE_SIN_MIN * ng);
+    k_gtf = -g2 / np_maximum(rho, NB_ANGLE_SIN_MIN * ng);
+    k_mtf = -h2 / np_maximum(r, NB_ANGLE_SIN_MIN * nh);
+    jac[0][0] = n1;
+    jac[0][1] = -n0;
+    jac[0][2] = NB_R(0.0);
+    jac[1][0] = n0 * k_azi;
+    jac[1][1] = n1 * k_azi;
+    jac[1][2] = NB_R(0.0);
+    jac[2][0] = n0 * k_gtf;
+    jac[2][1] = n1 * k_gtf;
+    jac[2][2] = NB_R(1.0);
+    jac[3][0] = m0 * k_mtf;
+    jac[3][1] = m1 * k_mtf;
+    jac[3][2] = NB_R(1.0);
+}
+
+int nb_chol3(const nb_real a[9], nb_real l[9]) {
+    int i, j, k;
+    for (i = 0; i < 9; ++i) l[i] = NB_R(0.0);
+    for (j = 0; j < 3; ++j) {
+        nb_real d = a[3 * j + j];
+        for (k = 0; k < j; ++k) d -= l[3 * j + k] * l[3 * j + k];
+        if (!(d > NB_R(0.0))) { /* LAPACK's potrf test: not positive, or NaN */
+            for (i = 0; i < 9; ++i) l[i] = NB_NAN;
+            return -1;
+        }
+        d = nb_sqrt(d);
+        l[3 * j + j] = d;
+        for (i = j + 1; i < 3; ++i) {
+            nb_real s = a[3 * i + j];
+            for (k = 0; k < j; ++k) s -= l[3 * i + k] * l[3 * j + k];
+            l[3 * i + j] = s / d;
+        }
+    }
+    return 0;
+}
+
+/* kf1._ut_sqrt for one symmetric s: the Cholesky factor of s + jitter trace(s) I, else
+ * sqrt(max(lambda, 0)) v (NaN for a non-finite s) */
+static void ut_sqrt(const nb_real s[9], nb_real l[9]) {
+    nb_real sj[9], w[3], v[9], jit = NB_CHOL_JITTER * (s[0] + s[4] + s[8]);
+    int i, j;
+    for (i = 0; i < 9; ++i) sj[i] = s[i];
+    for (i = 0; i < 3; ++i) sj[4 * i] = s[4 * i] + jit;
+    if (nb_chol3(sj, l) == 0) return;
+    for (i = 0; i < 9; ++i)
+        if (!nb_isfinite(s[i])) {
+            for (j = 0; j < 9; ++j) l[j] = NB_NAN;
+            return;
+        }
+    nb_eigh3(s, w, v);
+    for (j = 0; j < 3; ++j) {
+        nb_real len = nb_sqrt(np_maximum(w[j], NB_R(0.0)));
+        for (i = 0; i < 3; ++i) l[3 * i + j] = v[3 * i + j] * len;
+    }
+}
+
+/* kf1.angle_sigmas for one row (eps: unused, kept for the callers) */
 void nb_angle_sigmas(const nb_real q[4], const nb_real P[9], const nb_real m_n[3], nb_real eps,
                      nb_real tilt_floor_rad, nb_real sig[4]) {
-    nb_real pp[3][3], base[4], jac[4][3], var[4], d[4], rv[3];
+    nb_real pp[3][3], c[9], jac[4][3], var[4], rv[3];
     int i, j, k;
+    (void)eps;
     if (!(nb_isfinite(q[0]) && nb_isfinite(q[1]) && nb_isfinite(q[2]) && nb_isfinite(q[3]))) {
         for (i = 0; i < 4; ++i) sig[i] = NB_NAN;
         return;
     }
     for (i = 0; i < 3; ++i)
         for (j = 0; j < 3; ++j) pp[i][j] = P[3 * i + j];
+    nb_dcm_from_quat(q, c);
     if (tilt_floor_rad > NB_R(0.0)) {
         /* pp + tilt^2 (I - gb gb^T), gb the vertical in the tool frame (row 2 of C_bn) */
-        nb_real c[9], tf2 = tilt_floor_rad * tilt_floor_rad;
-        nb_dcm_from_quat(q, c);
+        nb_real tf2 = tilt_floor_rad * tilt_floor_rad;
         for (i = 0; i < 3; ++i)
             for (j = 0; j < 3; ++j)
                 pp[i][j] = pp[i][j] + tf2 * (((i == j) ? NB_R(1.0) : NB_R(0.0)) - c[6 + i] * c[6 + j]);
     }
-    ang(q, m_n, base);
-    /* the local (Jacobian) sigma: forward differences of eps about each body axis */
-    for (j = 0; j < 3; ++j) {
-        rv[0] = rv[1] = rv[2] = NB_R(0.0);
-        rv[j] = eps;
-        deviation(q, rv, m_n, base, d);
-        for (i = 0; i < 4; ++i) jac[i][j] = d[i] / eps;
-    }
+    /* the local (Jacobian) sigma */
+    angle_jacobian(c, m_n, jac);
     for (i = 0; i < 4; ++i) {
         nb_real acc = NB_R(0.0);
         for (j = 0; j < 3; ++j)
@@ -290,13 +375,13 @@ void nb_angle_sigmas(const nb_real q[4], const nb_real P[9], const nb_real m_n[3
     }
     /* the sigma points where the attitude is uncertain enough for curvature to count */
     if (pp[0][0] + pp[1][1] + pp[2][2] > NB_UT_MIN_TRACE_RAD2) {
-        nb_real sym[9], w[3], v[9], len[3], dev[6][4], mean[4];
+        nb_real sym[9], l[9], base[4], dev[6][4], mean[4], sqrt3 = nb_sqrt(NB_R(3.0));
         for (i = 0; i < 3; ++i)
             for (j = 0; j < 3; ++j) sym[3 * i + j] = NB_R(0.5) * (pp[i][j] + pp[j][i]);
-        nb_eigh3(sym, w, v);
-        for (j = 0; j < 3; ++j) len[j] = nb_sqrt(NB_R(3.0) * np_maximum(w[j], NB_R(0.0)));
+        ut_sqrt(sym, l);
+        ang(q, m_n, base);
         for (j = 0; j < 3; ++j) {
-            for (k = 0; k < 3; ++k) rv[k] = v[3 * k + j] * len[j];
+            for (k = 0; k < 3; ++k) rv[k] = sqrt3 * l[3 * k + j];
             deviation(q, rv, m_n, base, dev[2 * j]);
             for (k = 0; k < 3; ++k) rv[k] = -rv[k];
             deviation(q, rv, m_n, base, dev[2 * j + 1]);

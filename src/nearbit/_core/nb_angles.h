@@ -14,10 +14,11 @@
  *    Delta = GTF - MTF = atan2(-sin A, cos I cos A - tan(dip) sin I) (seed eq. 25, in our
  *    conventions);
  *  - KF1's angles and their 1 sigma (nearbit.fusion.kf1.angle_sigmas and the first lines of
- *    PaperPipeline._finish): the larger of the Jacobian's J P J^T (finite differences of eps)
- *    and, where trace P > NB_UT_MIN_TRACE_RAD2, the unscented transform of the body-frame
- *    attitude error (six sigma points +-sqrt(3 lambda_j) v_j from a Jacobi eigen-decomposition),
- *    plus the tilt floor (an unmodelled tilt error added about the two axes normal to gravity);
+ *    PaperPipeline._finish): the larger of the Jacobian's J P J^T (J in closed form, from the
+ *    vertical and the field in the tool frame) and, where trace P > NB_UT_MIN_TRACE_RAD2, the
+ *    unscented transform of the body-frame attitude error (six sigma points +-sqrt(3) L_j, L
+ *    the lower Cholesky factor of P + 1e-12 trace(P) I), plus the tilt floor (an unmodelled
+ *    tilt error added about the two axes normal to gravity);
  *  - M7, the dynamic gravity toolface GTF = MTF + Delta(I, A_mag, dip) (seed eq. 25-26,
  *    nearbit.fusion.toolface: near_vertical, along_field, dynamic_toolface, DynamicToolface);
  *  - the direct method's per-row logic (nearbit.fusion.direct.process_direct and
@@ -88,29 +89,39 @@ void nb_attitude_angles(const nb_real q[4], const nb_real m_n[3], nb_real out[4]
 #define NB_UT_MIN_TRACE_RAD2 \
     (NB_R(3.0) * ((NB_R(3.0) * (NB_PI / NB_R(180.0))) * (NB_R(3.0) * (NB_PI / NB_R(180.0)))))
 
-/* the finite-difference step of angle_sigmas (rad): the reference's 1e-6 in double. In the
- * single build a step of 1e-6 rad is one float ulp of an angle near pi, so the step is
- * 3e-4 (about the square root of float's epsilon: rounding and truncation balanced; the
- * single build's sigma then follow the double ones to 0.2 % (99th percentile), 1.5 % at most,
- * in tests/test_core_angles.py) */
-#ifdef NB_SINGLE
-#define NB_ANGLE_SIGMAS_EPS NB_R(3e-4)
-#else
+/* the finite-difference step angle_sigmas took before its Jacobian was in closed form (rad):
+ * unused, kept for the callers of nb_angle_sigmas (the same in both builds) */
 #define NB_ANGLE_SIGMAS_EPS NB_R(1e-6)
-#endif
+
+/* kf1._SIN_MIN: the Jacobian's sine of the angle between the tool axis and the vertical
+ * (azimuth, GTF) or the field (MTF) is taken as at least this where it divides: at the
+ * singular points the sigma are large (1e9 x the tilt's) but finite, also in float */
+#define NB_ANGLE_SIN_MIN NB_R(1e-9)
+
+/* kf1._CHOL_JITTER: the sigma points are sqrt(3) x the Cholesky factor of P + this x trace(P)
+ * x I, a ridge that makes a semidefinite P factor alike here and in LAPACK (in the single build
+ * it is below float's rounding: a semidefinite P there may go to the eigen square root) */
+#define NB_CHOL_JITTER NB_R(1e-12)
 
 /* kf1.angle_sigmas for one row: sig = 1 sigma (rad) of (inc, azi, gtf, mtf) from the attitude
  * q and the covariance P (3x3 row-major, rad^2, of the body-frame error dtheta, q_true = q (x)
- * Exp(dtheta)), the reference field m_n (NED, uT), the finite-difference step eps (use
- * NB_ANGLE_SIGMAS_EPS) and tilt_floor_rad (1 sigma of an unmodelled tilt, 0: none).
- * A q with a NaN component gives NaN. */
+ * Exp(dtheta)), the reference field m_n (NED, uT) and tilt_floor_rad (1 sigma of an
+ * unmodelled tilt, 0: none). eps: unused (pass NB_ANGLE_SIGMAS_EPS or anything; the Jacobian
+ * is in closed form). A q with a NaN component gives NaN. At the singular points (the axis
+ * vertical or upside down: azimuth and GTF; along the field: MTF) the sigma stay finite: the
+ * dividing sine is held at NB_ANGLE_SIN_MIN. */
 void nb_angle_sigmas(const nb_real q[4], const nb_real P[9], const nb_real m_n[3], nb_real eps,
                      nb_real tilt_floor_rad, nb_real sig[4]);
+
+/* Lower Cholesky factor of a symmetric 3x3 (row-major; only the lower triangle is read):
+ * a = l l^T, l[3 r + c] zero above the diagonal. Returns 0, or -1 where a pivot is not
+ * positive (or NaN), as LAPACK's potrf (l then NaN). */
+int nb_chol3(const nb_real a[9], nb_real l[9]);
 
 /* Eigen-decomposition of a symmetric 3x3 by cyclic Jacobi rotations: a = V diag(w) V^T
  * (row-major 3x3 arrays), column j of v (v[3 r + j]) the eigenvector of w[j] (ascending order; signs arbitrary). Only the upper
  * triangle of a is read. Returns the number of sweeps, or -1 if it did not converge (NaN or
- * Inf in a: w and v are then NaN). */
+ * Inf in a: w and v are then NaN). angle_sigmas' square root of a P Cholesky rejects. */
 int nb_eigh3(const nb_real a[9], nb_real w[3], nb_real v[9]);
 
 /* ------------------------------------------------------------------ M7: dynamic toolface */

@@ -50,6 +50,7 @@ from .._core import HAVE_KF1 as HAVE_CORE
 from .._core import kf1_batch as _core_batch
 from .._core import kf1_update as _core_update
 from ..conventions.rotations import angles_from_quat, dcm_from_quat, quat_from_dcm, quat_multiply, quat_normalize
+from ..settings import Settings, setting
 
 DEG = np.pi / 180.0
 #: error states: attitude 3, gyro bias 3, axial fluxgate bias 1, reference dip 1
@@ -66,81 +67,79 @@ def _use_core():
     return HAVE_CORE and not os.environ.get("NEARBIT_PURE_PYTHON")
 
 
-@dataclass
-class AttitudeFilterSettings:
-    """Sensor specification and tuning of KF1 (units in the names).
+@dataclass(frozen=True)
+class AttitudeFilterSettings(Settings):
+    """Sensor specification and tuning of KF1 (units in the names). Magnetic disturbance: see
+    :meth:`AttitudeEKF._mag_check` (the mag_* tests)."""
 
-    gyro_noise_dps: white noise σ of one gyro sample. gyro_bias_dps: 1σ of the initial bias.
-    gyro_bias_walk_dps_per_sqrt_s: bias random walk. accel_noise_ms2: sensor noise floor.
-    mag_noise_ut: fluxgate noise plus what the interference correction leaves (a floor).
-    vibration_tc_s: time constant of the on-the-fly vibration estimate. align_s: alignment
-    window (at least). align_target_deg / align_max_s: the alignment goes on past align_s
-    until the averaged accelerometer pins the attitude to about align_target_deg
-    (σ_vib/(g·√N)), at most align_max_s: under heavy vibration at a low rate a 2 s average
-    leaves the EKF tens of degrees off in its weak direction, which it then linearises
-    about. align_wait_s: how long the alignment waits for a trusted fluxgate reading (the
-    interference correction's first fit) before aligning on what it has; when no usable
-    fluxgate reading came in that long (a dead or absent magnetometer) it aligns on gravity
-    alone, with the heading unknown (status ``no_heading``: inclination and gravity toolface,
-    no azimuth, until a reading of the reference field fixes the heading). gate_sigma:
-    innovations beyond this many σ on any accelerometer axis are shocks. reopen_deg: 1σ the
-    attitude covariance is reopened to when the fluxgate model changes under the filter
-    (a new interference correction). axial_mag_bias_ut: 1σ prior of an axial (drill-string)
-    fluxgate bias estimated as a seventh state (0 = not estimated, the paper's model). The
-    radial fluxgates' offsets are M8's job; the axial one no revolution can show, but the
-    known field (F, dip) and gravity make it observable. rephase_deg: 1σ about the axis after
-    the toolface is re-phased from the fluxgates following a gap.
-
-    Magnetic disturbance (see :meth:`AttitudeEKF._mag_check`): mag_total_tol_ut and
-    mag_dip_tol_deg are the survey-QC tolerances of the total field and the dip against the
-    reference (300 nT and 0.45°, those of :mod:`nearbit.survey.qc`), widened by what the
-    filter does not know (its tilt σ, the axial bias σ); mag_gate_sigma: a fluxgate
-    innovation beyond this Mahalanobis distance from the filter's own prediction is not the
-    reference field; mag_test_tc_s: time constant of the low-passed total-field and dip
-    residuals; mag_return_s: how long the field must pass every test before the fluxgates are
-    used again; mag_reacquire_s: how long the field may pass QC while the innovation still
-    fails before the heading is taken as lost and re-acquired from the fluxgates (long: a
-    heading-only anomaly looks the same, and while σ is honest the widening gate lets the
-    reference field back in by itself); axial_refit_s: how long a step of the axial bias
-    must explain a field that fails QC before it is taken as a change of the string's
-    magnetisation.
-    axial_bias_min_obs: the axial fluxgate bias is corrected only where the tool axis is out
-    of the plane perpendicular to the magnetic meridian by more than this
-    (√(1 − sin²I sin²A_m); 0.34 is sin I·|sin A_m| < 0.94, where the short-collar noise gain
-    passes 2.9): nearer to magnetic east or west, horizontal, the bias and the heading trade
-    (a Schmidt "consider" state there: its σ counts, its value is not moved).
-    mag_dip_sigma_deg: 1σ of the reference dip (an eighth state, a constant): the fluxgates
-    can tell inclination no better than the dip is known, however many samples agree, so a
-    verified reading sharpens inclination only that far (IGRF/WMM dip: 0.1-0.2°).
-    mag_sharpens_inclination: false: the fluxgates never move inclination, not even a
-    verified reading (the gain is projected onto heading and toolface, as VQF's
-    magnetometer corrects heading only).
-    """
-
-    gyro_noise_dps: float = 0.05
-    gyro_bias_dps: float = 0.2
-    gyro_bias_walk_dps_per_sqrt_s: float = 1e-4
-    accel_noise_ms2: float = 0.01
-    mag_noise_ut: float = 0.3
-    vibration_tc_s: float = 1.0
-    align_s: float = 2.0
-    align_wait_s: float = 20.0
-    gate_sigma: float = 4.0
-    reopen_deg: float = 10.0
-    axial_mag_bias_ut: float = 0.0
-    rephase_deg: float = 5.0
-    align_target_deg: float = 3.0
-    align_max_s: float = 10.0
-    mag_total_tol_ut: float = 0.3
-    mag_dip_tol_deg: float = 0.45
-    mag_gate_sigma: float = 4.0
-    mag_test_tc_s: float = 0.5
-    mag_return_s: float = 1.0
-    mag_reacquire_s: float = 30.0
-    axial_refit_s: float = 5.0
-    axial_bias_min_obs: float = 0.34
-    mag_dip_sigma_deg: float = 0.15
-    mag_sharpens_inclination: bool = True
+    gyro_noise_dps: float = setting(0.05, unit="°/s", meaning="white noise σ of one gyro sample")
+    gyro_bias_dps: float = setting(0.2, unit="°/s", meaning="1σ of the initial gyro bias")
+    gyro_bias_walk_dps_per_sqrt_s: float = setting(
+        1e-4, unit="°/s/√s", positive=True, meaning="the gyro bias' random walk")
+    accel_noise_ms2: float = setting(0.01, unit="m/s²", meaning="the accelerometers' noise floor")
+    mag_noise_ut: float = setting(
+        0.3, unit="µT", meaning="fluxgate noise plus what the interference correction leaves (a floor)")
+    vibration_tc_s: float = setting(
+        1.0, unit="s", positive=True, meaning="time constant of the on-the-fly vibration estimate")
+    align_s: float = setting(2.0, unit="s", positive=True, meaning="the alignment window (at least)")
+    align_wait_s: float = setting(
+        20.0, unit="s", meaning="how long the alignment waits for a trusted fluxgate reading (the interference "
+        "correction's first fit) before aligning on what it has; when no usable fluxgate reading came in that "
+        "long (a dead or absent magnetometer) it aligns on gravity alone, with the heading unknown (status "
+        "'no_heading': inclination and gravity toolface, no azimuth, until a reading of the reference field "
+        "fixes the heading)")
+    gate_sigma: float = setting(
+        4.0, unit="σ", positive=True, meaning="innovations beyond this many σ on any accelerometer axis are shocks")
+    reopen_deg: float = setting(
+        10.0, unit="°", meaning="1σ the attitude covariance is reopened to when the fluxgate model changes under "
+        "the filter (a new interference correction)")
+    axial_mag_bias_ut: float = setting(
+        0.0, unit="µT", meaning="1σ prior of an axial (drill-string) fluxgate bias estimated as a seventh state "
+        "(0 = not estimated, the paper's model). The radial fluxgates' offsets are M8's job; the axial one no "
+        "revolution can show, but the known field (F, dip) and gravity make it observable")
+    rephase_deg: float = setting(
+        5.0, unit="°", meaning="1σ about the axis after the toolface is re-phased from the fluxgates following a "
+        "gap")
+    align_target_deg: float = setting(
+        3.0, unit="°", meaning="the alignment goes on past align_s until the averaged accelerometer pins the "
+        "attitude to about this (σ_vib/(g·√N)), at most align_max_s: under heavy vibration at a low rate a 2 s "
+        "average leaves the EKF tens of degrees off in its weak direction, which it then linearises about")
+    align_max_s: float = setting(
+        10.0, unit="s", positive=True, meaning="the longest the alignment goes on for align_target_deg")
+    mag_total_tol_ut: float = setting(
+        0.3, unit="µT", meaning="survey-QC tolerance of the total field against the reference (300 nT, that of "
+        "nearbit.survey.qc), widened by what the filter does not know (its tilt σ, the axial bias σ)")
+    mag_dip_tol_deg: float = setting(
+        0.45, unit="°", meaning="survey-QC tolerance of the dip against the reference (0.45°, that of "
+        "nearbit.survey.qc), widened as mag_total_tol_ut")
+    mag_gate_sigma: float = setting(
+        4.0, unit="σ", meaning="a fluxgate innovation beyond this Mahalanobis distance from the filter's own "
+        "prediction is not the reference field")
+    mag_test_tc_s: float = setting(
+        0.5, unit="s", positive=True, meaning="time constant of the low-passed total-field and dip residuals")
+    mag_return_s: float = setting(
+        1.0, unit="s", positive=True, meaning="how long the field must pass every test before the fluxgates are "
+        "used again")
+    mag_reacquire_s: float = setting(
+        30.0, unit="s", positive=True, meaning="how long the field may pass QC while the innovation still fails "
+        "before the heading is taken as lost and re-acquired from the fluxgates (long: a heading-only anomaly "
+        "looks the same, and while σ is honest the widening gate lets the reference field back in by itself)")
+    axial_refit_s: float = setting(
+        5.0, unit="s", positive=True, meaning="how long a step of the axial bias must explain a field that fails "
+        "QC before it is taken as a change of the string's magnetisation")
+    axial_bias_min_obs: float = setting(
+        0.34, meaning="the axial fluxgate bias is corrected only where the tool axis is out of the plane "
+        "perpendicular to the magnetic meridian by more than this (√(1 − sin²I sin²A_m); 0.34 is "
+        "sin I·|sin A_m| < 0.94, where the short-collar noise gain passes 2.9): nearer to magnetic east or west, "
+        "horizontal, the bias and the heading trade (a Schmidt \"consider\" state there: its σ counts, its value "
+        "is not moved)")
+    mag_dip_sigma_deg: float = setting(
+        0.15, unit="°", meaning="1σ of the reference dip (an eighth state, a constant): the fluxgates can tell "
+        "inclination no better than the dip is known, however many samples agree, so a verified reading "
+        "sharpens inclination only that far (IGRF/WMM dip: 0.1-0.2°); a reference's own dip σ replaces it")
+    mag_sharpens_inclination: bool = setting(
+        True, meaning="false: the fluxgates never move inclination, not even a verified reading (the gain is "
+        "projected onto heading and toolface, as VQF's magnetometer corrects heading only)")
 
 
 def _qmul(p, q):
@@ -867,13 +866,69 @@ class AttitudeEKF:
 #: attitude covariance trace (rad²) above which angle_sigmas also takes the sigma points: 3 × (3°)²
 UT_MIN_TRACE_RAD2 = 3.0 * (3.0 * DEG) ** 2
 
+#: angle_sigmas' Jacobian: the sine of the angle between the tool axis and the vertical (azimuth,
+#: GTF) or the field (MTF) is taken as at least this where it divides (at the singular points)
+_SIN_MIN = 1e-9
+#: angle_sigmas' unscented factor is that of P + _CHOL_JITTER·trace(P)·I: a ridge that makes a
+#: semidefinite P (a pivot of ±1e-17 in rounding) factor alike in every build
+_CHOL_JITTER = 1e-12
+
+
+def _angle_jacobian(c, m_n):
+    """(n, 4, 3): ∂(I, A, GTF, MTF)/∂δθ at C_bn = c (n, 3, 3), q ⊗ Exp(δθ), in closed form (see
+    angle_sigmas)."""
+    g0, g1, g2 = c[:, 2, 0], c[:, 2, 1], c[:, 2, 2]  # the vertical in the tool frame, Cᵀ e_D
+    hm = np.einsum("nji,j->ni", c, m_n)              # the field in the tool frame, Cᵀ m_n
+    h0, h1, h2 = hm[:, 0], hm[:, 1], hm[:, 2]
+    rho, r = np.hypot(g0, g1), np.hypot(h0, h1)
+    ng = np.sqrt(g0 * g0 + g1 * g1 + g2 * g2)
+    nh = np.sqrt(h0 * h0 + h1 * h1 + h2 * h2)
+    with np.errstate(invalid="ignore", divide="ignore"):
+        n0, n1, m0, m1 = g0 / rho, g1 / rho, h0 / r, h1 / r
+        # exactly on a singular point the direction is the one the reported angle names
+        zero = rho == 0.0
+        if zero.any():
+            t = np.arctan2(-g0[zero], -g1[zero])  # GTF: (−g0, −g1) = ρ (sin T, cos T)
+            n0[zero], n1[zero] = -np.sin(t), -np.cos(t)
+        zero = r == 0.0
+        if zero.any():
+            t = np.arctan2(h0[zero], h1[zero])    # MTF: (h0, h1) = r (sin M, cos M)
+            m0[zero], m1[zero] = np.sin(t), np.cos(t)
+        k_azi = ng / np.maximum(rho, _SIN_MIN * ng)   # 1 / sin I
+        k_gtf = -g2 / np.maximum(rho, _SIN_MIN * ng)  # −cos I / sin I
+        k_mtf = -h2 / np.maximum(r, _SIN_MIN * nh)    # −cot of the axis-field angle
+    jac = np.zeros((len(c), 4, 3))
+    jac[:, 0, 0], jac[:, 0, 1] = n1, -n0
+    jac[:, 1, 0], jac[:, 1, 1] = n0 * k_azi, n1 * k_azi
+    jac[:, 2, 0], jac[:, 2, 1], jac[:, 2, 2] = n0 * k_gtf, n1 * k_gtf, 1.0
+    jac[:, 3, 0], jac[:, 3, 1], jac[:, 3, 2] = m0 * k_mtf, m1 * k_mtf, 1.0
+    return jac
+
+
+def _ut_sqrt(s):
+    """(n, 3, 3) L with L Lᵀ ≈ s (symmetric): the lower Cholesky factor of s + _CHOL_JITTER·
+    trace(s)·I; where Cholesky rejects that (s not positive semidefinite), √max(λ, 0) v by
+    eigenvalues; NaN for a non-finite s. Rejected rows are found by bisection."""
+    try:
+        return np.linalg.cholesky(s + (_CHOL_JITTER * np.einsum("nii->n", s))[:, None, None] * np.eye(3))
+    except np.linalg.LinAlgError:
+        pass
+    if len(s) > 1:
+        h = len(s) // 2
+        return np.concatenate([_ut_sqrt(s[:h]), _ut_sqrt(s[h:])])
+    if not np.isfinite(s).all():
+        return np.full_like(s, np.nan)
+    w, v = np.linalg.eigh(s)
+    return v * np.sqrt(np.maximum(w, 0.0))[:, None, :]
+
 
 def angle_sigmas(q, p_att, field_ned_ut, eps=1e-6, tilt_floor_rad=0.0):
     """1σ (rad) of inclination, azimuth, GTF and MTF from the attitude covariance, by the
-    larger of the Jacobian's J P Jᵀ (finite differences of eps) and, where the attitude is
-    uncertain (trace P above UT_MIN_TRACE_RAD2; below it the two agree), the unscented
-    transform of the body-frame error δθ (six sigma points ±√3·L, L Lᵀ = P). Rows with NaN q
-    give NaN.
+    larger of the Jacobian's J P Jᵀ and, where the attitude is uncertain (trace P above
+    UT_MIN_TRACE_RAD2; below it the two agree), the unscented transform of the body-frame
+    error δθ (six sigma points ±√3·L_j, L the lower Cholesky factor of P). Rows with NaN q give
+    NaN. eps: accepted and unused (the step of the finite differences the Jacobian was taken
+    by before).
 
     Deviation from the first version (the Jacobian J P Jᵀ): with the rotation about the field
     still ~10° uncertain after an alignment under heavy vibration, at some attitudes that
@@ -882,12 +937,54 @@ def angle_sigmas(q, p_att, field_ned_ut, eps=1e-6, tilt_floor_rad=0.0):
     points see the curvature. The Jacobian is kept where it is the larger: near vertical
     inclination folds at zero, where the sigma points' spread shrinks but the error does not.
 
+    The Jacobian in closed form (a deviation from the earlier forward differences of eps =
+    1e-6 rad, which turned the last bit of an angle into 4e-10 of a Jacobian entry, so two
+    builds of the same chain agreed on σ only to ~2e-8, the single-precision build needed a
+    step of its own, and the three extra evaluations of the angles were a fifth of the compiled
+    chain's time). The error is body-frame, q_true = q ⊗ Exp(δθ), so C_bn(q_true) = C (I + [δθ×])
+    to first order: ∂C/∂δθ_j = C [e_j×]. The angles read two tool-frame vectors, the vertical
+    g = Cᵀ e_D (row 2 of C) and the field h = Cᵀ m_n, and both move as δv = −[δθ×] v = v × δθ:
+    ∂v/∂δθ = [v×]. With ρ = √(g0² + g1²) = |g| sin I, n = (g0, g1)/ρ, r = √(h0² + h1²) and
+    m = (h0, h1)/r:
+
+    * I = acos(g2/|g|) (angles_from_dcm's atan2(√(C02² + C12²), C22)): ∂g2 = g0 δθ_y − g1 δθ_x,
+      ∂I = −∂g2/ρ: J_I = (n1, −n0, 0);
+    * A = atan2(C12, C02), the tool axis u = C e_z with ∂u/∂δθ = (−C e_y, C e_x, 0):
+      ∂A = (u0 ∂u1 − u1 ∂u0)/(u0² + u1²), which by the orthogonality of C (C02 C11 − C12 C01 =
+      −C20 |g|, C02 C10 − C12 C00 = C21 |g|) is J_A = (n0, n1, 0)/sin I;
+    * GTF = atan2(−g0, −g1): ∂GTF = (g1 ∂g0 − g0 ∂g1)/ρ² with ∂g = g × δθ:
+      J_GTF = (−n0 cot I, −n1 cot I, 1);
+    * MTF = atan2(h0, h1), likewise: J_MTF = (−m0 h2/r, −m1 h2/r, 1).
+
+    (tests/test_sigma.py holds them to central differences to 1e-8 relative.) At the singular
+    points the closed form stays finite, as the differences did: where the axis is vertical or
+    upside down (ρ = 0) or along the field (r = 0) the sine that divides is held at no less
+    than _SIN_MIN = 1e-9 (σ of azimuth, GTF or MTF up to 1e9 times the tilt's: no information,
+    but finite for KF3's weights and within float's range), and exactly on the point n (m) is
+    the unit vector of the reported GTF (MTF), so J_I is a unit vector there too (the
+    inclination's one-sided slope).
+
+    The sigma points from the Cholesky factor (a deviation from the square root by eigenvalues,
+    √λ_j v_j): where P has a repeated eigenvalue (isotropic, or made so by the tilt floor about
+    the two axes normal to gravity) the eigenvectors are an arbitrary basis of the eigenspace
+    and the unscented σ changed with the eigen solver's choice (by up to 65 % for 3-20° of
+    isotropic error); the Cholesky factor is unique and continuous in P. It is taken of
+    P + 1e-12·trace(P)·I (_CHOL_JITTER): without the ridge a semidefinite P (rank-deficient,
+    pivots of ±1e-17 in rounding) is accepted by one factorisation and rejected by another
+    (LAPACK and the C core disagreed on such rows, and at the inclination's fold near vertical,
+    where inclination reads the length of the columns after that pivot, their σ then differed
+    by 3e-6); with it the two agree to rounding, and the ridge itself moves σ by ~1e-12
+    relative (~1e-6 at that fold, for a singular P).
+    A P still rejected (not positive semidefinite: garbage) takes the eigen square root with
+    negative eigenvalues as zero.
+
     tilt_floor_rad: 1σ of a tilt error the filter does not model (an accelerometer bias b
     tilts the measured gravity by b/g however long it is averaged), added to the covariance
     about the two body axes orthogonal to gravity before the angles' σ are read; it reaches
     azimuth and toolface through the tilt."""
     from ..conventions.rotations import quat_from_rotvec
 
+    del eps  # unused: the Jacobian is in closed form
     q = np.asarray(q, float)
     ok = np.isfinite(q).all(axis=1)
     out = np.full((len(q), 4), np.nan)
@@ -896,33 +993,27 @@ def angle_sigmas(q, p_att, field_ned_ut, eps=1e-6, tilt_floor_rad=0.0):
     qq = q[ok]
     m_n = np.asarray(field_ned_ut, float)
     pp = p_att[ok]
+    c = dcm_from_quat(qq)
     if tilt_floor_rad > 0.0:
-        gb = dcm_from_quat(qq)[:, 2, :]  # the vertical in the tool frame
+        gb = c[:, 2, :]  # the vertical in the tool frame
         pp = pp + tilt_floor_rad**2 * (np.eye(3)[None] - gb[:, :, None] * gb[:, None, :])
 
-    def ang(qx):
-        i, a, g = angles_from_quat(qx)
-        hm = np.einsum("nji,j->ni", dcm_from_quat(qx), m_n)
-        return np.stack([i, a, g, np.arctan2(hm[:, 0], hm[:, 1])], axis=-1)
-
-    base = ang(qq)
     # the local (Jacobian) σ: near vertical inclination folds at zero (|tilt|), which shrinks
     # the sigma points' spread but not the error, so it stays where it is the larger
-    jac = np.empty((len(qq), 4, 3))
-    for j in range(3):
-        d = np.zeros((len(qq), 3))
-        d[:, j] = eps
-        diff = ang(quat_multiply(qq, quat_from_rotvec(d))) - base
-        diff[:, 1:] = np.mod(diff[:, 1:] + np.pi, 2 * np.pi) - np.pi
-        jac[:, :, j] = diff / eps
+    jac = _angle_jacobian(c, m_n)
     var = np.einsum("nii->ni", np.einsum("nij,njk,nlk->nil", jac, pp, jac))
     # the sigma points where the attitude is uncertain enough for curvature to count (a σ of
     # 3° leaves a second-order part under 0.08°)
     big = np.einsum("nii->n", pp) > UT_MIN_TRACE_RAD2
     if big.any():
-        qb, pb, bb = qq[big], pp[big], base[big]
-        w, v = np.linalg.eigh(0.5 * (pb + np.swapaxes(pb, 1, 2)))
-        cols = v * np.sqrt(3.0 * np.maximum(w, 0.0))[:, None, :]  # √3 L, column j = √(3 λ_j) v_j
+        def ang(qx):
+            i, a, g = angles_from_quat(qx)
+            hm = np.einsum("nji,j->ni", dcm_from_quat(qx), m_n)
+            return np.stack([i, a, g, np.arctan2(hm[:, 0], hm[:, 1])], axis=-1)
+
+        qb, pb = qq[big], pp[big]
+        bb = ang(qb)
+        cols = np.sqrt(3.0) * _ut_sqrt(0.5 * (pb + np.swapaxes(pb, 1, 2)))  # √3 L
         dev = np.empty((len(qb), 6, 4))
         for j in range(3):
             for k, sign in enumerate((1.0, -1.0)):

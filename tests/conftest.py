@@ -33,6 +33,16 @@ NOISE_FREE = {
 }
 
 
+def unchecked(cls, **changes):
+    """A settings object of ``cls`` with ``changes`` its rules refuse, for the tests of a stage's
+    own handling of such values (the reference a compiled core must follow there too): built
+    as cls() and changed past the frozen dataclass' validation."""
+    obj = cls()
+    for key, value in changes.items():
+        object.__setattr__(obj, key, value)
+    return obj
+
+
 def run_cli(*args, cwd=None, timeout=120) -> subprocess.CompletedProcess:
     """Run ``nearbit ARGS...`` in a fresh interpreter; stdout and stderr kept apart."""
     return subprocess.run(

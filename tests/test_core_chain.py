@@ -67,9 +67,7 @@ DURATION = {"lab": 35.0, "interference": 30.0, "field": 30.0, "field-full": 30.0
 
 def _settings(kind, use_kf3=None):
     s = PaperSettings() if kind == "paper" else PaperSettings.nearbit()
-    if use_kf3 is not None:
-        s.use_kf3 = use_kf3
-    return s
+    return s if use_kf3 is None else s.replace(use_kf3=use_kf3)
 
 
 def _reference(stream, settings, offset=OFFSET, pure=False, c_sigmas=False):
@@ -265,8 +263,8 @@ def test_m8_off_minmax_and_the_other_choices(shipped):
     stream = shipped["interference"]
     for method, radius, form in (("off", "field", "paper"), ("minmax", "mean", "off"), ("lsq", "mean", "gyro")):
         s = _settings("paper")
-        s.magnetic.method, s.magnetic.radius, s.accel_assist.form = method, radius, form
-        s.kf2.accel_sigma_ms2 = 0.05
+        s = s.replace(magnetic=s.magnetic.replace(method=method, radius=radius),
+                      accel_assist=s.accel_assist.replace(form=form), kf2=s.kf2.replace(accel_sigma_ms2=0.05))
         _assert_match(_reference(stream, s), _chain_cols(stream, s)[0], f"{method}/{radius}/{form}")
         assert (np.asarray(_chain_cols(stream, s)[0]["mag_corrected"]) == 1).any() == (method != "off")
 
@@ -329,26 +327,26 @@ def test_update_equals_batch_and_chunks_and_state(dirty):
 def test_settings_are_read_by_name():
     ref = load_scenario("lab")
     stream = simulate(ref, duration_s=1.0)[0]
-    s = PaperSettings()
-    s.magnetic.method = "fancy"
-    with pytest.raises(ValueError, match="magnetic.method"):
-        _chain.Chain(s, stream.reference)
-    s = PaperSettings()
-    s.accel_assist.gain = 0.0
-    with pytest.raises(ValueError, match="gain"):
-        _chain.Chain(s, stream.reference)
     import dataclasses
     import types
 
-    s = PaperSettings()
-    s.kf1 = types.SimpleNamespace(**{f.name: getattr(s.kf1, f.name) for f in dataclasses.fields(s.kf1)
-                                     if f.name != "align_s"})
+    def duck(obj, **changes):
+        """obj's fields as a plain (unvalidated, mutable) namespace: the chain checks by itself"""
+        return types.SimpleNamespace(**{**{f.name: getattr(obj, f.name) for f in dataclasses.fields(obj)}, **changes})
+
+    d = PaperSettings()
+    with pytest.raises(ValueError, match="magnetic.method"):
+        _chain.Chain(duck(d, magnetic=duck(d.magnetic, method="fancy")), stream.reference)
+    with pytest.raises(ValueError, match="gain"):
+        _chain.Chain(duck(d, accel_assist=duck(d.accel_assist, gain=0.0)), stream.reference)
+    s = duck(d, kf1=duck(d.kf1))
+    del s.kf1.align_s
     with pytest.raises(AttributeError, match="kf1.align_s"):
         _chain.Chain(s, stream.reference)
     s.kf1.align_s = 2.0  # a duck-typed table with every field is fine
     _chain.Chain(s, stream.reference)
 
-    Extra = dataclasses.make_dataclass("Extra", [("new_knob", float, 1.0)], bases=(PaperSettings,))
+    Extra = dataclasses.make_dataclass("Extra", [("new_knob", float, 1.0)], bases=(PaperSettings,), frozen=True)
     with pytest.raises(ValueError, match="unknown setting settings.new_knob"):
         _chain.Chain(Extra(), stream.reference)
     with pytest.raises(AttributeError, match="reference"):

@@ -29,6 +29,8 @@ from nearbit.fusion import magnetic as mag_mod
 from nearbit.fusion.magnetic import MagneticCorrectionSettings, MagneticInterferenceCorrector
 from nearbit.sim import scenario_from_dict, simulate
 
+from conftest import unchecked
+
 try:
     from nearbit._core import _m8
 except ImportError:  # not built: the C checks skip
@@ -163,7 +165,7 @@ def test_c_batch_equals_python_reference(stream, kind, method, radius):
 def test_c_equals_python_on_every_setting(stream, overrides, expect):
     t, mag, wz, gap = _case(stream, "dirty")
     for method in ("lsq", "minmax"):
-        s = MagneticCorrectionSettings(method=method, **overrides)
+        s = unchecked(MagneticCorrectionSettings, method=method, **overrides)  # smoothing_fits 0: outside the rule
         py, c, (out, corr, valid) = _run_both(stream.reference.total_ut, s, t, mag, wz, gap)
         base = MagneticInterferenceCorrector(stream.reference.total_ut, MagneticCorrectionSettings(method=method))
         base.batch(t, mag, wz, gap)

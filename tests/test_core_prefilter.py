@@ -32,6 +32,8 @@ from nearbit.fusion.rotation import RotationCompensationSettings
 from nearbit.fusion.rotation import RotationCompensator as PyM3
 from nearbit.sim import load_scenario, scenario_from_dict, simulate
 
+from conftest import unchecked
+
 try:
     from nearbit._core import _prefilter as C
 except ImportError:  # not built (no compiler at install time)
@@ -315,7 +317,7 @@ KF2_SETTINGS = {
 def test_kf2_equals_python(sim, case, md_mode, dirty):
     stream, truth = sim
     t, a_ax, var, md, rest = _kf2_inputs(stream, truth, md_mode, dirty)
-    s = DepthFilterSettings(**KF2_SETTINGS[case])
+    s = unchecked(DepthFilterSettings, **KF2_SETTINGS[case])  # window0: rop_window_s = 0, outside the rule
     py, c = PyKF2(s), C.DepthFilter(s)
     md_py, rop_py = py.batch(t, a_ax, var, md, rest)
     md_c, rop_c = c.batch(t, a_ax, var, md, rest)

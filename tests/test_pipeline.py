@@ -405,8 +405,8 @@ def test_from_dict_sets_known_keys_and_keeps_the_rest():
     d = PaperSettings()
     assert s.kf2 == d.kf2 and s.kf3 == d.kf3 and s.toolface == d.toolface and s.magnetic.radius == d.magnetic.radius
     nb = PaperSettings.from_dict({"kf1": {"align_s": 3.0}}, "[nearbit]", PaperSettings.nearbit())
-    expected = PaperSettings.nearbit()
-    expected.kf1.align_s = 3.0
+    n = PaperSettings.nearbit()
+    expected = n.replace(kf1=n.kf1.replace(align_s=3.0))
     assert nb == expected and nb != PaperSettings()
     assert PaperSettings.from_dict(None) == PaperSettings()
 

@@ -158,11 +158,13 @@ def _write_pieces(pieces, output, meta, progress) -> tuple:
 @click.command()
 @click.option("--method", type=click.Choice(["paper", "nearbit"]), default="nearbit", show_default=True)
 def settings(method):
-    """Print a method's default settings as a TOML file for --config."""
+    """Print a method's default settings as a TOML file for --config, each key with its unit,
+    allowed values and meaning as a comment (docs/settings.md lists them all)."""
     from ..fusion.pipeline import PaperSettings
 
     s = PaperSettings.nearbit() if method == "nearbit" else PaperSettings()
-    click.echo(s.to_toml(method), nl=False)
+    # TOML is UTF-8 (the comments hold µT, σ, ...), whatever the terminal's encoding
+    click.echo(s.to_toml(method).encode("utf-8"), nl=False)
 
 
 @click.command()

@@ -35,18 +35,24 @@ from dataclasses import dataclass
 
 import numpy as np
 
+from ..settings import Settings, setting
 
-@dataclass
-class AccelAssistSettings:
-    """form: 'gyro' (carried by the gyros' rotation: exact for any motion), 'rotation' (by the
-    fluxgate phase about the axis, the seed's idea made physical), 'paper' (eq. 2-4 as
-    printed, guarded) or 'off'.
-    gain: κ, 0 < κ <= 1 (1 passes the measurement through). paper_min_ut: below this |B(k)|
-    the paper form's ratio is not used."""
 
-    form: str = "rotation"
-    gain: float = 0.2
-    paper_min_ut: float = 2.0
+@dataclass(frozen=True)
+class AccelAssistSettings(Settings):
+    """M2's form and gain (see the module docstring)."""
+
+    form: str = setting(
+        "rotation", choices=("gyro", "rotation", "paper", "off"), meaning="how the previous estimate is carried "
+        "to the next sample: 'gyro' by the gyros' rotation (exact for any motion), 'rotation' by the fluxgate "
+        "phase about the axis (the seed's idea made physical), 'paper' eq. 2-4 as printed (guarded), 'off' no "
+        "assist")
+    gain: float = setting(
+        0.2, positive=True, high=1.0, meaning="κ, the weight of the new measurement (1 passes it through; the "
+        "average spans about 2/κ samples)")
+    paper_min_ut: float = setting(
+        2.0, unit="µT", meaning="form 'paper': below this |B(k)| of a radial fluxgate its ratio is not used (the "
+        "measurement is taken instead)")
 
 
 class FluxgateAssistedAccel:

@@ -29,26 +29,31 @@ from dataclasses import dataclass
 
 import numpy as np
 
+from ..settings import Settings, setting
 
-@dataclass
-class DepthFilterSettings:
-    """accel_sigma_ms2: 1σ of the along-hole acceleration measurement (vibration dominates;
-    None takes the vibration estimate handed in per sample). jerk_sigma: process noise on the
-    acceleration (m/s³). max_rop_m_per_h: upper bound of the
-    rate. rop_walk_m_per_h_per_sqrt_s: how fast the rate of penetration may change.
-    accel_decay_s: the along-hole acceleration is zero-mean; its state relaxes to 0 with this
-    time constant (a constant-acceleration model would otherwise extrapolate a stop's
-    deceleration into the next stand). rop_window_s: the rate of penetration between known
-    depths is learnt as Δmd over the drilling time (time not at rest) between two known depths
-    at least this far apart in drilling time."""
 
-    accel_sigma_ms2: float | None = None
-    jerk_sigma: float = 1e-6
-    max_rop_m_per_h: float = 400.0
-    rop_walk_m_per_h_per_sqrt_s: float = 2.0
-    start_md_m: float = 0.0
-    accel_decay_s: float = 10.0
-    rop_window_s: float = 10.0
+@dataclass(frozen=True)
+class DepthFilterSettings(Settings):
+    """KF2's noise model, its limits and how it learns the rate of penetration."""
+
+    accel_sigma_ms2: float | None = setting(
+        None, unit="m/s²", meaning="1σ of the along-hole acceleration measurement (vibration dominates); unset "
+        "takes the vibration estimate handed in per sample")
+    jerk_sigma: float = setting(1e-6, unit="m/s³", positive=True, meaning="process noise on the acceleration")
+    max_rop_m_per_h: float = setting(
+        400.0, unit="m/h", positive=True, meaning="upper bound of the rate of penetration (without a known depth "
+        "the rate is clipped to 0 to this)")
+    rop_walk_m_per_h_per_sqrt_s: float = setting(
+        2.0, unit="m/h/√s", positive=True, meaning="how fast the rate of penetration may change (its random walk)")
+    start_md_m: float = setting(0.0, unit="m", meaning="the measured depth the filter starts from (before any "
+                                "known depth)")
+    accel_decay_s: float = setting(
+        10.0, unit="s", positive=True, meaning="the along-hole acceleration is zero-mean; its state relaxes to 0 "
+        "with this time constant (a constant-acceleration model would otherwise extrapolate a stop's "
+        "deceleration into the next stand)")
+    rop_window_s: float = setting(
+        10.0, unit="s", positive=True, meaning="the rate of penetration between known depths is learnt as Δmd over "
+        "the drilling time (time not at rest) between two known depths at least this far apart in drilling time")
 
 
 class DepthFilter:

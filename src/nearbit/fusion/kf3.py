@@ -24,6 +24,8 @@ from dataclasses import dataclass
 
 import numpy as np
 
+from ..settings import Settings, setting
+
 TWO_PI = 2.0 * np.pi
 
 
@@ -53,21 +55,28 @@ def constant_curvature_step(t_prev, t_cur, ratio):
     return t / np.linalg.norm(t)
 
 
-@dataclass
-class TrajectoryFilterSettings:
-    """A station is taken every ``station_spacing_m`` of depth (when the depth is known) or
-    every ``station_spacing_s`` seconds, whichever comes first; the arc length Δs is the depth
-    increment when the depth is known, else the time increment. How far the path may depart
-    from constant curvature over one interval (1σ) is curvature_sigma_deg_per_30m·Δmd/30 plus
-    curvature_sigma_deg_per_s·Δt (the time term lets the path follow a steering change while
-    the depth stands still or is unknown). min_measurement_sigma_deg: floor of the station
-    measurement noise."""
+@dataclass(frozen=True)
+class TrajectoryFilterSettings(Settings):
+    """KF3's stations and process noise. A station is taken every ``station_spacing_m`` of depth
+    (when the depth is known) or every ``station_spacing_s``, whichever comes first; the arc
+    length Δs is the depth increment when the depth is known, else the time increment. How far
+    the path may depart from constant curvature over one interval (1σ) is
+    curvature_sigma_deg_per_30m·Δmd/30 plus curvature_sigma_deg_per_s·Δt."""
 
-    station_spacing_m: float = 1.0
-    station_spacing_s: float = 1.0
-    curvature_sigma_deg_per_30m: float = 3.0
-    curvature_sigma_deg_per_s: float = 0.2
-    min_measurement_sigma_deg: float = 0.05
+    station_spacing_m: float = setting(
+        1.0, unit="m", positive=True, meaning="a station is taken every this much of depth, when the depth is "
+        "known (or every station_spacing_s, whichever comes first)")
+    station_spacing_s: float = setting(
+        1.0, unit="s", positive=True, meaning="a station is taken every this many seconds (or every "
+        "station_spacing_m of depth, whichever comes first)")
+    curvature_sigma_deg_per_30m: float = setting(
+        3.0, unit="°/30 m", meaning="1σ departure of the path from constant curvature per 30 m of depth over one "
+        "station interval")
+    curvature_sigma_deg_per_s: float = setting(
+        0.2, unit="°/s", positive=True, meaning="1σ departure of the path from constant curvature per second over one station "
+        "interval (lets the path follow a steering change while the depth stands still or is unknown)")
+    min_measurement_sigma_deg: float = setting(
+        0.05, unit="°", meaning="floor of the station measurement noise (KF1's 1σ of inclination and azimuth)")
 
 
 class TrajectoryUKF:

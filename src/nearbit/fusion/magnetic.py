@@ -57,6 +57,8 @@ from math import isfinite, sqrt
 
 import numpy as np
 
+from ..settings import Settings, setting
+
 TWO_PI = 2.0 * np.pi
 
 #: Cholesky pivot below this fraction of its diagonal element: the normal equations are
@@ -68,33 +70,37 @@ _U, _V, _UU, _UV, _VV, _UUU, _UUV, _UVV, _VVV, _UUUU, _UUVV, _VVVV, _W = range(1
 N_SUMS = 13
 
 
-@dataclass
-class MagneticCorrectionSettings:
-    """method: 'lsq' or 'minmax' (the paper's), or 'off'. radius: the common radius r₀ the
-    corrected circle is scaled to: 'field' = √(F² − B̄z²) as eq. (27) has it, or 'mean' = the
-    geometric mean of the fitted semi-axes (equalises x and y only). 'field' turns any axial
-    (z) interference into a radial scale error as well, since B̄z then carries it; 'mean'
-    does not. revs_per_fit: turns per window.
-    min_rpm: slower than this the tool counts as not rotating. window_max: a window holding
-    more samples than this is not fitted (the stage keeps no samples, only sums: this is the
-    limit the former ring buffer of window_max samples set). radius_tolerance: a fit whose
-    mean radius differs from r₀ by more than this fraction is rejected. max_residual_ut: a fit
-    whose RMS (algebraic) residual exceeds this is rejected. max_bz_change_ut: a window over
-    which Bz changed more than this is not a revolution in place (the attitude was changing)
-    and is not fitted (eq. 27 assumes Bz constant over the turn). smoothing_fits: the
-    correction in use is the running mean of the last accepted fits (up to this many; 1 uses
-    each fit alone)."""
+@dataclass(frozen=True)
+class MagneticCorrectionSettings(Settings):
+    """M8's estimator, its window and the plausibility tests of a fit (see the module docstring)."""
 
-    method: str = "lsq"
-    radius: str = "field"
-    revs_per_fit: float = 1.0
-    min_rpm: float = 5.0
-    window_max: int = 8192
-    radius_tolerance: float = 0.35
-    max_residual_ut: float = 0.5
-    max_bz_change_ut: float = 1.0
-    smoothing_fits: int = 8
-    dead_axis_ut: float = 0.05
+    method: str = setting(
+        "lsq", choices=("lsq", "minmax", "off"), meaning="the estimator of the offsets and scales: 'lsq' (a "
+        "least-squares ellipse) or 'minmax' (the paper's), or 'off' (no correction)")
+    radius: str = setting(
+        "field", choices=("field", "mean"), meaning="the common radius r₀ the corrected circle is scaled to: "
+        "'field' = √(F² − B̄z²) as eq. (27) has it, or 'mean' = the geometric mean of the fitted semi-axes "
+        "(equalises x and y only). 'field' turns any axial (z) interference into a radial scale error as well, "
+        "since B̄z then carries it; 'mean' does not")
+    revs_per_fit: float = setting(1.0, unit="turns", positive=True, meaning="turns of the tool per fitted window")
+    min_rpm: float = setting(5.0, unit="rpm", meaning="slower than this the tool counts as not rotating")
+    window_max: int = setting(
+        8192, unit="samples", low=16, high=1_000_000, integer=True, meaning="a window holding more samples than "
+        "this is not fitted (the stage keeps no samples, only sums: this is the limit the former ring buffer of "
+        "window_max samples set)")
+    radius_tolerance: float = setting(
+        0.35, meaning="a fit whose mean radius differs from r₀ by more than this fraction is rejected")
+    max_residual_ut: float = setting(
+        0.5, unit="µT", meaning="a fit whose RMS (algebraic) residual exceeds this is rejected")
+    max_bz_change_ut: float = setting(
+        1.0, unit="µT", meaning="a window over which Bz changed more than this is not a revolution in place (the "
+        "attitude was changing) and is not fitted (eq. 27 assumes Bz constant over the turn)")
+    smoothing_fits: int = setting(
+        8, unit="fits", positive=True, high=1000, integer=True, meaning="the correction in use is the running "
+        "mean of the last accepted fits, up to this many (1 uses each fit alone)")
+    dead_axis_ut: float = setting(
+        0.05, unit="µT", meaning="a radial fluxgate axis whose readings span less than this over a window due for a "
+        "fit is reported dead (status 'mag_dead_axis') and the window is not fitted")
 
 
 @dataclass

@@ -30,9 +30,9 @@ replaced (instrumented, e.g. by a test recording its inputs).
 """
 from __future__ import annotations
 
-import copy
 import os
-from dataclasses import dataclass, field, fields
+import textwrap
+from dataclasses import dataclass, fields
 
 import numpy as np
 
@@ -40,6 +40,7 @@ from .._core import HAVE_CHAIN, _chain, chain_status_strings
 from ..config import ConfigError
 from ..conventions.formulas import wrap_deg
 from ..conventions.rotations import angles_from_quat, dcm_from_quat
+from ..settings import SettingError, Settings, setting, table
 from ..streams.results import SurveyResult, join_status
 from ..streams.stream import FLAG_GAP, FLAG_NAN, FLAG_SATURATED, ReferenceField, SensorStream, flag_reasons
 from .accel_assist import AccelAssistSettings, FluxgateAssistedAccel
@@ -53,65 +54,60 @@ from .toolface import ToolfaceSettings, dynamic_toolface
 TWO_PI = 2.0 * np.pi
 
 
-@dataclass
-class PaperSettings:
-    """All settings of the paper pipeline; defaults work on the shipped scenarios."""
+@dataclass(frozen=True)
+class PaperSettings(Settings):
+    """All settings of the paper pipeline; defaults work on the shipped scenarios. Frozen:
+    ``replace`` (or ``from_dict``) gives a changed copy, validated."""
 
-    magnetic: MagneticCorrectionSettings = field(default_factory=MagneticCorrectionSettings)
-    rotation: RotationCompensationSettings = field(default_factory=RotationCompensationSettings)
-    accel_assist: AccelAssistSettings = field(default_factory=AccelAssistSettings)
-    kf1: AttitudeFilterSettings = field(default_factory=AttitudeFilterSettings)
-    kf2: DepthFilterSettings = field(default_factory=DepthFilterSettings)
-    kf3: TrajectoryFilterSettings = field(default_factory=TrajectoryFilterSettings)
-    toolface: ToolfaceSettings = field(default_factory=ToolfaceSettings)
-    #: slower than this (rpm) with vibration below rest_vibration_g the tool is at rest
-    rest_rpm: float = 3.0
-    rest_vibration_g: float = 0.05
-    #: a change of the interference correction worth this much field (µT) reopens KF1
-    reopen_correction_ut: float = 1.0
-    #: report KF3's inclination and azimuth (the paper's chain); False reports KF1's
-    use_kf3: bool = True
-    #: 1σ of the accelerometer bias no stage estimates (m/s²): the reported σ of inclination
-    #: and, through the tilt, of azimuth and toolface include it (b/g of tilt, not averaged
-    #: away); 0.003 m/s² (0.3 mg) is a calibrated MWD accelerometer's
-    accel_bias_ms2: float = 0.003
-    #: 1σ of the misalignment between the fluxgate and accelerometer triads that calibration
-    #: leaves (°). A tool-fixed misalignment about the axis biases the dip the tool sees, and
-    #: no rotation averages it: the fluxgates can pin inclination no better, so it adds to the
-    #: reference dip's σ in KF1's dip state. Without it, against an exactly known dip (the
-    #: simulator's), 0.1-0.2° of soft-iron cross-axis error held inclination 2-4σ off on
-    #: 240 s holds at 0.3 g; with it the lab's inclination errors do not change (0.148 →
-    #: 0.143° mean).
-    mag_misalignment_deg: float = 0.1
+    magnetic: MagneticCorrectionSettings = table(MagneticCorrectionSettings,
+                                                 meaning="M8, the fluxgates' x/y interference correction")
+    rotation: RotationCompensationSettings = table(RotationCompensationSettings,
+                                                   meaning="M3, the accelerometers' rotation compensation")
+    accel_assist: AccelAssistSettings = table(AccelAssistSettings,
+                                              meaning="M2, the fluxgate-assisted radial accelerometers")
+    kf1: AttitudeFilterSettings = table(AttitudeFilterSettings, meaning="KF1, the attitude EKF")
+    kf2: DepthFilterSettings = table(DepthFilterSettings, meaning="KF2, the along-hole motion and depth")
+    kf3: TrajectoryFilterSettings = table(TrajectoryFilterSettings,
+                                          meaning="KF3, the trajectory UKF on stations")
+    toolface: ToolfaceSettings = table(ToolfaceSettings, meaning="M7, the dynamic gravity toolface")
+    rest_rpm: float = setting(
+        3.0, unit="rpm", meaning="slower than this, with vibration below rest_vibration_g, the tool is at rest "
+        "(KF2 holds the depth)")
+    rest_vibration_g: float = setting(
+        0.05, unit="g", meaning="vibration (1σ per axis, KF1's estimate) below this, turning slower than "
+        "rest_rpm, is rest")
+    reopen_correction_ut: float = setting(
+        1.0, unit="µT", meaning="a change of the interference correction worth this much field reopens KF1's "
+        "attitude covariance")
+    use_kf3: bool = setting(
+        True, meaning="report KF3's inclination and azimuth (the paper's chain); false reports KF1's")
+    accel_bias_ms2: float = setting(
+        0.003, unit="m/s²", meaning="1σ of the accelerometer bias no stage estimates: the reported σ of "
+        "inclination and, through the tilt, of azimuth and toolface include it (b/g of tilt, not averaged away); "
+        "0.003 m/s² (0.3 mg) is a calibrated MWD accelerometer's")
+    mag_misalignment_deg: float = setting(
+        0.1, unit="°", meaning="1σ of the misalignment between the fluxgate and accelerometer triads that "
+        "calibration leaves. A tool-fixed misalignment about the axis biases the dip the tool sees, and no "
+        "rotation averages it: the fluxgates can pin inclination no better, so it adds to the reference dip's σ "
+        "in KF1's dip state. Without it, against an exactly known dip (the simulator's), 0.1-0.2° of soft-iron "
+        "cross-axis error held inclination 2-4σ off on 240 s holds at 0.3 g; with it the lab's inclination "
+        "errors do not change (0.148 → 0.143° mean)")
 
     def to_toml(self, table: str = "paper") -> str:
-        """The settings as a TOML file that ``--config`` reads back (documents the defaults)."""
-        def val(v):
-            if isinstance(v, bool):
-                return "true" if v else "false"
-            if isinstance(v, str):
-                return f'"{v}"'
-            if isinstance(v, (tuple, list)):
-                return "[" + ", ".join(val(x) for x in v) + "]"
-            return repr(float(v)) if isinstance(v, float) else repr(v)
-
-        lines = [f"[{table}]"]
-        for key in ("rest_rpm", "rest_vibration_g", "reopen_correction_ut", "use_kf3", "accel_bias_ms2",
-                    "mag_misalignment_deg"):
-            lines.append(f"{key} = {val(getattr(self, key))}")
-        for f in fields(self):
-            sub = getattr(self, f.name)
-            if not hasattr(sub, "__dataclass_fields__"):
-                continue
-            lines.append(f"\n[{table}.{f.name}]")
-            lines.append(f"# each key is documented in {type(sub).__module__}.{type(sub).__name__}")
-            if f.name == "rotation":
+        """The settings as a TOML file that ``--config`` reads back: each key with its meaning,
+        unit and allowed values in a comment (from the fields' metadata)."""
+        method = "paper" if table == "paper" else "nearbit"
+        lines = [f"# --method {method}: its default settings (nearbit settings --method {method}); pass an "
+                 "edited copy", "# with --config FILE (keys left out keep their defaults). Each key's comment: "
+                 "[unit; allowed values]", "# and its meaning; docs/settings.md lists them all.", "",
+                 f"[{table}]"]
+        lines += _toml_keys(self, skip=set(self.tables()))
+        for name in self.tables():
+            sub = getattr(self, name)
+            lines += ["", f"[{table}.{name}]", f"# {_meaning(type(self), name)} ({type(sub).__name__})"]
+            if name == "rotation":
                 lines.append("# (offset_m is taken from --accel-offset-m)")
-            for g in fields(sub):
-                if f.name == "rotation" and g.name == "offset_m":
-                    continue
-                v = getattr(sub, g.name)
-                lines.append(f"{g.name} = {val(v)}" if v is not None else f"# {g.name} = (unset)")
+            lines += _toml_keys(sub, skip={"offset_m"} if name == "rotation" else set())
         return "\n".join(lines) + "\n"
 
     @classmethod
@@ -124,35 +120,28 @@ class PaperSettings:
         KF3's: the constant-curvature prior lags every change of attitude (a steering change,
         the lab's moves) and adds nothing while the attitude holds, where KF1 already averages
         all it has (field: inclination error 0.14° from KF1, 0.19° through KF3)."""
-        out = cls()
-        out.magnetic.radius = "mean"
-        out.accel_assist.form = "gyro"
-        out.kf1.axial_mag_bias_ut = 2.0
-        out.use_kf3 = False
-        return out
+        d = cls()
+        return d.replace(magnetic=d.magnetic.replace(radius="mean"), accel_assist=d.accel_assist.replace(form="gyro"),
+                         kf1=d.kf1.replace(axial_mag_bias_ut=2.0), use_kf3=False)
 
     @classmethod
     def from_dict(cls, data: dict | None, where: str = "[paper]", base: "PaperSettings | None" = None) -> "PaperSettings":
+        """``base`` (default: the paper's defaults) with the keys of one TOML table (``[paper]``
+        or ``[nearbit]``, sub-tables as dicts) applied; ConfigError names the first bad key."""
         out = base or cls()
         if not data:
             return out
+        tables = set(cls.tables())
         for key, value in data.items():
-            if key in ("rest_rpm", "rest_vibration_g", "reopen_correction_ut", "accel_bias_ms2", "mag_misalignment_deg"):
-                if not _same_kind(0.0, value):
-                    raise ConfigError(f"{where}.{key}: {value!r} is not a number")
-                problem = _range_problem(key, value)
-                if problem:
-                    raise ConfigError(f"{where}.{key}: {value!r} {problem}")
-                setattr(out, key, float(value))
+            if key not in tables:
+                if key not in {f.name for f in fields(out)}:
+                    raise ConfigError(f"{where}: unknown setting '{key}'")
+                out = _changed(out, key, value, f"{where}.{key}",
+                               "is not true or false" if isinstance(getattr(out, key), bool) else "is not a number")
                 continue
-            if key == "use_kf3":
-                if not isinstance(value, bool):
-                    raise ConfigError(f"{where}.use_kf3: {value!r} is not true or false")
-                out.use_kf3 = value
-                continue
-            sub = getattr(out, key, None)
-            if sub is None or not isinstance(value, dict):
+            if not isinstance(value, dict):
                 raise ConfigError(f"{where}: unknown setting '{key}'")
+            sub = getattr(out, key)
             names = {f.name for f in fields(sub)}
             for k, v in value.items():
                 if key == "rotation" and k == "offset_m":
@@ -162,67 +151,89 @@ class PaperSettings:
                 if k not in names:
                     raise ConfigError(f"{where}.{key}: unknown setting '{k}' (known: {', '.join(sorted(names))})")
                 v = tuple(v) if isinstance(v, list) else v
-                if not _same_kind(getattr(sub, k), v):
-                    raise ConfigError(f"{where}.{key}.{k}: {v!r} is not a valid value "
-                                      f"(the default is {getattr(sub, k)!r})")
-                problem = _range_problem(k, v)
-                if problem:
-                    raise ConfigError(f"{where}.{key}.{k}: {v!r} {problem}")
-                setattr(sub, k, v)
-        # the stages check their choices and ranges; say so as a settings error
-        try:
-            MagneticInterferenceCorrector(50.0, out.magnetic)
-            FluxgateAssistedAccel(out.accel_assist)
-        except ValueError as exc:
-            raise ConfigError(f"{where}: {exc}") from None
+                sub = _changed(sub, k, v, f"{where}.{key}.{k}",
+                               f"is not a valid value (the default is {getattr(sub, k)!r})")
+            out = out.replace(**{key: sub})
         return out
 
 
-#: settings that must be strictly positive (times, windows, gates, spacings); every other
-#: number must be finite and not negative
-_POSITIVE = ("revs_per_fit", "gate_sigma", "station_spacing_m", "max_rop_m_per_h", "smoothing_fits", "gain",
-             "jerk_sigma")
+def _changed(settings: Settings, key, value, where, wrong_kind):
+    """settings with key = value, or ConfigError "where: value problem" (wrong_kind: the
+    problem when the value is not of the key's kind)."""
+    try:
+        return settings.replace(**{key: value})
+    except SettingError as exc:
+        raise ConfigError(f"{where}: {value!r} {wrong_kind if exc.wrong_kind else exc.problem}") from None
 
 
-def _range_problem(name, value):
-    """Why a numeric setting value is out of range, or None."""
-    values = value if isinstance(value, tuple) else (value,)
-    if name == "offset_m":
-        return None if all(np.isfinite(float(x)) for x in values) else "must be finite"
-    for x in values:
-        if isinstance(x, (bool, str)) or x is None:
+def _meaning(cls, name):
+    return next(d.meaning for d in cls.describe() if d.name == name)
+
+
+def _toml_value(v):
+    if isinstance(v, bool):
+        return "true" if v else "false"
+    if isinstance(v, str):
+        return f'"{v}"'
+    if isinstance(v, (tuple, list)):
+        return "[" + ", ".join(_toml_value(x) for x in v) + "]"
+    return repr(float(v)) if isinstance(v, float) else repr(v)
+
+
+def _toml_keys(settings: Settings, skip=()):
+    """One settings object's keys as TOML lines, each after a comment from its metadata."""
+    lines = []
+    for d in type(settings).describe():
+        if d.name in skip:
             continue
-        x = float(x)
-        if not np.isfinite(x) or x < 0:
-            return "must be a finite number >= 0"
-        if (name.endswith("_s") and name != "align_wait_s" or name in _POSITIVE) and x <= 0:
-            return "must be > 0"
-    if name == "window_max" and not 16 <= float(value) <= 1_000_000:
-        return "must be 16 to 1,000,000 samples"
-    if name in ("window_max", "smoothing_fits") and not float(value).is_integer():
-        return "must be a whole number"
-    if name == "smoothing_fits" and float(value) > 1000:
-        return "must be at most 1000"
-    return None
+        head = f"[{d.unit}; {d.rule}]" if d.unit else f"[{d.rule}]"
+        lines += textwrap.wrap(f"{head} {d.meaning}", 98, initial_indent="# ", subsequent_indent="#   ",
+                               break_on_hyphens=False)
+        v = getattr(settings, d.name)
+        lines.append(f"{d.name} = {_toml_value(v)}" if v is not None else f"# {d.name} = (unset)")
+    return lines
 
 
-def _same_kind(default, value) -> bool:
-    """Whether a settings value may replace the default: numbers for numbers (not booleans),
-    strings for strings, booleans for booleans, tuples of numbers of the same length."""
-    def number(x):
-        return isinstance(x, (int, float)) and not isinstance(x, bool)
+def settings_page() -> str:
+    """docs/settings.md: every setting of --method paper and nearbit, from the fields' metadata
+    (tests/test_settings.py holds the committed page to this)."""
+    paper, nb = PaperSettings(), PaperSettings.nearbit()
 
-    if default is None:
-        return value is None or number(value)
-    if isinstance(default, bool):
-        return isinstance(value, bool)
-    if number(default):
-        return number(value)
-    if isinstance(default, str):
-        return isinstance(value, str)
-    if isinstance(default, tuple):
-        return isinstance(value, tuple) and len(value) == len(default) and all(number(x) for x in value)
-    return True
+    def cell(text):
+        return str(text).replace("|", "\\|")
+
+    def value(v):
+        return "unset" if v is None else f"`{_toml_value(v)}`"
+
+    def rows(cls, a, b, prefix):
+        out = ["| key | paper | nearbit | unit | allowed | meaning |", "|---|---|---|---|---|---|"]
+        for d in cls.describe():
+            if d.name in cls.tables():
+                continue
+            va, vb = value(getattr(a, d.name)), value(getattr(b, d.name))
+            out.append(f"| `{prefix}{d.name}` | {va} | {vb if vb != va else '='} | {cell(d.unit)} | {cell(d.rule)} "
+                       f"| {cell(d.meaning)} |")
+        return out
+
+    lines = ["# Settings of `--method paper` and `--method nearbit`", "",
+             "<!-- generated from the settings' metadata (nearbit.fusion.pipeline.settings_page); do not edit:",
+             "     python -c \"from nearbit.fusion.pipeline import settings_page; print(settings_page(), end='')\" "
+             "> docs/settings.md -->", "",
+             "Both methods run the same chain with the same keys; `nearbit settings --method paper|nearbit` prints "
+             "a method's", "defaults as a TOML file (each key with this page's unit, range and meaning as a comment) "
+             "that `--config FILE`", "reads back, in a table `[paper]` or `[nearbit]` with the sub-tables below. "
+             "A value outside its range, or of", "the wrong kind, is refused with one line naming the key. The "
+             "column *nearbit* shows `=` where it is the paper's.", "",
+             "`rotation.offset_m` is not read from the file: the accelerometers' offset is `--accel-offset-m` "
+             "(`accel_offset_m`", "in the API).", "",
+             "## Top level", ""]
+    lines += rows(PaperSettings, paper, nb, "")
+    for name in PaperSettings.tables():
+        cls = type(getattr(paper, name))
+        lines += ["", f"## `{name}`: {_meaning(PaperSettings, name)}", "",
+                  f"`{cls.__module__}.{cls.__name__}`", ""]
+        lines += rows(cls, getattr(paper, name), getattr(nb, name), f"{name}.")
+    return "\n".join(lines) + "\n"
 
 
 class StationDriver:
@@ -319,22 +330,21 @@ class PaperPipeline:
     def __init__(self, reference: ReferenceField, accel_offset_m=(0.0, 0.0),
                  settings: PaperSettings | None = None):
         self.ref = reference
-        # a copy: the offset (and any stage's use) must not change the caller's settings
-        self.s = copy.deepcopy(settings) if settings is not None else PaperSettings()
-        self.s.rotation.offset_m = tuple(accel_offset_m)
-        # the settings as given (before the reference's dip σ is folded in): the chain's input
-        self._given = copy.deepcopy(self.s)
+        s = settings if settings is not None else PaperSettings()
+        # the settings as given with the offset (before the reference's dip σ is folded in):
+        # the chain's input
+        self._given = s.replace(rotation=s.rotation.replace(offset_m=tuple(accel_offset_m)))
+        # how well the reference dip is known is the reference's to say; the dip the fluxgates
+        # see is off by the triads' misalignment too
+        dip_sigma = s.kf1.mag_dip_sigma_deg if reference.dip_sigma_deg is None else float(reference.dip_sigma_deg)
+        self.s = self._given.replace(kf1=s.kf1.replace(
+            mag_dip_sigma_deg=float(np.hypot(dip_sigma, s.mag_misalignment_deg))))
         self._path = None  # 'chain' or 'python', fixed at the first batch or update
         self._chain = None
         self.m_n = reference.ned_ut()
         self.magnetic = MagneticInterferenceCorrector(reference.total_ut, self.s.magnetic)
         self.rotation = RotationCompensator(self.s.rotation)
         self.assist = FluxgateAssistedAccel(self.s.accel_assist)
-        if reference.dip_sigma_deg is not None:
-            # how well the reference dip is known is the reference's to say
-            self.s.kf1.mag_dip_sigma_deg = float(reference.dip_sigma_deg)
-        # the dip the fluxgates see is off by the triads' misalignment too
-        self.s.kf1.mag_dip_sigma_deg = float(np.hypot(self.s.kf1.mag_dip_sigma_deg, self.s.mag_misalignment_deg))
         self.kf1 = AttitudeEKF(self.m_n, reference.gravity, self.s.kf1)
         self.kf2 = DepthFilter(self.s.kf2)
         self.stations = StationDriver(self.s.kf3)

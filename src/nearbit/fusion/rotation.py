@@ -16,15 +16,19 @@ from dataclasses import dataclass
 
 import numpy as np
 
+from ..settings import Settings, setting
 
-@dataclass
-class RotationCompensationSettings:
-    """offset_m: (rx, ry) of the accelerometers from the axis, m.
-    rate_tracker_tc_s: time constant of the ω̇_z tracker, s (shorter follows stick-slip
-    better, longer is less noisy)."""
 
-    offset_m: tuple = (0.0, 0.0)
-    rate_tracker_tc_s: float = 0.05
+@dataclass(frozen=True)
+class RotationCompensationSettings(Settings):
+    """M3's geometry and rate tracker."""
+
+    offset_m: tuple = setting(
+        (0.0, 0.0), unit="m", low=None, meaning="(rx, ry) of the accelerometers from the tool axis (the pipeline "
+        "takes it from --accel-offset-m, or accel_offset_m in the API)")
+    rate_tracker_tc_s: float = setting(
+        0.05, unit="s", positive=True, meaning="time constant of the tracker of the spin acceleration dω_z/dt "
+        "(shorter follows stick-slip better, longer is less noisy)")
 
 
 class RotationCompensator:

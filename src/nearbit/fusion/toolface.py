@@ -27,12 +27,19 @@ from dataclasses import dataclass
 import numpy as np
 
 from ..conventions.formulas import toolface_offset, wrap_2pi
+from ..settings import Settings, setting
 
 
-@dataclass
-class ToolfaceSettings:
-    vertical_inc_deg: float = 1.0
-    along_field_deg: float = 3.0
+@dataclass(frozen=True)
+class ToolfaceSettings(Settings):
+    """M7's limits of the geometries where an angle is not defined (see the module docstring)."""
+
+    vertical_inc_deg: float = setting(
+        1.0, unit="°", meaning="below this inclination (or below 4σ of the inclination) the hole counts as "
+        "vertical: no azimuth and no gravity toolface (the magnetic toolface is kept)")
+    along_field_deg: float = setting(
+        3.0, unit="°", meaning="a tool axis within this angle of the field vector (either way) leaves the "
+        "magnetic toolface undefined: the gravity toolface is then taken from KF1's attitude")
 
 
 #: inclination within this many of its own σ of zero: no azimuth or GTF

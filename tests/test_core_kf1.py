@@ -236,6 +236,27 @@ def test_shocks_and_vibration_are_exercised(stream, monkeypatch):
 
 
 @needs_core
+@pytest.mark.parametrize("kind", ["dirty", "disturbed", "no_fluxgates"])
+def test_structured_covariance_stays_symmetric_and_positive(stream, kind, monkeypatch):
+    # the core forms the propagation and the Joseph updates over the known structure (one
+    # triangle mirrored): every row's P is exactly symmetric but in the attitude block (the
+    # double build's propagation keeps the reference's two sums there), and positive
+    # semi-definite
+    s = AttitudeFilterSettings(axial_mag_bias_ut=2.0, align_wait_s=1.5, mag_reacquire_s=0.5, axial_refit_s=0.3,
+                               align_max_s=1.0 if kind == "no_fluxgates" else 10.0)
+    args, kw = _case(stream, kind)
+    (q, P, status, _), _ = _run(stream, s, args, kw, False, monkeypatch)
+    ok = np.isfinite(q[:, 0]) & (status != "predicted")
+    assert ok.sum() > 100
+    Pk = P[ok]
+    d = np.abs(Pk - np.swapaxes(Pk, 1, 2))
+    assert np.all(d[:, 3:, :] == 0.0) and np.all(d[:, :, 3:] == 0.0)
+    assert np.all(d <= 1e-14 * np.abs(Pk).max(axis=(1, 2))[:, None, None])
+    lam = np.linalg.eigvalsh(Pk)
+    assert np.all(lam[:, 0] >= -1e-12 * lam[:, -1])
+
+
+@needs_core
 @pytest.mark.parametrize("split", [1, 150, 199, 200, 201, 451, 700])
 @pytest.mark.parametrize("pure", [False, True], ids=["c", "python"])
 def test_two_chunks_equal_one_batch(stream, split, pure, monkeypatch):

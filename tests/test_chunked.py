@@ -136,3 +136,42 @@ def test_time_going_back_across_a_block_boundary_names_its_line(run_files, tmp_p
     blocks, _ = iter_stream(bad, block_rows=700)
     with pytest.raises(StreamError, match=r"line 702, column 'time_s': time not strictly increasing \(0.5 after "):
         list(blocks)
+
+
+def test_read_ahead_keeps_order_raises_where_the_item_would_be_and_stops_with_the_consumer():
+    import threading
+
+    from nearbit.streams.io import read_ahead
+
+    assert list(read_ahead(iter(range(100)), depth=3)) == list(range(100))
+
+    def failing():
+        yield 1
+        yield 2
+        raise StreamError("x.csv: line 9: bad")
+
+    got = []
+    with pytest.raises(StreamError, match="line 9"):
+        for x in read_ahead(failing()):
+            got.append(x)
+    assert got == [1, 2]
+
+    produced = []
+
+    def endless():
+        k = 0
+        while True:
+            produced.append(k)
+            yield k
+            k += 1
+
+    it = read_ahead(endless(), depth=2)
+    assert [next(it) for _ in range(5)] == [0, 1, 2, 3, 4]
+    it.close()
+    import time
+
+    time.sleep(0.3)
+    n = len(produced)
+    time.sleep(0.3)
+    assert len(produced) == n <= 5 + 2 + 2  # the producer stopped, at most depth ahead
+    assert not any(t.name == "nearbit-read-ahead" and t.is_alive() for t in threading.enumerate())

@@ -893,3 +893,48 @@ def read_table(path, required=()) -> dict:
         else:
             out[c] = col.to_numpy(zero_copy_only=False).astype(float)
     return out
+
+
+def read_ahead(items, depth: int = 2):
+    """Iterate ``items`` in a background thread, at most ``depth`` items ahead of the
+    consumer, so that reading, computing and writing a long stream overlap (pyarrow's parser
+    and writer and the compiled cores release the GIL). Yields the same items in the same
+    order; an exception of the producer is raised in the consumer where that item would
+    have come; when the consumer stops early the producer stops too."""
+    import queue
+    import threading
+
+    q = queue.Queue(maxsize=max(1, int(depth)))
+    stop = threading.Event()
+    end = object()
+
+    def put(item) -> bool:
+        while not stop.is_set():
+            try:
+                q.put(item, timeout=0.05)
+                return True
+            except queue.Full:
+                continue
+        return False
+
+    def run():
+        try:
+            for x in items:
+                if not put((True, x)):
+                    return
+            put((True, end))
+        except BaseException as exc:  # handed to the consumer, raised there
+            put((False, exc))
+
+    worker = threading.Thread(target=run, name="nearbit-read-ahead", daemon=True)
+    worker.start()
+    try:
+        while True:
+            ok, x = q.get()
+            if not ok:
+                raise x
+            if x is end:
+                return
+            yield x
+    finally:
+        stop.set()

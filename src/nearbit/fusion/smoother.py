@@ -94,12 +94,17 @@ def concat_results(pieces) -> SurveyResult:
     )
 
 
+#: per-row state the passes hand on is kept in memory up to this many bytes (about 150,000
+#: rows), then spilled to a temporary folder: the memory method's peak stays flat
+SPILL_MEMORY_BYTES = 48 << 20
+
+
 class _Spill:
     """Per-block arrays kept between the passes: in memory up to ``memory_bytes``, then in
     .npy files of a private temporary folder (removed when the run ends), so a run of any
     length holds a few blocks in memory, never the whole."""
 
-    def __init__(self, memory_bytes=256 << 20):
+    def __init__(self, memory_bytes=SPILL_MEMORY_BYTES):
         import threading
 
         self.limit = memory_bytes
@@ -149,7 +154,7 @@ class _Spill:
 
 
 def process_offline_blocks(blocks, reference: ReferenceField, accel_offset_m=(0.0, 0.0),
-                           settings: PaperSettings | None = None, spill_memory_bytes=256 << 20):
+                           settings: PaperSettings | None = None, spill_memory_bytes=None):
     """The forward-backward smoother over a stream handed as consecutive blocks (e.g.
     :func:`nearbit.streams.io.iter_stream`), in bounded memory: yields the result block by
     block, in order, identical to :func:`process_offline` over the whole stream (tested).
@@ -162,7 +167,7 @@ def process_offline_blocks(blocks, reference: ReferenceField, accel_offset_m=(0.
     ``spill_memory_bytes``; the file is read once."""
     s = settings or PaperSettings.nearbit()
     pipe = PaperPipeline(reference, accel_offset_m, s)
-    spill = _Spill(spill_memory_bytes)
+    spill = _Spill(SPILL_MEMORY_BYTES if spill_memory_bytes is None else spill_memory_bytes)
     try:
         yield from _offline_passes(blocks, reference, s, pipe, spill)
     finally:

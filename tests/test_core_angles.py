@@ -378,6 +378,7 @@ def pipeline_run(stream):
 
     mp.setattr(pl, "angle_sigmas", sig)
     mp.setattr(pl, "dynamic_toolface", tf)
+    mp.setenv("NEARBIT_PURE_PYTHON", "1")  # the Python stages, whose calls are recorded
     try:
         pipe = pl.PaperPipeline(stream.reference)
         pipe.batch(stream)

@@ -7,12 +7,9 @@ What agrees how:
 * every angle column (inc, azi, gtf, mtf and KF1's, degrees), md, rop and the M8 correction to
   1e-9 (absolute in degrees / m / m/h / uT, or relative where larger); NaN where the reference
   has NaN; identical status strings;
-* the four 1 sigma columns to 1e-7 relative: angle_sigmas takes forward differences of
-  eps = 1e-6 rad, so the last bit of an angle (numpy's SIMD arctan2 and the C library round
-  differently there, see tests/test_core_angles.py) becomes 1e-10 of a Jacobian entry (seen:
-  4e-9 relative at most). Where the attitude covariance has a repeated eigenvalue the unscented
-  transform's sigma points are an arbitrary basis of the eigenspace, so the reference runs on
-  the C eigen solver (numpy.linalg.eigh replaced by _angles.eigh3, as test_core_angles does);
+* the four 1 sigma columns to 1e-10 relative, and the angles through KF3 (whose measurement
+  noise is that 1 sigma) to 1e-10 degrees: angle_sigmas is in closed form and its sigma points
+  come from a Cholesky factor, in Python and C alike (seen: 7e-12 and 4e-12);
 * within the C type, exactly: update() == batch(), chunks == one batch, state()/restore()
   carries a run on; PaperPipeline on the chain (batch, update, mixed) == the Chain itself.
 The reference pipeline's KF1 runs on its own core here (held to the Python AttitudeEKF by
@@ -56,10 +53,10 @@ SINGLE = ["-DNB_SINGLE", "-Wdouble-promotion", "-Wfloat-conversion"]
 CORE_SOURCES = ["nb_chain.c", "nb_kf1.c", "nb_m8.c", "nb_m3.c", "nb_m2.c", "nb_kf2.c", "nb_kf3.c", "nb_angles.c"]
 
 TOL = 1e-9
-SIGMA_RTOL = 1e-7
+SIGMA_RTOL = 1e-10
 SIGMA_COLS = ("inc_sigma_deg", "azi_sigma_deg", "gtf_sigma_deg", "mtf_sigma_deg")
 KF3_COLS = ("inc_deg", "azi_deg", "gtf_deg", "mtf_deg")  # through KF3, whose noise is KF1's 1 sigma
-KF3_ATOL = 2e-8  # degrees: the 1 sigma's 1e-8 relative, carried through KF3's gain
+KF3_ATOL = 1e-10  # degrees: the 1 sigma's rounding, carried through KF3's gain
 OFFSET = (0.012, -0.004)
 SCENARIOS = ("lab", "interference", "field", "field-full", "disturbance")
 DURATION = {"lab": 35.0, "interference": 30.0, "field": 30.0, "field-full": 30.0, "disturbance": 35.0}
@@ -74,7 +71,6 @@ def _reference(stream, settings, offset=OFFSET, pure=False, c_sigmas=False):
     """The Python pipeline's columns over the api-screened stream (c_sigmas: with the C
     angle_sigmas, which leaves the same differences: the sigma's inputs differ in the last bit)."""
     with pytest.MonkeyPatch.context() as mp:
-        mp.setattr(np.linalg, "eigh", _angles.eigh3)
         if c_sigmas:
             mp.setattr(pl, "angle_sigmas", _angles.angle_sigmas)
         if pure:
@@ -385,20 +381,20 @@ def test_pipeline_runs_on_the_chain(dirty, monkeypatch):
 
 
 @needs_core
-def test_pipeline_takes_the_python_path_when_instrumented(monkeypatch):
-    monkeypatch.delenv("NEARBIT_PURE_PYTHON", raising=False)
+@needs_core
+def test_pipeline_path_follows_the_switch(monkeypatch):
+    # the chain unless NEARBIT_PURE_PYTHON is set; the path is fixed at the first call
     stream = simulate(load_scenario("lab"), duration_s=3.0)[0]
-    seen = []
-    original = pl.StationDriver.batch
-
-    def recording(self, *args):
-        seen.append(1)
-        return original(self, *args)
-
-    monkeypatch.setattr(pl.StationDriver, "batch", recording)
+    monkeypatch.delenv("NEARBIT_PURE_PYTHON", raising=False)
     pipe = PaperPipeline(stream.reference)
     pipe.batch(stream)
-    assert pipe._path == "python" and seen
+    assert pipe._path == "chain"
+    monkeypatch.setenv("NEARBIT_PURE_PYTHON", "1")
+    pipe2 = PaperPipeline(stream.reference)
+    pipe2.batch(stream)
+    assert pipe2._path == "python"
+    pipe.batch(stream)  # an object keeps its path
+    assert pipe._path == "chain"
 
 
 @needs_core

@@ -495,6 +495,7 @@ def test_pipeline_kf3_inputs_match(md_channel, monkeypatch):
         return original(self, *args)
 
     monkeypatch.setattr(pipeline_mod.StationDriver, "batch", recording)
+    monkeypatch.setenv("NEARBIT_PURE_PYTHON", "1")  # the Python stages, whose calls are recorded
     pipe = PaperPipeline(stream.reference, (0.012, 0.0))
     assert pipe.s.use_kf3
     result = pipe.batch(stream)

@@ -8,12 +8,11 @@ What agrees how:
 * the compiled offline method against the reference run with the same M8/M3 and KF1 cores
   (smoother._compiled_smoother replaced by None, the Python pass loops on AttitudeEKF's core,
   fuse_two_filters, _offline_rows): inc, azi, gtf, mtf to 1e-9 degrees, NaN where the reference
-  has NaN, the M8 columns exactly, identical status strings; the four 1 sigma columns to 1e-7
-  relative (what nb_angle_sigmas and kf1.angle_sigmas agree to, see tests/test_core_angles.py;
-  the reference's eigen solver, where it takes one, is the C one, as in test_core_chain.py, for
-  repeated eigenvalues after a reopen). The near-vertical
+  has NaN, the M8 columns exactly, identical status strings; the four 1 sigma columns to 1e-10
+  relative (nb_angle_sigmas and kf1.angle_sigmas are the same closed form, see
+  tests/test_core_angles.py). The near-vertical
   and along-field flags depend on the sigma only through I < 4 sigma_I: none of these streams
-  has a row within 1e-7 of that edge, so they agree;
+  has a row within 1e-10 of that edge, so they agree;
 * the same fully in Python (NEARBIT_PURE_PYTHON: M8, M3, M2, KF1 in Python too) on one stream;
 * _reopen_rows == PaperPipeline._mag_state's reopen, exactly, over chunked calls;
 * fuse == fuse_two_filters (1e-12), every side missing or present;
@@ -42,7 +41,7 @@ from nearbit.sim.scenario import load_scenario
 from nearbit.streams.stream import FLAG_GAP, FLAG_SATURATED, SensorStream
 
 try:
-    from nearbit._core import _angles, _smoother
+    from nearbit._core import _smoother
 except ImportError:  # not built: the C checks skip
     _smoother = None
 
@@ -54,7 +53,7 @@ STRICT = ["-std=c99", "-Wall", "-Wextra", "-Werror", "-pedantic"]
 SINGLE = ["-DNB_SINGLE", "-Wdouble-promotion", "-Wfloat-conversion"]
 
 TOL = 1e-9
-SIGMA_RTOL = 1e-7
+SIGMA_RTOL = 1e-10
 SIGMA_COLS = ("inc_sigma_deg", "azi_sigma_deg", "gtf_sigma_deg", "mtf_sigma_deg")
 ANGLE_COLS = ("inc_deg", "azi_deg", "gtf_deg", "mtf_deg")
 OFFSET = (0.012, -0.004)
@@ -69,7 +68,6 @@ def _run(stream, settings=None, offset=OFFSET, compiled=True, pure=False, blocks
     with pytest.MonkeyPatch.context() as mp:
         if not compiled:
             mp.setattr(sm, "_compiled_smoother", lambda: None)
-            mp.setattr(np.linalg, "eigh", _angles.eigh3)
         if pure:
             mp.setenv("NEARBIT_PURE_PYTHON", "1")
         ref = stream.reference

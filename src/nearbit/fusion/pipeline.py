@@ -600,26 +600,12 @@ def _status_text(code: int) -> str:
 
 
 def _use_chain() -> bool:
-    """The compiled chain runs when it was built, NEARBIT_PURE_PYTHON is not set to a non-empty
-    value, and this module's reference code is the code the chain is a port of (not replaced
-    by an instrumented copy)."""
-    if not HAVE_CHAIN or os.environ.get("NEARBIT_PURE_PYTHON"):
-        return False
-    g = globals()
-    return all(g.get(name) is obj for name, obj in _REFERENCE_FUNCS.items()) and all(
-        getattr(cls, name) is obj for (cls, name), obj in _REFERENCE_METHODS.items())
+    """The compiled chain runs when it was built and NEARBIT_PURE_PYTHON is not set to a
+    non-empty value (a test that instruments the Python stages sets it)."""
+    return HAVE_CHAIN and not os.environ.get("NEARBIT_PURE_PYTHON")
 
 
 def process_paper(stream: SensorStream, reference: ReferenceField, accel_offset_m=(0.0, 0.0),
                   settings: PaperSettings | None = None) -> SurveyResult:
     """Run the paper pipeline over a whole stream (batch path)."""
     return PaperPipeline(reference, accel_offset_m, settings).batch(stream)
-
-
-#: the reference code the compiled chain ports (see _use_chain)
-_REFERENCE_FUNCS = {name: globals()[name] for name in (
-    "angle_sigmas", "dynamic_toolface", "angles_from_quat", "dcm_from_quat", "extrapolate_arc", "angles_of", "axis",
-    "_usable", "join_status", "flag_reasons")}
-_REFERENCE_METHODS = {(cls, name): getattr(cls, name) for cls, names in (
-    (StationDriver, ("batch", "update", "_advance")), (PaperPipeline, ("_finish", "_mag_state")),
-    (_Rows, ("status", "columns_deg"))) for name in names}

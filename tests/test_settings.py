@@ -210,7 +210,8 @@ def test_the_pipeline_builds_its_own_settings():
 
 # ------------------------------------------------------------------ from_dict's messages
 @pytest.mark.parametrize("table, message", [
-    ({"kf1": {"gyro_noise_dps": "high"}}, "[paper].kf1.gyro_noise_dps: 'high' is not a valid value (the default is 0.05)"),
+    ({"kf1": {"gyro_noise_dps": "high"}},
+     "[paper].kf1.gyro_noise_dps: 'high' is not a valid value (the default is 0.05)"),
     ({"kf1": {"mag_noise_ut": [1, 2]}}, "[paper].kf1.mag_noise_ut: (1, 2) is not a valid value (the default is 0.3)"),
     ({"use_kf3": "yes"}, "[paper].use_kf3: 'yes' is not true or false"),
     ({"rest_rpm": True}, "[paper].rest_rpm: True is not a number"),

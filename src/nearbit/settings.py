@@ -172,7 +172,8 @@ def _range_problem(meta: Meta, x: float) -> Optional[str]:
     if meta.positive and x <= 0:
         return "must be > 0"
     if meta.high is not None and (not math.isfinite(x) or x > meta.high):
-        return f"must be {_num(meta.low)} to {_num(meta.high)}{unit}" if between else f"must be at most {_num(meta.high)}"
+        return f"must be {_num(meta.low)} to {_num(meta.high)}{unit}" if between else \
+            f"must be at most {_num(meta.high)}"
     if meta.integer and not float(x).is_integer():
         return "must be a whole number"
     return None

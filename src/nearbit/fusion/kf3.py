@@ -73,8 +73,8 @@ class TrajectoryFilterSettings(Settings):
         3.0, unit="°/30 m", meaning="1σ departure of the path from constant curvature per 30 m of depth over one "
         "station interval")
     curvature_sigma_deg_per_s: float = setting(
-        0.2, unit="°/s", positive=True, meaning="1σ departure of the path from constant curvature per second over one station "
-        "interval (lets the path follow a steering change while the depth stands still or is unknown)")
+        0.2, unit="°/s", positive=True, meaning="1σ departure of the path from constant curvature per second over "
+        "one station interval (lets the path follow a steering change while the depth stands still or is unknown)")
     min_measurement_sigma_deg: float = setting(
         0.05, unit="°", meaning="floor of the station measurement noise (KF1's 1σ of inclination and azimuth)")
 

@@ -1,9 +1,9 @@
 /*
  * driver.h: the one interface between the firmware harness (main.c) and the compiled stage it
  * runs. The harness knows nothing of the stage: it reads a configuration block and rows of
- * inputs, calls fw_step per row and writes the output rows. driver_kf1.c runs KF1 alone; a
- * later driver_chain.c (the whole chain, nb_chain) replaces it by one switch of the build
- * script (benchmarks/firmware.py --driver chain).
+ * inputs, calls fw_step per row and writes the output rows. driver_chain.c runs the whole
+ * chain (nb_chain), driver_kf1.c KF1 alone: one switch of the build script
+ * (benchmarks/firmware.py --driver chain|kf1).
  *
  * Reals are nb_real (float in the firmware build, -DNB_SINGLE; double in the host reference
  * build), times nb_time (double). See firmware/README.md for the file formats.
@@ -13,7 +13,7 @@
 
 #include "nb_real.h"
 
-#define FW_MAX_CFG 16 /* configuration values (double) */
+#define FW_MAX_CFG 80 /* configuration values (double) */
 #define FW_MAX_IN 32  /* inputs per row (nb_real) */
 #define FW_MAX_OUT 32 /* outputs per row (nb_real) */
 

@@ -118,3 +118,94 @@ float fw_hypotf(float x, float y) {
     t = b / a;
     return a * fw_sqrt(1.0f + t * t);
 }
+
+float fw_tanf(float x) { return fw_sinf(x) / fw_cosf(x); }
+
+/* the bits of a float */
+typedef union {
+    float f;
+    unsigned int u;
+} fw_bits;
+
+/* 2^n for -126 <= n <= 127 */
+static float pow2i(int n) {
+    fw_bits b;
+    b.u = (unsigned int)(n + 127) << 23;
+    return b.f;
+}
+
+/* Cephes expf: x = n ln2 + r (ln2 in two parts), a degree-6 polynomial of r, times 2^n */
+float fw_expf(float x) {
+    float t, z;
+    int n;
+    if (x != x) return x;
+    if (x > 88.72283905206835f) return 1.0f / 0.0f;
+    if (x < -103.972084f) return 0.0f;
+    t = 1.44269504088896341f * x + 0.5f; /* floor(x log2(e) + 1/2) */
+    n = (int)t;
+    if ((float)n > t) --n;
+    t = (float)n;
+    x = (x - t * 0.693359375f) - t * -2.12194440e-4f;
+    z = x * x;
+    z = (((((1.9875691500e-4f * x + 1.3981999507e-3f) * x + 8.3334519073e-3f) * x + 4.1665795894e-2f) * x +
+          1.6666665459e-1f) * x + 5.0000001201e-1f) * z + x + 1.0f;
+    if (n > 127) return (z * 2.0f) * pow2i(n - 1);
+    if (n < -126) return (z * pow2i(n + 64)) * 5.42101086242752217e-20f; /* 2^-64 */
+    return z * pow2i(n);
+}
+
+/* Cephes logf: x = m 2^e, m in [sqrt(1/2), sqrt(2)), a degree-9 polynomial of m - 1 */
+float fw_logf(float x) {
+    fw_bits b;
+    float y, z, fe;
+    int e;
+    if (x != x) return x;
+    if (x < 0.0f) return (x - x) / (x - x);
+    if (x == 0.0f) return -1.0f / 0.0f;
+    if (!fw_finite(x)) return x;
+    e = 0;
+    if (x < 1.17549435e-38f) { /* subnormal: scale by 2^25 */
+        x *= 33554432.0f;
+        e = -25;
+    }
+    b.f = x;
+    e += (int)((b.u >> 23) & 0xFFu) - 126; /* x = m 2^e, m in [0.5, 1) */
+    b.u = (b.u & 0x807FFFFFu) | 0x3F000000u;
+    x = b.f;
+    if (x < 0.707106781186547524f) {
+        --e;
+        x = x + x - 1.0f;
+    } else {
+        x = x - 1.0f;
+    }
+    z = x * x;
+    y = ((((((((7.0376836292e-2f * x - 1.1514610310e-1f) * x + 1.1676998740e-1f) * x - 1.2420140846e-1f) * x +
+             1.4249322787e-1f) * x - 1.6668057665e-1f) * x + 2.0000714765e-1f) * x - 2.4999993993e-1f) * x +
+         3.3333331174e-1f) * x * z;
+    fe = (float)e;
+    y += -2.12194440e-4f * fe;
+    y += -0.5f * z;
+    z = x + y;
+    return z + 0.693359375f * fe;
+}
+
+float fw_powf(float x, float y) {
+    float r, b;
+    unsigned long n;
+    if (y == 0.0f) return 1.0f;
+    if (x != x || y != y) return x + y;
+    if (fw_fabs(y) < 16777216.0f && (float)(long)y == y) { /* a whole exponent: repeated squaring */
+        n = (unsigned long)(y < 0.0f ? -(long)y : (long)y);
+        r = 1.0f;
+        b = x;
+        while (n) {
+            if (n & 1u) r *= b;
+            n >>= 1;
+            if (n) b *= b;
+        }
+        return y < 0.0f ? 1.0f / r : r;
+    }
+    if (x < 0.0f) return (x - x) / (x - x); /* a negative base to a fractional power */
+    if (x == 0.0f) return y > 0.0f ? 0.0f : 1.0f / 0.0f;
+    return fw_expf(y * fw_logf(x));
+}

@@ -1,13 +1,16 @@
 /*
  * fw_math.h: the float transcendental functions the core needs (sinf, cosf, atan2f, asinf,
- * hypotf) as one portable C implementation (polynomials after Cephes, IEEE single operations
+ * hypotf; for the whole chain also tanf, expf, powf, with logf under powf) as one portable C implementation (polynomials after Cephes, IEEE single operations
  * only), linked into BOTH the target and the host single-precision builds of the harness so
  * that the two give the same bits: each platform's own libm (newlib, glibc) rounds these
  * functions differently in the last place. The build maps the core's calls onto these by
  * compiling it with -include fw_math.h -DFW_MATH_RENAME (benchmarks/firmware.py, libm "fw"):
  * <math.h> is read first, untouched, and the names are redirected after it; sqrtf, fabsf and
- * copysignf stay the compiler's (correctly rounded / exact everywhere).
- * Accuracy: about 1-2 ulp for the arguments the core gives (|x| < 1e4 rad).
+ * copysignf stay the compiler's (correctly rounded / exact everywhere), and so does fmodf
+ * (exact by definition, the same in every libm).
+ * Accuracy: about 1-2 ulp for the arguments the core gives (|x| < 1e4 rad); tanf is sinf/cosf
+ * (2-3 ulp, the chain calls it once, at init); powf of a whole exponent (the chain's: dt^3,
+ * dt^4, dt^5 in KF2) by repeated squaring, a few ulp; of any other exponent exp(y log x).
  */
 #ifndef FW_MATH_H
 #define FW_MATH_H
@@ -17,6 +20,10 @@ float fw_cosf(float x);
 float fw_atan2f(float y, float x);
 float fw_asinf(float x);
 float fw_hypotf(float x, float y);
+float fw_tanf(float x);
+float fw_expf(float x);
+float fw_logf(float x);
+float fw_powf(float x, float y);
 
 #ifdef FW_MATH_RENAME
 #include <math.h>
@@ -25,6 +32,10 @@ float fw_hypotf(float x, float y);
 #define atan2f fw_atan2f
 #define asinf fw_asinf
 #define hypotf fw_hypotf
+#define tanf fw_tanf
+#define expf fw_expf
+#define logf fw_logf
+#define powf fw_powf
 #endif
 
 #endif /* FW_MATH_H */

@@ -106,7 +106,7 @@ static __attribute__((noinline)) void spin(uint32_t n) {
 int main(void) {
     char magic[8];
     uint32_t hdr[4], ohdr[4], n_rows, row_bytes, k, done;
-    double cfg[FW_MAX_CFG];
+    static double cfg[FW_MAX_CFG];
     int fin, fout, fsteps = -1, fstat;
     uint64_t total = 0;
     uint32_t worst = 0, worst_row = 0;

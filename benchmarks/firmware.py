@@ -118,14 +118,14 @@ def load_stream(d: Path):
     gap = np.zeros(n, bool)
     gap[1:] = np.diff(t) > 1.5 / rate  # samples lost before this one (KF1's driver)
     return {"t": t, "acc": np.asarray(stream.acc, float), "mag": np.asarray(stream.mag, float),
-            "gyr": np.asarray(stream.gyr, float), "md": md, "flags": np.asarray(stream.flags, np.uint32),
+            "gyr": np.asarray(stream.gyr, float), "md": md, "gap": gap, "flags": np.asarray(stream.flags, np.uint32),
             "reference": ref, "field": ref.ned_ut(), "gravity": float(ref.gravity), "rate": rate,
             "offset": tuple(float(x) for x in meta.get("accel_offset_m", (0.0, 0.0))), "meta": meta}
 
 
 def kf1_rows(s):
     n = len(s["t"])
-    flags = np.column_stack([s["gap"] if "gap" in s else np.zeros(n), np.ones(n), np.zeros(n)])
+    flags = np.column_stack([s["gap"], np.ones(n), np.zeros(n)])  # gap, mag_trusted, reopen
     cfg = np.array([*s["field"], s["gravity"]])
     return cfg, np.column_stack([s["gyr"], s["acc"], s["mag"], flags])
 
@@ -170,7 +170,8 @@ def chain_cfg(settings, reference, offset, screen=True) -> np.ndarray:
     tables = set(type(settings).tables())
     want = {"": {f.name for f in dataclasses.fields(settings)} - tables}
     for t in tables:
-        want[t] = {f.name for f in dataclasses.fields(getattr(settings, t))} - ({"offset_m"} if t == "rotation" else set())
+        skip = {"offset_m"} if t == "rotation" else set()
+        want[t] = {f.name for f in dataclasses.fields(getattr(settings, t))} - skip
     for t, names in want.items():
         if names != seen.get(t, set()):
             raise Failure(f"driver_chain.c's settings table and PaperSettings{'.' + t if t else ''} differ: "
@@ -289,8 +290,8 @@ def map_sizes(map_file: Path) -> dict:
     sizes: dict = {}
     text = map_file.read_text()
     body = text.split("Linker script and memory map", 1)[1]
-    pat = re.compile(r"^ (\.(?:text|rodata|data|vectors|ARM\.exidx)[^\s]*)\s*\n?\s+0x([0-9a-f]+)\s+0x([0-9a-f]+)\s+(\S+)",
-                     re.M)
+    pat = re.compile(r"^ (\.(?:text|rodata|data|vectors|ARM\.exidx)[^\s]*)\s*\n?\s+0x([0-9a-f]+)"
+                     r"\s+0x([0-9a-f]+)\s+(\S+)", re.M)
     for m in pat.finditer(body):
         size, src = int(m.group(3), 16), m.group(4)
         if size == 0:
@@ -515,10 +516,13 @@ def run_chain(a, work: Path, checks) -> dict:
                 check(f"[{m} {opt}] the per-stage copy's rows == nb_chain_step's (bit for bit)",
                       same_bits(np.ascontiguousarray(out_s[:, :out_q.shape[1]]), out_q))
                 tk = out_s[:, out_q.shape[1]:].astype(float) * ratio
+                def top(sel, k):
+                    return float(tk[sel, k].max()) if sel.any() else 0.0
+
                 r["stages"] = {name: {"mean": float(tk[:, k].mean()), "max": float(tk[:, k].max()),
                                       "on_worst_row": float(tk[int(np.argmax(insns)), k]),
-                                      "max_m8_window": float(tk[ev & EV_M8 != 0, k].max()) if (ev & EV_M8).any() else 0.0,
-                                      "max_kf3_station": float(tk[ev & EV_KF3 != 0, k].max()) if (ev & EV_KF3).any() else 0.0}
+                                      "max_m8_window": top(ev & EV_M8 != 0, k),
+                                      "max_kf3_station": top(ev & EV_KF3 != 0, k)}
                                for k, name in enumerate(STAGES)}
                 r["stages_total_mean"] = float(insns_s.mean())
                 r["stack_step_stages"] = st_s["stack_loop"] - st_s["stack_at_main"]
@@ -563,7 +567,8 @@ def report_chain(f: dict) -> None:
     rows.append(("flash: libm (fw_math + newlib's double) / soft-float / libc",
                  [f"{fl[o]['groups']['libm']:,} / {fl[o]['groups']['soft-float (libgcc)']:,} / "
                   f"{fl[o]['groups']['libc']:,}" for o in opts]))
-    rows.append(("flash: harness (startup, main, semihosting, driver)", [f"{fl[o]['groups']['harness']:,}" for o in opts]))
+    rows.append(("flash: harness (startup, main, semihosting, driver)",
+                 [f"{fl[o]['groups']['harness']:,}" for o in opts]))
     rows.append(("flash: whole image (goal <= 32 KiB)",
                  [kb(fl[o]["image"]) + " " + _mark(f["opts"][o]["goals"]["flash_bytes"]) for o in opts]))
     r0 = f["opts"][opts[0]]["runs"][methods[0]]

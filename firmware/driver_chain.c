@@ -133,9 +133,13 @@ const unsigned fw_state_bytes = (unsigned)sizeof(nb_chain_state);
 static nb_chain_state chain; /* the harness's one instance (a firmware has it statically) */
 
 int fw_init(const double cfg[]) {
-    static const nb_chain_settings defaults = NB_CHAIN_SETTINGS_DEFAULT;
-    nb_chain_settings s = defaults;
+    nb_chain_settings s;
+    char *z = (char *)&s;
+    unsigned k;
     int i;
+    /* every field comes from cfg (m3.offset_m: nb_chain_init takes accel_offset_m): no copy of
+     * the defaults in the image */
+    for (k = 0; k < sizeof s; ++k) z[k] = 0;
     for (i = 0; i < FW_NCFG; ++i) {
         char *p = (char *)&s + settings[i].off;
         const double x = cfg[i];

@@ -1,8 +1,9 @@
 /*
  * fw_math.h: the float transcendental functions the core needs (sinf, cosf, atan2f, asinf,
- * hypotf; for the whole chain also tanf, expf, powf, with logf under powf) as one portable C implementation (polynomials after Cephes, IEEE single operations
- * only), linked into BOTH the target and the host single-precision builds of the harness so
- * that the two give the same bits: each platform's own libm (newlib, glibc) rounds these
+ * hypotf; for the whole chain also tanf, expf, powf, with logf under powf) as one portable
+ * C implementation (polynomials after Cephes, IEEE single operations only), linked into BOTH
+ * the target and the host single-precision builds of the harness so that the two give the
+ * same bits: each platform's own libm (newlib, glibc) rounds these
  * functions differently in the last place. The build maps the core's calls onto these by
  * compiling it with -include fw_math.h -DFW_MATH_RENAME (benchmarks/firmware.py, libm "fw"):
  * <math.h> is read first, untouched, and the names are redirected after it; sqrtf, fabsf and

@@ -45,12 +45,31 @@ static void put_str(const char *s) {
     while (*s && text_n < sizeof text - 1) text[text_n++] = *s++;
 }
 
+/* v / 10 by shifts and adds (Hacker's Delight divu10): no 64-bit division routine
+ * (libgcc's __aeabi_uldivmod, 0.7 KB) in the image for the statistics' text */
+static uint64_t div10(uint64_t v, unsigned *rem) {
+    uint64_t q = (v >> 1) + (v >> 2), r;
+    q += q >> 4;
+    q += q >> 8;
+    q += q >> 16;
+    q += q >> 32;
+    q >>= 3;
+    r = v - q * 10u;
+    if (r > 9u) {
+        q += 1u;
+        r -= 10u;
+    }
+    *rem = (unsigned)r;
+    return q;
+}
+
 static void put_u64(uint64_t v) {
     char d[24];
     int n = 0;
     do {
-        d[n++] = (char)('0' + (int)(v % 10u));
-        v /= 10u;
+        unsigned r;
+        v = div10(v, &r);
+        d[n++] = (char)('0' + (int)r);
     } while (v);
     while (n && text_n < sizeof text - 1) text[text_n++] = d[--n];
 }

@@ -1,21 +1,26 @@
 """The single-precision core and its firmware build (firmware/, benchmarks/firmware.py).
 
-The strict single-precision compile of the core runs wherever gcc is; the end-to-end run
-(build for the Cortex-M4F, run on QEMU mps2-an386, rows bit for bit against the host single
-build, figures) only where arm-none-eabi-gcc and qemu-system-arm are on PATH (CI has none).
+The strict single-precision compile of the core, the harness's float libm and the chain
+driver's configuration layout run wherever gcc is; the end-to-end runs (build for the
+Cortex-M4F, run on QEMU mps2-an386, rows bit for bit against the host single build, the host
+double build against the package's compiled chain / KF1, figures) only where
+arm-none-eabi-gcc and qemu-system-arm are on PATH (CI has none: they skip).
 """
 from __future__ import annotations
 
+import ctypes
 import importlib.util
 import json
 import shutil
 import subprocess
 from pathlib import Path
 
+import numpy as np
 import pytest
 
 ROOT = Path(__file__).resolve().parent.parent
 CORE = ROOT / "src" / "nearbit" / "_core"
+FW = ROOT / "firmware"
 GCC = shutil.which("gcc")
 TOOLS = all(shutil.which(t) for t in ("arm-none-eabi-gcc", "qemu-system-arm", "arm-none-eabi-size", "gcc"))
 STRICT = ["-std=c99", "-Wall", "-Wextra", "-Werror", "-pedantic"]
@@ -71,7 +76,8 @@ def test_script_refuses_cleanly_without_the_toolchain(monkeypatch, capsys):
 def test_firmware_on_qemu_equals_the_host_single_build(tmp_path):
     fw = _script()
     fig_file = tmp_path / "fig.json"
-    rc = fw.main(["--duration-s", "12", "--no-newlib", "--work", str(tmp_path / "w"), "--json", str(fig_file)])
+    rc = fw.main(["--driver", "kf1", "--duration-s", "12", "--no-newlib", "--work", str(tmp_path / "w"), "--json",
+                  str(fig_file)])
     assert rc == 0  # QEMU == host single bit for bit; host double == the package's KF1; calibration
     f = json.loads(fig_file.read_text())
     assert f["rows"] == 12 * 200
@@ -83,3 +89,105 @@ def test_firmware_on_qemu_equals_the_host_single_build(tmp_path):
     # float against double: far below the filter's own error (tenths of a degree)
     for mx, rms in f["angles_single_vs_double_deg"].values():
         assert 0 < rms <= mx < 0.2
+
+
+# ------------------------------------------------------------------ the whole chain
+@pytest.mark.skipif(GCC is None, reason="no gcc on PATH")
+@pytest.mark.parametrize("single", [False, True], ids=["double", "single"])
+def test_chain_driver_compiles_strict(tmp_path, single):
+    for src in ("driver_chain.c", "main.c", "fw_math.c"):
+        r = subprocess.run([GCC, *STRICT, "-ffp-contract=off", *(["-DNB_SINGLE"] if single else []), "-O2", "-I",
+                            str(FW), "-I", str(CORE), "-c", str(FW / src), "-o", str(tmp_path / "x.o")],
+                           capture_output=True, text=True)
+        assert r.returncode == 0, (src, r.stderr)
+
+
+def test_chain_configuration_covers_the_settings():
+    """driver_chain.c's table (the cfg block's order) names every PaperSettings field; the block
+    fits the harness; a choice becomes the core's enum; None becomes NaN."""
+    from nearbit.fusion.pipeline import PaperSettings
+    from nearbit.streams.stream import ReferenceField
+
+    fw = _script()
+    layout = fw.chain_cfg_layout()
+    ref = ReferenceField(50.0, 60.0, -3.0, 9.81)
+    for settings in (PaperSettings(), PaperSettings.nearbit()):
+        cfg = fw.chain_cfg(settings, ref, (0.01, -0.02))
+        assert len(cfg) == len(layout)
+        v = dict(zip((m for m, _ in layout), cfg))
+        assert v["use_kf3"] == float(settings.use_kf3) and v["screen"] == 1.0
+        assert v["m8.radius"] == ("field", "mean").index(settings.magnetic.radius)
+        assert v["m2.form"] == ("gyro", "rotation", "paper", "off").index(settings.accel_assist.form)
+        assert np.isnan(v["dip_sigma_deg"]) and np.isnan(v["kf2.accel_sigma_ms2"])
+        assert (v["accel_offset_m[0]"], v["accel_offset_m[1]"], v["total_ut"]) == (0.01, -0.02, 50.0)
+    header = (FW / "driver.h").read_text()
+    assert len(layout) <= int(header.split("#define FW_MAX_CFG", 1)[1].split()[0])
+    orig = fw.chain_cfg_layout
+    try:  # a settings field the table lacks is refused, by name
+        fw.chain_cfg_layout = lambda: [x for x in layout if x[0] != "kf1.align_s"]
+        with pytest.raises(fw.Failure, match="align_s"):
+            fw.chain_cfg(PaperSettings(), ref, (0.0, 0.0))
+    finally:
+        fw.chain_cfg_layout = orig
+
+
+@pytest.mark.skipif(GCC is None, reason="no gcc on PATH")
+def test_fw_math_against_the_host_libm(tmp_path):
+    """The harness's float libm (the target and host single builds both use it) to a few ulp."""
+    lib = tmp_path / "fw_math.so"
+    r = subprocess.run([GCC, "-O2", "-ffp-contract=off", "-shared", "-fPIC", str(FW / "fw_math.c"), "-o", str(lib)],
+                       capture_output=True, text=True)
+    assert r.returncode == 0, r.stderr
+    so = ctypes.CDLL(str(lib))
+    f1 = {n: getattr(so, "fw_" + n) for n in ("sinf", "cosf", "tanf", "expf", "logf", "asinf")}
+    for f in f1.values():
+        f.restype, f.argtypes = ctypes.c_float, [ctypes.c_float]
+    for n in ("powf", "atan2f", "hypotf"):
+        f = getattr(so, "fw_" + n)
+        f.restype, f.argtypes = ctypes.c_float, [ctypes.c_float, ctypes.c_float]
+    rng = np.random.default_rng(3)
+    eps = float(np.finfo(np.float32).eps)
+
+    def rel(got, want):
+        return abs(got - want) / max(abs(want), 1e-30)
+
+    for x in np.float32(rng.uniform(-80.0, 80.0, 300)):
+        assert rel(f1["expf"](float(x)), np.exp(float(x))) < 4 * eps
+    for x in np.float32(10.0 ** rng.uniform(-30, 30, 300)):
+        want = np.log(float(x))
+        assert abs(f1["logf"](float(x)) - want) < 4 * eps * max(1.0, abs(want))
+    for x in np.float32(rng.uniform(-1.5, 1.5, 300)):
+        assert rel(f1["tanf"](float(x)), np.tan(float(x))) < 6 * eps
+    for d in np.float32(rng.uniform(1e-4, 2.0, 200)):
+        for y in (3.0, 4.0, 5.0, -2.0, 0.5, 1.7):
+            assert rel(so.fw_powf(float(d), y), float(d) ** y) < 8 * eps, (d, y)
+    assert so.fw_powf(0.0, 3.0) == 0.0 and so.fw_powf(2.0, 0.0) == 1.0 and np.isnan(so.fw_powf(-2.0, 0.5))
+    assert f1["expf"](-200.0) == 0.0 and f1["expf"](100.0) == np.inf and np.isnan(f1["logf"](-1.0))
+
+
+@pytest.mark.skipif(not TOOLS, reason="needs arm-none-eabi-gcc, qemu-system-arm and gcc on PATH")
+def test_chain_on_qemu_equals_the_host_single_build(tmp_path):
+    """The whole chain, nearbit on lab and paper on field (KF3 stations), at -Os: QEMU rows ==
+    host single rows bit for bit, the per-stage copy's too, host double == the package's Chain."""
+    pytest.importorskip("nearbit._core._chain")
+    fw = _script()
+    fig_file = tmp_path / "fig.json"
+    rc = fw.main(["--duration-s", "20", "--opt=-Os", "--no-newlib", "--work", str(tmp_path / "w"), "--json",
+                  str(fig_file)])
+    assert rc == 0
+    f = json.loads(fig_file.read_text())
+    assert set(f["cases"]) == {"nearbit", "paper"}
+    assert f["cases"]["nearbit"]["rows"] == 20 * 200 and f["cases"]["paper"]["rows"] == 20 * 20
+    assert f["cases"]["nearbit"]["m8_window_rows"] > 0 and f["cases"]["paper"]["kf3_station_rows"] > 0
+    fo = f["opts"]["-Os"]
+    assert fo["flash"]["groups"]["core"] > 20000 and set(fo["flash"]["cores"]) == {
+        Path(c).stem + ".o" for c in fw.CHAIN_CORE}
+    for m, r in fo["runs"].items():
+        assert r["insns_per_tick"] == pytest.approx(40.0, rel=1e-3)
+        assert r["state_bytes"] < f["cases"][m]["state_bytes_double"]
+        assert 0 < r["insns"]["mean"] < r["insns"]["max"]
+        total = sum(v["mean"] for v in r["stages"].values())
+        assert total == pytest.approx(r["insns"]["mean"], rel=0.05)  # the stages add up to the step
+        a = f["cases"][m]["angles_single_vs_double_deg"]
+        sig = f["cases"][m]["median_sigma_deg"]
+        assert a["inc"][0] < 0.01 * sig["inc_sigma"] and a["azi"][0] < 0.01 * sig["azi_sigma"]

@@ -1,4 +1,4 @@
-"""Conventions (CONVENTIONS.md): rotations, quaternions, the classic formulas, angle arithmetic.
+"""Conventions (docs/conventions.md): rotations, quaternions, the classic formulas, angle arithmetic.
 
 Random attitudes cover inclination 0-180° (with 0.01° and 179.99° always included), every
 azimuth and toolface, and dips from -85° to 85° (both hemispheres). Forward model, then the
@@ -44,7 +44,7 @@ def attitudes():
 
 
 def readings(inc, azi, tf, dip, declination=0.0):
-    """Forward model of CONVENTIONS.md: G_b = C_bnᵀ (0, 0, g), B_b = C_bnᵀ m_n."""
+    """Forward model of docs/conventions.md: G_b = C_bnᵀ (0, 0, g), B_b = C_bnᵀ m_n."""
     c = dcm_from_angles(inc, azi, tf)
     g_b = np.einsum("...ji,j->...i", c, [0.0, 0.0, G])
     m_n = earth_field_ned(F, dip, declination)
@@ -77,7 +77,7 @@ def test_rotations_orthonormal_and_vectorised(attitudes):
 
 
 def test_dcm_reproduces_iscwsa_reading_formulas(attitudes):
-    """The printed Gx, Gy, Gz and Bx, By, Bz formulas of CONVENTIONS.md, magnetic azimuth."""
+    """The printed Gx, Gy, Gz and Bx, By, Bz formulas of docs/conventions.md, magnetic azimuth."""
     inc, azi, tf, dip = attitudes
     g_b, b_b = readings(inc, azi, tf, dip)
     si, ci, sa, ca, st, ct = np.sin(inc), np.cos(inc), np.sin(azi), np.cos(azi), np.sin(tf), np.cos(tf)

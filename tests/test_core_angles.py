@@ -184,7 +184,7 @@ def test_survey_angles_and_toolface_offset():
     _wrapped_close(A.toolface_offset(inc, azi, dip), F.toolface_offset(inc, azi, dip), 1e-9)
     dips = rng.uniform(-1.4, 1.4, n)
     _wrapped_close(A.toolface_offset(inc, azi, dips), F.toolface_offset(inc, azi, dips), ANGLE_ATOL)
-    # at I = 0 the offset is −A (CONVENTIONS.md)
+    # at I = 0 the offset is −A (docs/conventions.md)
     _wrapped_close(A.toolface_offset(np.zeros(n), azi, dip), F.wrap_2pi(-azi), ANGLE_ATOL)
 
 

@@ -1,4 +1,4 @@
-"""The simulator against the physics of CONVENTIONS.md.
+"""The simulator against the physics of docs/conventions.md.
 
 Noise-free streams give the truth back through the classic formulas; the gyro is the
 derivative of the attitude; the lever-arm terms are ω²r and ω̇×r; iron acts in the tool

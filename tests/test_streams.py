@@ -1,4 +1,4 @@
-"""Sensor streams (IO-CONTRACT.md): CSV/Parquet reading and writing, validation, flags, units.
+"""Sensor streams (docs/io-contract.md): CSV/Parquet reading and writing, validation, flags, units.
 
 Every unreadable-file case is checked twice: through the API (``nearbit.streams.read_stream``
 raises StreamError, one line naming the file and the line/column) and through the CLI

@@ -1,6 +1,6 @@
 """nearbit: dynamic near-bit surveying from accelerometer, fluxgate and rate-gyro streams.
 
-Frames and signs: CONVENTIONS.md (industry/ISCWSA tool frame, NED navigation frame).
+Frames and signs: docs/conventions.md (industry/ISCWSA tool frame, NED navigation frame).
 """
 __version__ = "0.1.0"
 

@@ -5,7 +5,7 @@
  * reference named in its comment (the Python is the reference; this core follows it
  * operation by operation and tests/test_core_angles.py holds the two together):
  *
- *  - rotations (nearbit.conventions.rotations, CONVENTIONS.md): C_bn(q) of the seed's eq. (1)
+ *  - rotations (nearbit.conventions.rotations, docs/conventions.md): C_bn(q) of the seed's eq. (1)
  *    for a Hamilton quaternion, scalar first, rotating tool to NED; the Hamilton product; the
  *    exact exponential of a rotation vector; (I, A, T) by the ISCWSA read-back of C_bn
  *    (cos I = C22, A = atan2(C12, C02), T = atan2(-C20, -C21));

@@ -22,7 +22,7 @@
  * 2 sin^2(a/2) in the exact rotation of the covariance, and the propagated covariance is
  * symmetrised (the Joseph update already is).
  *
- * Units: gyro rad/s, accelerometer m/s^2, fluxgate uT, time s (see CONVENTIONS.md: tool
+ * Units: gyro rad/s, accelerometer m/s^2, fluxgate uT, time s (see docs/conventions.md: tool
  * frame z downhole, NED navigation frame, Hamilton quaternion scalar first, tool to NED).
  */
 #ifndef NB_KF1_H

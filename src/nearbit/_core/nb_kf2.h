@@ -5,7 +5,7 @@
  * holds the two together (1e-9).
  *
  * State x = (h, v, a): measured depth (m), rate of penetration (m/s), along-hole acceleration
- * (m/s^2), with the constant-acceleration model (eq. 16 as intended, SEED-NOTES.md)
+ * (m/s^2), with the constant-acceleration model (eq. 16 as intended, docs/seed-deviations.md)
  *
  *     F = [[1, t_s, t_s^2/2], [0, 1, t_s], [0, 0, 1]],
  *

@@ -11,7 +11,7 @@
  *     t(k+1) = [sin(gamma + dgamma) t(k) - sin(dgamma) t(k-1)] / sin(gamma)
  *
  * (as gamma -> 0 its limit (1 + rho) t(k) - rho t(k-1), rho = ds(k+1)/ds(k), normalised).
- * Eq. (21)-(22) of the seed are misprinted (SEED-NOTES.md); this recursion is what the
+ * Eq. (21)-(22) of the seed are misprinted (docs/seed-deviations.md); this recursion is what the
  * Python reference implements. Sigma points from the Cholesky factor of c P (c = n + lambda,
  * alpha 1, beta 2, kappa 0), with an eigen-decomposition fallback (a Jacobi solver of the
  * symmetric 4x4 here, numpy.linalg.eigh there) when P is not numerically positive definite;

@@ -77,7 +77,7 @@ def simulate(scenario, out_dir, duration_s, seed, fmt):
 @report_user_errors
 def process(sensors, output, field_ut, dip_deg, declination_deg, lat, lon, date_text, alt_m, model, gravity_ms2,
             accel_offset_m, method, config_path, dip_sigma_deg, **units):
-    """Survey angles for every sample of SENSORS (IO-CONTRACT.md).
+    """Survey angles for every sample of SENSORS (docs/io-contract.md).
 
     The reference field is --field-ut/--dip-deg [--declination-deg], or a site and date
     (--lat/--lon/--date, IGRF-14 or WMM). RESULT has one row per input sample; the run's

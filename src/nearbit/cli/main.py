@@ -1,4 +1,4 @@
-"""The ``nearbit`` command line (IO-CONTRACT.md): a thin layer over the Python API.
+"""The ``nearbit`` command line (docs/io-contract.md): a thin layer over the Python API.
 
 This module builds the click group, adds the commands (:mod:`.commands`: simulate, process,
 settings, evaluate, demo; :mod:`.survey_cmds`: field, survey, qc, axial) and is the entry

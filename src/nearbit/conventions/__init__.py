@@ -1,4 +1,4 @@
-"""Frames, rotations, quaternions and the classic survey formulas (CONVENTIONS.md)."""
+"""Frames, rotations, quaternions and the classic survey formulas (docs/conventions.md)."""
 from .rotations import (  # noqa: F401
     angles_from_dcm, angles_from_quat, dcm_from_angles, dcm_from_quat, earth_field_ned,
     quat_conjugate, quat_from_angles, quat_from_dcm, quat_from_rotvec, quat_multiply,

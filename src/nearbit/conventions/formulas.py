@@ -1,4 +1,4 @@
-"""Classic single-sample survey formulas and angle arithmetic (CONVENTIONS.md).
+"""Classic single-sample survey formulas and angle arithmetic (docs/conventions.md).
 
 These are the static-survey equations of MWD practice in the ISCWSA tool frame; applied to
 every sample of a rotating tool they are the seed's "direct NWD measurement", the baseline of
@@ -101,10 +101,10 @@ def toolface_offset(inclination_rad, magnetic_azimuth_rad, dip_rad):
 
     Deviation from the seed: eq. (25) is printed as −90° + arctan(sin A / (cos I cos A −
     tan θ sin I)); the arctan loses the quadrant and the −90° belongs to the authors' toolface
-    reference. The form here is derived from the readings of CONVENTIONS.md and holds to machine
+    reference. The form here is derived from the readings of docs/conventions.md and holds to machine
     precision. It is undefined (0/0) only where the tool axis lies along the field vector:
     A = 0 with I = 90° − θ (parallel) or A = 180° with I = 90° + θ (antiparallel). At I = 0
-    it reduces to −A, so MTF = GTF + A there, as CONVENTIONS.md states.
+    it reduces to −A, so MTF = GTF + A there, as docs/conventions.md states.
     """
     a = np.asarray(magnetic_azimuth_rad, float)
     i = np.asarray(inclination_rad, float)

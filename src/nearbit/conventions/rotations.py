@@ -1,6 +1,6 @@
 """Rotations and quaternions in the nearbit (industry/ISCWSA) conventions.
 
-Frames (CONVENTIONS.md, binding):
+Frames (docs/conventions.md, binding):
 
 * navigation frame n: North-East-Down, north = true north;
 * tool frame b: z along the tool axis pointing downhole, y at the high side when the

@@ -1,6 +1,6 @@
 """The physical limit: Cramér-Rao lower bound on inclination and azimuth of a steady window.
 
-Model (CONVENTIONS.md frames and signs). Over a steady window the inclination I and azimuth A
+Model (docs/conventions.md frames and signs). Over a steady window the inclination I and azimuth A
 are fixed and the tool turns about its own axis, T(t_k) = T0 + φ_k, with φ_k known (a perfect
 gyro). Parameters θ = (I, A, T0), radians. Each sample k gives
 

@@ -6,7 +6,7 @@ Madgwick / Mahony (``ahrs``). Each is a general-purpose AHRS built for human or 
 motion; none knows the reference field's dip, the tool's steadiness or the survey conventions.
 Install with ``pip install nearbit[peers]``.
 
-What the adapter does (CONVENTIONS.md for nearbit's side, each library's own docs for theirs):
+What the adapter does (docs/conventions.md for nearbit's side, each library's own docs for theirs):
 
 * Sensor frame: the ISCWSA tool frame is handed to every peer unchanged (all of them accept any
   right-handed sensor frame).
@@ -21,7 +21,7 @@ What the adapter does (CONVENTIONS.md for nearbit's side, each library's own doc
   and C_en the fixed change of axes from NED to e:
   C_bn(magnetic) = C_enᵀ · C(q); the true-north attitude is Rz(D) · C_bn(magnetic), D the
   reference declination. Inclination, azimuth (true) and GTF are then read back from C_bn as
-  in CONVENTIONS.md.
+  in docs/conventions.md.
 * MTF is the magnetic toolface of the peer's own attitude: atan2(Bx, By) of the reference
   field predicted in the tool frame, C_bnᵀ·m_n (not the raw magnetometer), so all four angles
   of a row come from one attitude.

@@ -25,7 +25,7 @@ behind on a 1.5°/s build at 100 Hz; none with the gyro form).
 
 Deviation: the printed eq. (2)-(4) scale each axis by B(k+1)/B(k); that divides by Bx, By,
 which cross zero twice a turn, and is exact only when the gravity and field radial vectors are
-in phase (Δω = 0, SEED-NOTES.md). ``form='paper'`` keeps that form for comparison, with the
+in phase (Δω = 0, docs/seed-deviations.md). ``form='paper'`` keeps that form for comparison, with the
 ratio replaced by the measurement where |B(k)| is below ``paper_min_ut`` (where it blows up).
 """
 from __future__ import annotations

@@ -7,7 +7,7 @@ accelerometer readings predicted through C_bnᵀ:
 
     h(q) = [C_bn(q)ᵀ m_n ; C_bn(q)ᵀ (0, 0, g)]         (eq. 7, six readings)
 
-Deviations from the printed equations, each for a reason given in SEED-NOTES.md:
+Deviations from the printed equations, each for a reason given in docs/seed-deviations.md:
 
 * eq. (5)/(8) lack the ½ of q̇ = ½ Ω(ω) q, and the first-order step (I + t_s Ω) is not a
   rotation at 1-12° per sample; the step here is the exact exponential
@@ -21,7 +21,7 @@ Deviations from the printed equations, each for a reason given in SEED-NOTES.md:
   since C_trueᵀ v = ĥ + ĥ × δθ. The error transition over a step
   is the exact rotation Exp(−[ω̄ t_s ×]), not I − [ω×] t_s (the trap of a spinning tool).
 * eq. (9)-(12) are aerospace roll/yaw formulas; angles come from C_bn by the ISCWSA read-back
-  of CONVENTIONS.md. MTF is that of the field predicted by the estimate, atan2(ĥ_mx, ĥ_my).
+  of docs/conventions.md. MTF is that of the field predicted by the estimate, atan2(ĥ_mx, ĥ_my).
 * The accelerometers' measurement noise is the sensor specification plus the vibration
   measured on the fly: an exponentially weighted mean square of the accelerometer innovation
   per axis (time constant ``vibration_tc_s``), so 0.1 g and 3 g of vibration are both weighted

@@ -5,7 +5,7 @@ acceleration (m/s²), with the constant-acceleration model
 
     F = [[1, t_s, t_s²/2], [0, 1, t_s], [0, 0, 1]]
 
-Deviations from the printed equations (SEED-NOTES.md):
+Deviations from the printed equations (docs/seed-deviations.md):
 
 * eq. (16) as printed, [[1, t_s, t_s²], [0, 1, 0], [0, 0, 1]], never lets the acceleration
   reach the velocity; F above is the constant-acceleration model it intends.

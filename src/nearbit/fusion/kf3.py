@@ -9,7 +9,7 @@ separated by the dogleg γ (eq. 19) and the next station Δs further, Δγ = γ�
 
 (with its limit (1 + ρ)·t(k) − ρ·t(k−1), ρ = Δs(k+1)/Δs(k), normalised, as γ → 0).
 
-Deviation: eq. (21)-(22) are misprinted (SEED-NOTES.md); the recursion above is what
+Deviation: eq. (21)-(22) are misprinted (docs/seed-deviations.md); the recursion above is what
 "constant curvature" means and reduces to them where they are right. Between raw samples the
 dogleg is far below the noise, so the filter runs on stations spaced in measured depth
 (``station_spacing_m``) or, with no depth, in time (``station_spacing_s``); its state is the

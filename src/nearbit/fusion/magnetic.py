@@ -12,7 +12,7 @@ Two estimators, selectable:
 
 * ``minmax`` (the paper's): c = (max + min)/2, r = (max − min)/2 per axis. Deviation: eq. (29)
   and (32) contradict each other and scale to the larger range (eq. 28, 31); the form here is
-  their evident intent (SEED-NOTES.md) with the common radius r₀ of eq. (27).
+  their evident intent (docs/seed-deviations.md) with the common radius r₀ of eq. (27).
 * ``lsq``: a linear least-squares fit of the axis-aligned ellipse
   −Bx² = β·By² + C·Bx + D·By + E over the window; robust to vibration noise and to a window
   that is not a whole number of turns, where max/min are biased.

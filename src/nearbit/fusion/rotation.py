@@ -1,7 +1,7 @@
 """M3: rotation-speed compensation of the radial accelerometers (seed §2, "转速补偿").
 
 An accelerometer at radial offset r = (rx, ry, 0) from the tool axis of a string turning at
-ω_z reads, besides gravity (CONVENTIONS.md),
+ω_z reads, besides gravity (docs/conventions.md),
 
     − (ω̇ × r + ω × (ω × r)) = ω_z² (rx, ry, 0) − ω̇_z (−ry, rx, 0)
 

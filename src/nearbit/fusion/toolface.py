@@ -2,7 +2,7 @@
 
 Vibration swamps the radial accelerometers of a rotating tool, but hardly touches the
 fluxgates. Since GTF − MTF = Δ(I, A, θ) depends only on the slowly varying inclination and
-azimuth (CONVENTIONS.md),
+azimuth (docs/conventions.md),
 
     GTF = MTF + Δ(I, A_mag, θ),   Δ = atan2(−sin A, cos I cos A − tan θ sin I)
 

@@ -1,4 +1,4 @@
-"""The near-bit simulator: attitude, motion and sensor readings, exactly as CONVENTIONS.md.
+"""The near-bit simulator: attitude, motion and sensor readings, exactly as docs/conventions.md.
 
 Attitude: ``C_bn = Rz(A) · Ry(I) · Rz(ψ) · Rx(α) · Ry(β)`` with ψ = T_nominal − 90° the string's
 rotation angle and (α, β) the coning (wobble) of the axis. Each scalar profile is an analytic

@@ -1,4 +1,4 @@
-"""Sensor streams and their file formats (IO-CONTRACT.md)."""
+"""Sensor streams and their file formats (docs/io-contract.md)."""
 from .stream import (  # noqa: F401
     FLAG_GAP, FLAG_NAN, FLAG_SATURATED, G_STANDARD, ReferenceField, SensorStream, flag_reasons,
 )

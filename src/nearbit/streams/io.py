@@ -1,4 +1,4 @@
-"""Reading and writing sensor streams (IO-CONTRACT.md): CSV and Parquet.
+"""Reading and writing sensor streams (docs/io-contract.md): CSV and Parquet.
 
 CSV is parsed by pyarrow's multi-threaded reader (a million rows in well under a second here),
 Parquet by pyarrow too, so both paths share one validation. A file that cannot be read as a
@@ -328,7 +328,7 @@ def read_stream(
     reference: Optional[ReferenceField] = None,
     check_units: bool = True,
 ) -> tuple[SensorStream, ReadReport]:
-    """Read a sensor stream file (CSV or ``.parquet``) per IO-CONTRACT.md.
+    """Read a sensor stream file (CSV or ``.parquet``) per docs/io-contract.md.
 
     Raises StreamError for a file that is not a stream. Returns the stream and a report whose
     warnings the caller prints (extra columns, NaN/inf readings, saturation, time gaps).

@@ -1,4 +1,4 @@
-"""The survey result of a run: one row per input sample, in input order (IO-CONTRACT.md).
+"""The survey result of a run: one row per input sample, in input order (docs/io-contract.md).
 
 Angles are degrees in files and here (inclination in [0, 180], the others in [0, 360)); NaN
 means "no estimate" and is written as an empty field, with the reason in ``status``.

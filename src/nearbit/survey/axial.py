@@ -6,7 +6,7 @@ short-collar methods (Russell & Roesler 1985, SPE 13476; Grindrod & Wolff 1983, 
 11382; textbook treatment in Jamieson, "Introduction to Wellbore Positioning", 2012, ch. 5)
 do not use Bz: the azimuth is solved from the radial fluxgates and the known reference field.
 
-Formulation used here (our own, in CONVENTIONS.md's frame). With I and the gravity toolface
+Formulation used here (our own, in docs/conventions.md's frame). With I and the gravity toolface
 T from the accelerometers, the radial readings rotate to the high-side / right-side axes:
 
     B_hs = Bx sinT + By cosT = H cosI cosA − V sinI

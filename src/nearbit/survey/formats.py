@@ -92,7 +92,7 @@ def read_stations_csv(path) -> Stations:
 
 
 def is_result_table(cols) -> bool:
-    """A per-sample RESULT (IO-CONTRACT.md): time and both toolfaces, and a status column or
+    """A per-sample RESULT (docs/io-contract.md): time and both toolfaces, and a status column or
     no measured depth; a stations file of ``nearbit survey`` has time_s and toolfaces too, but
     md_m and no status."""
     return ("time_s" in cols and "gtf_deg" in cols and "mtf_deg" in cols

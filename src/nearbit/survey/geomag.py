@@ -13,7 +13,7 @@ WMM2025 test values; IGRF-14 values of the official ``igrf14syn`` synthesis prog
 
 Angles: dip (inclination of the field) down positive, declination east positive, both in
 degrees at this module's boundary, as in :class:`nearbit.streams.ReferenceField`. Azimuths
-(CONVENTIONS.md): true = magnetic + declination; grid = true − grid convergence.
+(docs/conventions.md): true = magnetic + declination; grid = true − grid convergence.
 """
 from __future__ import annotations
 

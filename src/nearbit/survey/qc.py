@@ -8,7 +8,7 @@ and operators' survey-management standards built on them):
 * |Btotal − F| ≤ 300 nT (``total_field_nt``);
 * |dip − θ| ≤ 0.45° (``dip_deg``; practice uses 0.25-0.45°, the looser end by default).
 
-Gtotal = |G|, Btotal = |B|, dip = asin(G·B / (|G||B|)) (CONVENTIONS.md). Static surveys are
+Gtotal = |G|, Btotal = |B|, dip = asin(G·B / (|G||B|)) (docs/conventions.md). Static surveys are
 checked station by station; the dynamic stream window by window (medians of the per-sample
 values over ``window_s``), which shows where the rotating, vibrating readings stop being
 fit for a survey.
@@ -154,7 +154,7 @@ def qc_values(gtotal, btotal, dip_deg, reference: ReferenceField, tolerances: QC
 
 def qc_readings(g, b, reference: ReferenceField, tolerances: QCTolerances = QCTolerances(),
                 labels=None, md=None, extra=None) -> QCReport:
-    """QC of static readings g (n, 3) m/s² and b (n, 3) µT (tool frame, CONVENTIONS.md)."""
+    """QC of static readings g (n, 3) m/s² and b (n, 3) µT (tool frame, docs/conventions.md)."""
     g = np.atleast_2d(np.asarray(g, float))
     b = np.atleast_2d(np.asarray(b, float))
     s = survey_angles(g, b)

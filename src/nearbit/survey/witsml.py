@@ -11,7 +11,7 @@ rawData (gravAxialRaw, gravTran1Raw, gravTran2Raw, magAxialRaw, magTran1Raw, mag
 and valid (magTotalFieldCalc, magDipAngleCalc, gravTotalFieldCalc) where known. Units as the
 standard spells them: ``m``, ``dega``, ``dega/30m``, ``m/s2``, ``nT``.
 
-Mapping of the tool axes (CONVENTIONS.md) to rawData: Axial = z, Tran1 = x, Tran2 = y.
+Mapping of the tool axes (docs/conventions.md) to rawData: Axial = z, Tran1 = x, Tran2 = y.
 
 Read: any 1.4.1.1 (or 1.3.1.1-like) trajectory, namespace or not; vendors' extra elements
 (``priv_*``, extensions) are ignored; lengths in ``m`` or ``ft``; angles in ``dega`` or

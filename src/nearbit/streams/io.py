@@ -259,7 +259,8 @@ def _parquet_batches(path: Path):
     import pyarrow.parquet as pq
 
     try:
-        pf = pq.ParquetFile(path)
+        # no pre-buffering: with it pyarrow held every row group it had read (800 MB after 8 M rows)
+        pf = pq.ParquetFile(path, pre_buffer=False)
     except (pa.ArrowException, OSError) as exc:
         raise StreamError(f"{path}: cannot read as Parquet: {str(exc).splitlines()[0]}") from None
     schema = pf.schema_arrow

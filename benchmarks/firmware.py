@@ -588,7 +588,8 @@ def report_chain(f: dict) -> None:
         rows.append((f"  {m}: max where KF3 takes a station", [_max(f["opts"][o]["runs"][m]["insns_kf3_station"])
                                                               for o in opts]))
         rows.append((f"  {m}: max on the other rows", [_max(f["opts"][o]["runs"][m]["insns_other"]) for o in opts]))
-    rows.append(("insns goal: mean < 20,000", [_mark(f["opts"][o]["goals"]["insns_per_sample"]) for o in opts]))
+    rows.append(("insns goal: mean < 20,000", [", ".join(f"{m} {_mark((0, r['insns']['mean'] < 20000))}"
+                                                         for m, r in f["opts"][o]["runs"].items()) for o in opts]))
     rows.append(("max < 48,000 (1 kHz at 48 MHz, at 1 cycle/insn)",
                  [f"{f['opts'][o]['goals']['max_fits_1khz_48mhz'][0]:,.0f} "
                   f"({f['opts'][o]['goals']['max_fits_1khz_48mhz'][0] / BUDGET_1KHZ_48MHZ:.0%})" for o in opts]))

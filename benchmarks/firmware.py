@@ -59,7 +59,8 @@ CORE = ROOT / "src" / "nearbit" / "_core"
 ARM_CC = "arm-none-eabi-gcc"
 QEMU = "qemu-system-arm"
 HOST_CC = os.environ.get("CC", "gcc")
-ARM_FLAGS = ["-mcpu=cortex-m4", "-mthumb", "-mfpu=fpv4-sp-d16", "-mfloat-abi=hard", "-DNB_SINGLE"]
+# -fno-math-errno: sqrtf is one vsqrt (no errno wrapper around it); the same bits
+ARM_FLAGS = ["-mcpu=cortex-m4", "-mthumb", "-mfpu=fpv4-sp-d16", "-mfloat-abi=hard", "-DNB_SINGLE", "-fno-math-errno"]
 # the same on both sides: no fused multiply-add (the M4F has VFMA, x86-64 by default none)
 COMMON = ["-std=c99", "-Wall", "-Wextra", "-Werror", "-ffp-contract=off", "-ffunction-sections", "-fdata-sections"]
 # the core's float transcendental calls onto the harness's portable libm (firmware/fw_math.h)

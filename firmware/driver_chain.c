@@ -197,7 +197,7 @@ static nb_real rpm_of(nb_real w) { return nb_fabs(w) * NB_R(60.0) / NB_TWO_PI; }
  * 8 KF2, 9 KF3, 10 M7 + status + the row */
 static void step_stages(nb_chain_state *st, const nb_chain_sample *in, nb_chain_row *out, uint32_t tk[FW_NSTAGE]) {
     nb_real acc[3], mag[3], gyr[3], mag_c[3], mag_k1[3], acc_c[3], acc_a[3];
-    nb_real corr[4], q[4], P[NB_KF1_NX * NB_KF1_NX], p3[9], vib[3], a4[4], sig[4];
+    nb_real corr[4], q[4], p3[9], vib[3], a4[4], sig[4];
     nb_real inc1, azi1, gtf1, mtf1, inc3, azi3, gtf, mtf, azi, md_est, rop, md_out, wz, a_ax, vsum, v;
     const nb_time t = in->t;
     nb_time dt;
@@ -268,9 +268,8 @@ static void step_stages(nb_chain_state *st, const nb_chain_sample *in, nb_chain_
     k1 = nb_kf1_status(&st->kf1);
     if (have) {
         nb_kf1_get_q(&st->kf1, q);
-        nb_kf1_get_P(&st->kf1, P);
         for (i = 0; i < 3; ++i)
-            for (j = 0; j < 3; ++j) p3[3 * i + j] = P[NB_KF1_NX * i + j];
+            for (j = 0; j < 3; ++j) p3[3 * i + j] = st->kf1.P[i][j];
         nb_kf1_get_vib(&st->kf1, vib);
     } else {
         for (i = 0; i < 4; ++i) q[i] = NB_NAN;

@@ -22,8 +22,7 @@ void nb_chain_init(nb_chain_state *st, const nb_chain_settings *settings) {
     const nb_chain_settings *s = settings ? settings : &defaults;
     nb_m3_settings m3 = s->m3;
     nb_kf1_settings kf1 = s->kf1;
-    double dip, dec, m_n[3];
-    nb_real m_n_r[3];
+    nb_real m_n[3];
     int i;
 
     st->total = (nb_real)s->total_ut;
@@ -36,19 +35,43 @@ void nb_chain_init(nb_chain_state *st, const nb_chain_settings *settings) {
     /* PaperPipeline.__init__: the reference's dip sigma (if it says one), and the triads'
      * misalignment on top: hypot(dip sigma, mag_misalignment_deg) */
     if (isfinite(s->dip_sigma_deg)) kf1.mag_dip_sigma_deg = s->dip_sigma_deg;
+    /* ReferenceField.ned_ut: F (cos t cos d, cos t sin d, sin t), t, d = radians(dip, decl).
+     * The double build computes these in double, as the reference does. The single build
+     * computes them once in float: double cos, sin and hypot would link a double libm (about
+     * 6.7 KB on a Cortex-M4F) for three lines. It uses only cosf and sqrtf, which the stages
+     * call anyway: sin x = cos(pi/2 - x), absolute error up to about 1e-7 (the float pi/2 is
+     * pi/2 + 4.4e-8: sin 0 comes out -4.4e-8), i.e. a few 1e-6 uT of the field, the float
+     * rounding of its components; and the hypot of two sigmas in degrees as sqrt(a^2 + b^2)
+     * (no overflow to guard against). */
+#ifdef NB_SINGLE
+    {
+        const nb_real a = (nb_real)kf1.mag_dip_sigma_deg, b = (nb_real)s->mag_misalignment_deg;
+        const nb_real total = (nb_real)s->total_ut;
+        const nb_real dip = (nb_real)s->dip_deg * (NB_PI / NB_R(180.0));
+        const nb_real dec = (nb_real)s->declination_deg * (NB_PI / NB_R(180.0));
+        const nb_real cos_dip = nb_cos(dip);
+        kf1.mag_dip_sigma_deg = (double)nb_sqrt(a * a + b * b);
+        m_n[0] = total * (cos_dip * nb_cos(dec));
+        m_n[1] = total * (cos_dip * nb_cos(NB_PI / NB_R(2.0) - dec));
+        m_n[2] = total * nb_cos(NB_PI / NB_R(2.0) - dip);
+        st->declination = dec;
+    }
+#else
     kf1.mag_dip_sigma_deg = hypot(kf1.mag_dip_sigma_deg, s->mag_misalignment_deg);
-    /* ReferenceField.ned_ut: F (cos t cos d, cos t sin d, sin t), t, d = radians(dip, decl) */
-    dip = s->dip_deg * (3.14159265358979323846 / 180.0);
-    dec = s->declination_deg * (3.14159265358979323846 / 180.0);
-    m_n[0] = s->total_ut * (cos(dip) * cos(dec));
-    m_n[1] = s->total_ut * (cos(dip) * sin(dec));
-    m_n[2] = s->total_ut * sin(dip);
-    for (i = 0; i < 3; ++i) st->m_n[i] = m_n_r[i] = (nb_real)m_n[i];
-    nb_kf1_init(&st->kf1, &kf1, m_n_r, st->g);
+    {
+        const double dip = s->dip_deg * (3.14159265358979323846 / 180.0);
+        const double dec = s->declination_deg * (3.14159265358979323846 / 180.0);
+        m_n[0] = s->total_ut * (cos(dip) * cos(dec));
+        m_n[1] = s->total_ut * (cos(dip) * sin(dec));
+        m_n[2] = s->total_ut * sin(dip);
+        st->declination = dec;
+    }
+#endif
+    for (i = 0; i < 3; ++i) st->m_n[i] = m_n[i];
+    nb_kf1_init(&st->kf1, &kf1, m_n, st->g);
     nb_kf2_init(&st->kf2, &s->kf2);
     nb_stations_init(&st->stations, &s->kf3);
     nb_toolface_init(&st->toolface, &s->toolface, (nb_real)s->dip_deg);
-    st->declination = (nb_real)dec;
     st->tilt_floor = (nb_real)(s->accel_bias_ms2 / s->gravity);
     st->rest_rpm = (nb_real)s->rest_rpm;
     st->rest_var3 = (nb_real)(3.0 * ((s->rest_vibration_g * s->gravity) * (s->rest_vibration_g * s->gravity)));
@@ -86,7 +109,7 @@ static nb_real rpm_of(nb_real w) { return nb_fabs(w) * NB_R(60.0) / NB_TWO_PI; }
 
 void nb_chain_step(nb_chain_state *st, const nb_chain_sample *in, nb_chain_row *out) {
     nb_real acc[3], mag[3], gyr[3], mag_c[3], mag_k1[3], acc_c[3], acc_a[3];
-    nb_real corr[4], q[4], P[NB_KF1_NX * NB_KF1_NX], p3[9], vib[3], a4[4], sig[4];
+    nb_real corr[4], q[4], p3[9], vib[3], a4[4], sig[4];
     nb_real inc1, azi1, gtf1, mtf1, inc3, azi3, gtf, mtf, azi, md_est, rop, md_out, wz, a_ax, vsum, v;
     const nb_time t = in->t;
     nb_time dt;
@@ -158,9 +181,9 @@ void nb_chain_step(nb_chain_state *st, const nb_chain_sample *in, nb_chain_row *
     k1 = nb_kf1_status(&st->kf1);
     if (have) {
         nb_kf1_get_q(&st->kf1, q);
-        nb_kf1_get_P(&st->kf1, P);
+        /* the attitude block of KF1's covariance, read in place (no copy of the whole P) */
         for (i = 0; i < 3; ++i)
-            for (j = 0; j < 3; ++j) p3[3 * i + j] = P[NB_KF1_NX * i + j];
+            for (j = 0; j < 3; ++j) p3[3 * i + j] = st->kf1.P[i][j];
         nb_kf1_get_vib(&st->kf1, vib);
     } else {
         for (i = 0; i < 4; ++i) q[i] = NB_NAN;

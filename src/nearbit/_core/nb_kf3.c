@@ -406,7 +406,6 @@ void nb_stations_init(nb_stations_state *st, const nb_kf3_settings *settings) {
     st->t_station = (nb_time)NAN;
     st->n = 0;
     st->active = NB_STATIONS_NONE;
-    st->pad_ = 0;
 }
 
 const nb_kf3_state *nb_stations_active(const nb_stations_state *st) {

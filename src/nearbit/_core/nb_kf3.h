@@ -109,9 +109,9 @@ typedef struct {
     nb_real sig_azi;
     nb_real md_station; /* depth at the last station, m (NaN: unknown) */
     nb_time t_station;  /* time of the last station, s (NaN: none) */
-    int64_t n;          /* samples in sum */
+    int32_t n;          /* samples in sum (32 bits: the count is converted to nb_real, and a
+                         * 64-bit one links the soft-float conversion on a 32-bit target) */
     int32_t active;     /* NB_STATIONS_NONE / _DEPTH / _TIME */
-    int32_t pad_;       /* keeps the size a multiple of 8 (always 0) */
 } nb_stations_state;
 
 /* Start a driver (settings NULL: the defaults). */

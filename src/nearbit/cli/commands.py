@@ -114,12 +114,9 @@ def process(sensors, output, field_ut, dip_deg, declination_deg, lat, lon, date_
     try:
         # block by block whatever the method: the memory method makes its passes over the
         # blocks, with its per-row state spilled to a temporary folder
-        # reading, computing and writing overlap: each runs a block or two ahead of the next
-        from ..streams.io import read_ahead
-
-        blocks = read_ahead(load_stream_blocks(sensors, reference=reference, **units))
-        pieces = read_ahead(api.process_blocks(blocks, method=method, reference=reference, accel_offset_m=offset,
-                                               config=config))
+        blocks = load_stream_blocks(sensors, reference=reference, **units)
+        pieces = api.process_blocks(blocks, method=method, reference=reference, accel_offset_m=offset,
+                                    config=config)
         n_rows, n_no = _write_pieces(pieces, output, meta, progress_of(sensors))
     except ConfigError as exc:
         raise UserError(f"{config_path}: {exc}") from None

@@ -35,9 +35,23 @@ static nb_real clip1(nb_real x) {
     return x;
 }
 
-/* numpy's npy_divmod remainder: fmod, moved to the sign of b; +0 with the sign of b */
+/* numpy's npy_divmod remainder: fmod, moved to the sign of b; +0 with the sign of b.
+ * For b > 0 and a in [-2b, 2b) (every angle wrapped here) without the fmod call, with the
+ * same bits: fmod is exact, and there it is a, a - b or a + b, each exact (Sterbenz), so the
+ * result is a, a - b, a + b or (a + b) + b exactly as the general path rounds it. */
 nb_real nb_mod(nb_real a, nb_real b) {
-    nb_real m = nb_fmod(a, b);
+    nb_real m;
+    if (b > NB_R(0.0)) {
+        if (a >= NB_R(0.0)) {
+            if (a < b) return a == NB_R(0.0) ? NB_R(0.0) : a;
+            if (a < NB_R(2.0) * b) return a - b; /* a == b: +0 */
+        } else if (a >= -b) {
+            return a + b; /* a == -b: +0 */
+        } else if (a >= NB_R(-2.0) * b) {
+            return (a + b) + b; /* a == -2b: +0 */
+        }
+    }
+    m = nb_fmod(a, b);
     if (b == NB_R(0.0)) return m;
     if (m != NB_R(0.0)) {
         if ((b < NB_R(0.0)) != (m < NB_R(0.0))) m += b;
@@ -142,15 +156,6 @@ void nb_survey_angles(const nb_real g[3], const nb_real b[3], nb_survey *out) {
 }
 
 /* ------------------------------------------------------------------ KF1's angles */
-/* PaperPipeline._finish: inc1, azi1, gtf1, mtf1 */
-void nb_attitude_angles(const nb_real q[4], const nb_real m_n[3], nb_real out[4]) {
-    nb_real c[9], hm[3];
-    nb_dcm_from_quat(q, c);
-    nb_angles_from_dcm(c, &out[0], &out[1], &out[2]);
-    field_tool(c, m_n, hm);
-    out[3] = nb_mod(nb_atan2(hm[0], hm[1]), NB_TWO_PI);
-}
-
 /* angle_sigmas' ang(): (inc, azi, gtf, atan2(hm0, hm1)), the last not wrapped */
 static void ang(const nb_real q[4], const nb_real m_n[3], nb_real out[4]) {
     nb_real c[9], hm[3];
@@ -160,12 +165,17 @@ static void ang(const nb_real q[4], const nb_real m_n[3], nb_real out[4]) {
     out[3] = nb_atan2(hm[0], hm[1]);
 }
 
-/* ang(q (x) Exp(rv)) - base, the three angles wrapped to [-pi, pi) */
-static void deviation(const nb_real q[4], const nb_real rv[3], const nb_real m_n[3], const nb_real base[4],
+/* PaperPipeline._finish: inc1, azi1, gtf1, mtf1 */
+void nb_attitude_angles(const nb_real q[4], const nb_real m_n[3], nb_real out[4]) {
+    ang(q, m_n, out);
+    out[3] = nb_mod(out[3], NB_TWO_PI);
+}
+
+/* ang(q (x) dq) - base, the three angles wrapped to [-pi, pi) (dq = Exp(rv)) */
+static void deviation(const nb_real q[4], const nb_real dq[4], const nb_real m_n[3], const nb_real base[4],
                       nb_real d[4]) {
-    nb_real dq[4], qx[4], a[4];
+    nb_real qx[4], a[4];
     int i;
-    nb_quat_from_rotvec(rv, dq);
     nb_quat_multiply(q, dq, qx);
     ang(qx, m_n, a);
     d[0] = a[0] - base[0];
@@ -381,10 +391,14 @@ void nb_angle_sigmas(const nb_real q[4], const nb_real P[9], const nb_real m_n[3
         ut_sqrt(sym, l);
         ang(q, m_n, base);
         for (j = 0; j < 3; ++j) {
+            /* Exp(rv) and Exp(-rv): the same angle, sine and cosine, the vector part negated
+             * (k (-rv) = -(k rv) exactly), so one exponential gives both, bit for bit */
+            nb_real dq[4];
             for (k = 0; k < 3; ++k) rv[k] = sqrt3 * l[3 * k + j];
-            deviation(q, rv, m_n, base, dev[2 * j]);
-            for (k = 0; k < 3; ++k) rv[k] = -rv[k];
-            deviation(q, rv, m_n, base, dev[2 * j + 1]);
+            nb_quat_from_rotvec(rv, dq);
+            deviation(q, dq, m_n, base, dev[2 * j]);
+            for (k = 1; k < 4; ++k) dq[k] = -dq[k];
+            deviation(q, dq, m_n, base, dev[2 * j + 1]);
         }
         for (i = 0; i < 4; ++i) {
             nb_real s = dev[0][i], s2, e;

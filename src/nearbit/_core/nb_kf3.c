@@ -25,9 +25,20 @@
 
 static const nb_kf3_settings default_settings = NB_KF3_SETTINGS_DEFAULT;
 
-/* numpy.mod(a, 2 pi): fmod, moved into [0, 2 pi) when of the other sign; 0 is +0 */
+/* numpy.mod(a, 2 pi): fmod, moved into [0, 2 pi) when of the other sign; 0 is +0. For a in
+ * [-4 pi, 4 pi) without the fmod call, with the same bits (as nb_angles' nb_mod: there fmod
+ * is a, a - 2 pi or a + 2 pi, each exact) */
 static nb_real mod_2pi(nb_real a) {
-    nb_real m = nb_fmod(a, NB_TWO_PI);
+    nb_real m;
+    if (a >= NB_R(0.0)) {
+        if (a < NB_TWO_PI) return a == NB_R(0.0) ? NB_R(0.0) : a;
+        if (a < NB_R(2.0) * NB_TWO_PI) return a - NB_TWO_PI;
+    } else if (a >= -NB_TWO_PI) {
+        return a + NB_TWO_PI;
+    } else if (a >= NB_R(-2.0) * NB_TWO_PI) {
+        return (a + NB_TWO_PI) + NB_TWO_PI;
+    }
+    m = nb_fmod(a, NB_TWO_PI);
     if (m != NB_R(0.0)) {
         if (m < NB_R(0.0)) m += NB_TWO_PI;
     } else {

@@ -95,13 +95,26 @@ void nb_kf3_constant_curvature_step(const nb_real t_prev[3], const nb_real t_cur
     for (i = 0; i < 3; ++i) out[i] /= n;
 }
 
-/* extrapolate_arc, one row */
-void nb_kf3_extrapolate_arc(const nb_real x[4], nb_real last_ds, nb_real ds_since, nb_real *inc, nb_real *azi) {
-    nb_real t_cur[3], t_prev[3], c[3], t[3];
-    nb_real ratio, g, gs, dg, a, b, n;
+/* extrapolate_arc, the part of one row that depends on the state alone: the two axes, the
+ * dogleg between them and the sine it is divided by */
+static void arc_prepare(const nb_real x[4], nb_kf3_arc *arc) {
+    nb_real c[3], g;
+    int i;
+    for (i = 0; i < 4; ++i) arc->x[i] = x[i];
+    nb_kf3_axis(x[0], x[1], arc->t_cur);
+    nb_kf3_axis(x[2], x[3], arc->t_prev);
+    cross3(arc->t_prev, arc->t_cur, c);
+    g = nb_atan2(norm3(c), arc->t_prev[0] * arc->t_cur[0] + arc->t_prev[1] * arc->t_cur[1] +
+                               arc->t_prev[2] * arc->t_cur[2]);
+    arc->g = g;
+    arc->sin_g = nb_sin(g > NB_R(1e-9) ? g : NB_R(1.0));
+}
+
+/* the rest of the row: the arc carried ds_since beyond the station */
+static void arc_row(const nb_kf3_arc *arc, nb_real last_ds, nb_real ds_since, nb_real *inc, nb_real *azi) {
+    const nb_real g = arc->g;
+    nb_real t[3], ratio, dg, a, b, n;
     int i, big;
-    nb_kf3_axis(x[0], x[1], t_cur);
-    nb_kf3_axis(x[2], x[3], t_prev);
     /* np.minimum propagates NaN (only reachable with ds_since / last_ds NaN: not here) */
     if (last_ds > NB_R(0.0) && ds_since > NB_R(0.0)) {
         ratio = ds_since / last_ds;
@@ -109,17 +122,21 @@ void nb_kf3_extrapolate_arc(const nb_real x[4], nb_real last_ds, nb_real ds_sinc
     } else {
         ratio = NB_R(0.0);
     }
-    cross3(t_prev, t_cur, c);
-    g = nb_atan2(norm3(c), t_prev[0] * t_cur[0] + t_prev[1] * t_cur[1] + t_prev[2] * t_cur[2]);
     big = g > NB_R(1e-9);
-    gs = big ? g : NB_R(1.0);
     dg = g * ratio;
-    a = big ? nb_sin(g + dg) / nb_sin(gs) : NB_R(1.0) + ratio;
-    b = big ? nb_sin(dg) / nb_sin(gs) : ratio;
-    for (i = 0; i < 3; ++i) t[i] = a * t_cur[i] - b * t_prev[i];
+    a = big ? nb_sin(g + dg) / arc->sin_g : NB_R(1.0) + ratio;
+    b = big ? nb_sin(dg) / arc->sin_g : ratio;
+    for (i = 0; i < 3; ++i) t[i] = a * arc->t_cur[i] - b * arc->t_prev[i];
     n = norm3(t);
     for (i = 0; i < 3; ++i) t[i] /= n;
     nb_kf3_angles_of(t, inc, azi);
+}
+
+/* extrapolate_arc, one row */
+void nb_kf3_extrapolate_arc(const nb_real x[4], nb_real last_ds, nb_real ds_since, nb_real *inc, nb_real *azi) {
+    nb_kf3_arc arc;
+    arc_prepare(x, &arc);
+    arc_row(&arc, last_ds, ds_since, inc, azi);
 }
 
 /* ------------------------------------------------------------------ the UKF */
@@ -409,6 +426,7 @@ void nb_kf3_extrapolate(const nb_kf3_state *st, nb_real ds_since, nb_real *inc, 
 
 /* ------------------------------------------------------------------ the station driver */
 void nb_stations_init(nb_stations_state *st, const nb_kf3_settings *settings) {
+    int i;
     nb_kf3_init(&st->ukf_depth, settings, 1);
     nb_kf3_init(&st->ukf_time, settings, 0);
     st->sum[0] = st->sum[1] = st->sum[2] = NB_R(0.0);
@@ -417,6 +435,7 @@ void nb_stations_init(nb_stations_state *st, const nb_kf3_settings *settings) {
     st->t_station = (nb_time)NAN;
     st->n = 0;
     st->active = NB_STATIONS_NONE;
+    for (i = 0; i < 4; ++i) st->arc.x[i] = NB_NAN; /* no prepared arc */
 }
 
 const nb_kf3_state *nb_stations_active(const nb_stations_state *st) {
@@ -498,5 +517,10 @@ void nb_stations_step(nb_stations_state *st, nb_time t, nb_real md, nb_real inc,
     carried_state(ukf, x);
     for (i = 0; i < 4; ++i)
         if (!nb_isfinite(x[i])) return; /* batch: rows with a non-finite state stay NaN */
-    nb_kf3_extrapolate_arc(x, ukf->last_ds, since, inc_out, azi_out);
+    /* the state changes only at a station: the arc's state part is prepared once for it (kept
+     * while x is the same bit for bit, the sign of a zero too), the same values as each row's */
+    for (i = 0; i < 4; ++i)
+        if (!(st->arc.x[i] == x[i] && !signbit(st->arc.x[i]) == !signbit(x[i]))) break;
+    if (i < 4) arc_prepare(x, &st->arc);
+    arc_row(&st->arc, ukf->last_ds, since, inc_out, azi_out);
 }

@@ -100,6 +100,16 @@ void nb_kf3_extrapolate_arc(const nb_real x[4], nb_real last_ds, nb_real ds_sinc
 #define NB_STATIONS_DEPTH 1 /* stations spaced in depth (ukf_depth) */
 #define NB_STATIONS_TIME 2  /* stations spaced in time (ukf_time), until the depth is known */
 
+/* The part of extrapolate_arc that depends on the state alone (the station driver keeps it
+ * from one row to the next while the carried state is the same). */
+typedef struct {
+    nb_real x[4];      /* the carried state (I_k, A_k, I_k-1, A_k-1) these are of (NaN: none) */
+    nb_real t_cur[3];  /* axis of (I_k, A_k) */
+    nb_real t_prev[3]; /* axis of (I_k-1, A_k-1) */
+    nb_real g;         /* the dogleg between them, rad */
+    nb_real sin_g;     /* sin(g), sin(1) where g <= 1e-9 (then unused) */
+} nb_kf3_arc;
+
 /* The station driver (StationDriver): both filters and the station bookkeeping. */
 typedef struct {
     nb_kf3_state ukf_depth;
@@ -112,6 +122,7 @@ typedef struct {
     int32_t n;          /* samples in sum (32 bits: the count is converted to nb_real, and a
                          * 64-bit one links the soft-float conversion on a 32-bit target) */
     int32_t active;     /* NB_STATIONS_NONE / _DEPTH / _TIME */
+    nb_kf3_arc arc;     /* the extrapolation's state part for the active filter (a cache) */
 } nb_stations_state;
 
 /* Start a driver (settings NULL: the defaults). */

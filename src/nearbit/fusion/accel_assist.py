@@ -36,6 +36,7 @@ from dataclasses import dataclass
 import numpy as np
 
 from ..settings import Settings, setting
+from .stage import StageState, restore_fields, snapshot
 
 
 @dataclass(frozen=True)
@@ -56,7 +57,14 @@ class AccelAssistSettings(Settings):
 
 
 class FluxgateAssistedAccel:
-    """Streaming M2. ``update(acc, mag) -> acc_estimate``; ``batch`` gives the same numbers."""
+    """Streaming M2. ``update(acc, mag, gyr=None, dt=0.0, t=None) -> acc_estimate`` (a new
+    array); ``batch`` gives the same numbers. State: the estimate, the previous fluxgate and
+    gyro readings and the clock ``t_last`` (the time of the last sample, from which a batch
+    continues); ``state()`` / ``restore()`` snapshot and set it (the stage interface of
+    :mod:`nearbit.fusion.pipeline`)."""
+
+    #: the mutable state (``state()`` copies these); the rest is settings
+    STATE_FIELDS = ("_g", "_b_prev", "_w_prev", "_t_last")
 
     def __init__(self, settings: AccelAssistSettings = AccelAssistSettings()):
         if settings.form not in ("gyro", "rotation", "paper", "off"):
@@ -67,15 +75,33 @@ class FluxgateAssistedAccel:
         self._g = np.full(3, np.nan)
         self._b_prev = np.full(3, np.nan)
         self._w_prev = np.full(3, np.nan)
-        self._out = np.zeros(3)
+        self._t_last = np.nan  # time of the last sample seen (batch, or update with t=)
+
+    @property
+    def t_last(self) -> float:
+        """Time of the last sample (NaN before any): the stage's clock, from which a batch
+        continues (set by ``batch`` and by ``update(..., t=...)``)."""
+        return self._t_last
+
+    def state(self) -> StageState:
+        """A snapshot of the whole state (copies): ``restore`` sets it back."""
+        return snapshot(self, self.STATE_FIELDS)
+
+    def restore(self, state: StageState) -> None:
+        """Set the state from a snapshot of ``state()`` (of a stage with the same settings)."""
+        restore_fields(self, state, self.STATE_FIELDS)
 
     def reset(self):
         self._g[:] = np.nan
         self._b_prev[:] = np.nan
 
-    def update(self, acc, mag, gyr=None, dt=0.0):
+    def update(self, acc, mag, gyr=None, dt=0.0, *, t=None):
         """One sample: acc m/s², mag µT; for form 'gyro' also gyr rad/s and dt (s) since the
-        previous sample (a step without a finite gyro, or dt <= 0, restarts the average)."""
+        previous sample (a step without a finite gyro, or dt <= 0, restarts the average).
+        ``t`` (s), when given, is recorded as the stage's clock (a later batch continues from
+        it)."""
+        if t is not None:
+            self._t_last = t
         gyro = self.s.form == "gyro"
         if gyro:
             w = np.full(3, np.nan) if gyr is None else np.asarray(gyr, float)
@@ -86,17 +112,15 @@ class FluxgateAssistedAccel:
         else:
             usable = bool(np.isfinite(acc).all() and np.isfinite(mag).all())
         if self.s.form == "off" or not usable:
-            self._out[:] = acc
             if not usable:
                 self.reset()
-            return self._out
+            return np.array(acc, float)
         if gyro and not step_ok:
             self.reset()
         if not np.isfinite(self._g[0]):
             self._g[:] = acc
             self._b_prev[:] = mag
-            self._out[:] = acc
-            return self._out
+            return np.array(acc, float)
         k = self.s.gain
         g = self._g
         bp = self._b_prev
@@ -105,8 +129,7 @@ class FluxgateAssistedAccel:
             g[0] = px + k * (acc[0] - px)
             g[1] = py + k * (acc[1] - py)
             g[2] = pz + k * (acc[2] - pz)
-            self._out[:] = g
-            return self._out
+            return g.copy()
         if self.s.form == "rotation":
             d = np.arctan2(mag[1], mag[0]) - np.arctan2(bp[1], bp[0])
             c, s = np.cos(d), np.sin(d)
@@ -119,8 +142,7 @@ class FluxgateAssistedAccel:
         g[1] = py + k * (acc[1] - py)
         g[2] = g[2] + k * (acc[2] - g[2])
         bp[:] = mag
-        self._out[:] = g
-        return self._out
+        return g.copy()
 
     def batch(self, acc, mag, gyr=None, time=None):
         """Over arrays (gyr and time needed by form 'gyro'); continues from the last call."""
@@ -128,7 +150,7 @@ class FluxgateAssistedAccel:
         out = np.empty((n, 3))
         if self.s.form == "gyro" and (gyr is None or time is None):
             raise ValueError("accelerometer assist form 'gyro' needs the gyro and the time")
-        t_prev = getattr(self, "_t_last", np.nan)
+        t_prev = self._t_last
         for i in range(n):
             if gyr is None:
                 out[i] = self.update(acc[i], mag[i])

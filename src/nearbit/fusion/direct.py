@@ -18,6 +18,7 @@ import numpy as np
 from ..conventions.formulas import survey_angles
 from ..streams.stream import FLAG_NAN, FLAG_SATURATED, ReferenceField, SensorStream, flag_reasons
 from ..streams.results import SurveyResult, join_status
+from .stage import StageState, restore_fields, snapshot
 from .toolface import ToolfaceSettings, along_field
 
 
@@ -29,11 +30,24 @@ class DirectSurvey:
     """Per-sample classic formulas as a streaming stage (no state beyond the settings).
 
     ``update(acc, mag)`` returns (inc, azi, gtf, mtf) in radians for one sample;
-    ``batch(acc, mag)`` the same over arrays (identical numbers).
+    ``batch(acc, mag)`` the same over arrays (identical numbers, new arrays). No state and no
+    clock: ``state()`` is an empty snapshot and ``restore`` only checks it (the stage
+    interface of :mod:`nearbit.fusion.pipeline`).
     """
+
+    #: no mutable state
+    STATE_FIELDS = ()
 
     def __init__(self, declination_deg: float = 0.0):
         self.declination = np.radians(declination_deg)
+
+    def state(self) -> StageState:
+        """The (empty) snapshot."""
+        return snapshot(self, self.STATE_FIELDS)
+
+    def restore(self, state: StageState) -> None:
+        """Check that ``state`` is a snapshot of this stage (there is nothing to set)."""
+        restore_fields(self, state, self.STATE_FIELDS)
 
     def update(self, acc, mag):
         a = self.batch(np.asarray(acc, float)[None, :], np.asarray(mag, float)[None, :])

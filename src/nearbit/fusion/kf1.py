@@ -51,6 +51,7 @@ from .._core import kf1_batch as _core_batch
 from .._core import kf1_update as _core_update
 from ..conventions.rotations import angles_from_quat, dcm_from_quat, quat_from_dcm, quat_multiply, quat_normalize
 from ..settings import Settings, setting
+from .stage import StageState, restore_fields, snapshot
 
 DEG = np.pi / 180.0
 #: error states: attitude 3, gyro bias 3, axial fluxgate bias 1, reference dip 1
@@ -214,7 +215,19 @@ class AttitudeEKF:
     """Streaming KF1. ``update(t, gyr, acc, mag, acc_raw=None)`` per sample returns True when
     an estimate exists (after the alignment); ``q``, ``P`` and ``status`` hold the state.
     ``batch`` runs the same recursion over arrays and returns quaternions, the attitude
-    covariance blocks and a status per sample."""
+    covariance blocks and a status per sample (new arrays). The filter keeps its own clock (the
+    time of the last sample, from ``update``'s t); ``vibration`` is the on-the-fly vibration
+    estimate; ``state()`` / ``restore()`` snapshot and set the whole state, on either path
+    (the compiled core reads and writes these attributes; the stage interface of
+    :mod:`nearbit.fusion.pipeline`)."""
+
+    #: the mutable state (``state()`` copies these; the attributes the compiled core reads and
+    #: writes besides the settings s, m_n and g); the rest is settings and work arrays
+    STATE_FIELDS = ("q", "bias", "mag_bias_z", "dip_error", "P", "aligned", "status", "_q_rel", "_sum_g", "_sum_b",
+                    "_sum_gg", "_n_align", "_sum_ga", "_sum_gga", "_n_ga", "heading_known", "_t_heading_since",
+                    "_t0", "_t_first", "_t_prev", "_dt", "_w_prev", "_vib", "n_gated", "_mag_avg", "_mag_avg_bz",
+                    "_t_mag_bad", "_t_qc_bad", "_t_inno_good", "_t_axial_since", "n_mag_rejected",
+                    "n_reacquired")
 
     def __init__(self, field_ned_ut, gravity=9.80665, settings: AttitudeFilterSettings = AttitudeFilterSettings()):
         self.s = settings
@@ -241,7 +254,9 @@ class AttitudeEKF:
         self.heading_known = True
         self._t_heading_since = np.nan
         self._t0 = np.nan
+        self._t_first = np.nan  # time of the first sample (the alignment's wait counts from it)
         self._t_prev = np.nan
+        self._dt = 1e-3  # the last step (set by every update before use; nb_kf1_init's value)
         self._w_prev = np.full(3, np.nan)
         self._vib = np.full(3, np.nan)
         # work arrays (no allocation in the update's linear algebra beyond numpy temporaries)
@@ -261,6 +276,26 @@ class AttitudeEKF:
         self._t_axial_since = np.nan  # since when a step of the axial bias explains the field
         self.n_mag_rejected = 0
         self.n_reacquired = 0
+
+    @property
+    def vibration(self) -> np.ndarray:
+        """The vibration estimate: variance per accelerometer axis, (m/s²)² (a copy; NaN
+        until the alignment)."""
+        return self._vib.copy()
+
+    @property
+    def t_last(self) -> float:
+        """Time of the last sample (NaN before any): the filter's clock."""
+        return self._t_prev
+
+    def state(self) -> StageState:
+        """A snapshot of the whole state (copies): ``restore`` sets it back."""
+        return snapshot(self, self.STATE_FIELDS)
+
+    def restore(self, state: StageState) -> None:
+        """Set the state from a snapshot of ``state()`` (of a filter with the same settings,
+        field and gravity)."""
+        restore_fields(self, state, self.STATE_FIELDS)
 
     # ------------------------------------------------------------------ propagation
     def _mean_rate(self, gyr):

@@ -30,6 +30,7 @@ from dataclasses import dataclass
 import numpy as np
 
 from ..settings import Settings, setting
+from .stage import StageState, restore_fields, snapshot
 
 
 @dataclass(frozen=True)
@@ -57,7 +58,15 @@ class DepthFilterSettings(Settings):
 
 
 class DepthFilter:
-    """Streaming KF2. ``update(dt, a_axial, accel_var, md_known, at_rest) -> (md, rop)``."""
+    """Streaming KF2. ``update(dt, a_axial, accel_var, md_known, at_rest, t=None) -> (md, rop)``;
+    ``batch`` over arrays gives the same numbers (new arrays). The filter keeps its own clock
+    ``t_last`` (the time of the last sample, from which a batch continues: set by ``batch`` and
+    by ``update(..., t=...)``); ``state()`` / ``restore()`` snapshot and set the whole state
+    (the stage interface of :mod:`nearbit.fusion.pipeline`)."""
+
+    #: the mutable state (``state()`` copies these); the rest is settings and work arrays
+    STATE_FIELDS = ("x", "P", "have_depth", "_anchor_md", "_drill_time", "_last_md", "_since_known", "_fit",
+                    "_t_last")
 
     def __init__(self, settings: DepthFilterSettings = DepthFilterSettings()):
         self.s = settings
@@ -69,11 +78,31 @@ class DepthFilter:
         self._last_md = np.nan  # the last known depth
         self._since_known = 0.0  # drilling time since it
         self._fit = np.zeros(5)  # n, Σt, Σd, Σt², Σtd of known depths since the anchor
+        # work arrays (every entry they are read by is written first)
         self._F = np.eye(3)
         self._Q = np.zeros((3, 3))
-        self._t_last = np.nan  # time of the last sample of the previous batch
+        self._t_last = np.nan  # time of the last sample seen (batch, or update with t=)
 
-    def update(self, dt, a_axial, accel_var, md_known=np.nan, at_rest=False):
+    @property
+    def t_last(self) -> float:
+        """Time of the last sample (NaN before any): the filter's clock, from which a batch
+        continues."""
+        return self._t_last
+
+    def state(self) -> StageState:
+        """A snapshot of the whole state (copies): ``restore`` sets it back."""
+        return snapshot(self, self.STATE_FIELDS)
+
+    def restore(self, state: StageState) -> None:
+        """Set the state from a snapshot of ``state()`` (of a filter with the same settings)."""
+        restore_fields(self, state, self.STATE_FIELDS)
+
+    def update(self, dt, a_axial, accel_var, md_known=np.nan, at_rest=False, *, t=None):
+        """One sample dt (s) after the previous one: along-hole acceleration (m/s²) and its
+        variance, the known depth (m, NaN when unknown), at rest or not; ``t`` (s), when
+        given, is recorded as the filter's clock (a later batch continues from it)."""
+        if t is not None:
+            self._t_last = t
         s = self.s
         h_prev = self.x[0]
         if at_rest:

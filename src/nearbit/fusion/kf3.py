@@ -25,6 +25,7 @@ from dataclasses import dataclass
 import numpy as np
 
 from ..settings import Settings, setting
+from .stage import StageState, restore_fields, snapshot
 
 TWO_PI = 2.0 * np.pi
 
@@ -82,7 +83,13 @@ class TrajectoryFilterSettings(Settings):
 class TrajectoryUKF:
     """UKF on x = (I_k, A_k, I_{k−1}, A_{k−1}) (rad). ``station(ds, dt, inc, azi, sig_inc,
     sig_azi)`` adds one station; ``extrapolate(ds_since)`` gives the carried estimate.
-    use_depth: whether arc length is depth (m) or time (s)."""
+    use_depth: whether arc length is depth (m) or time (s). ``state()`` / ``restore()`` snapshot
+    and set the state (x, P, the station count and the last interval; the stage interface of
+    :mod:`nearbit.fusion.pipeline`). The filter has no clock of its own: its steps are the
+    stations' (ds, dt), which :class:`nearbit.fusion.pipeline.StationDriver` keeps."""
+
+    #: the mutable state (``state()`` copies these); the rest is settings and sigma-point weights
+    STATE_FIELDS = ("x", "P", "n_stations", "last_ds")
 
     def __init__(self, settings: TrajectoryFilterSettings = TrajectoryFilterSettings(), use_depth=True):
         self.s = settings
@@ -99,6 +106,15 @@ class TrajectoryUKF:
         self._wc = self._wm.copy()
         self._wm[0] = lam / self._c
         self._wc[0] = lam / self._c + (1 - alpha**2 + beta)
+
+    def state(self) -> StageState:
+        """A snapshot of the whole state (copies): ``restore`` sets it back."""
+        return snapshot(self, self.STATE_FIELDS)
+
+    def restore(self, state: StageState) -> None:
+        """Set the state from a snapshot of ``state()`` (of a filter with the same settings and
+        use_depth)."""
+        restore_fields(self, state, self.STATE_FIELDS)
 
     def _q_sigma(self, ds, dt):
         depth_part = self.s.curvature_sigma_deg_per_30m / 30.0 * ds if self.use_depth else 0.0

@@ -58,6 +58,7 @@ from math import isfinite, sqrt
 import numpy as np
 
 from ..settings import Settings, setting
+from .stage import StageState, restore_fields, snapshot
 
 TWO_PI = 2.0 * np.pi
 
@@ -231,9 +232,16 @@ def fit_ellipse_lsq(bx, by, r0):
 
 
 class MagneticInterferenceCorrector:
-    """Streaming M8. ``update(t, mag, omega_z, dt) -> mag_corrected`` per sample; ``batch``
-    over arrays gives the same numbers. ``correction`` is the correction in use;
-    ``dead_axes`` the radial axes found dead ('x', 'y')."""
+    """Streaming M8. ``update(t, mag, omega_z, dt) -> mag_corrected`` per sample (a new
+    array); ``batch`` over arrays gives the same numbers. ``correction`` is the correction in
+    use; ``dead_axes`` the radial axes found dead ('x', 'y'). The stage keeps its own clock
+    (``t_last``, the time of the last sample: a batch continues from it); ``state()`` /
+    ``restore()`` snapshot and set the whole state (the stage interface of
+    :mod:`nearbit.fusion.pipeline`)."""
+
+    #: the mutable state (``state()`` copies these); the rest is settings
+    STATE_FIELDS = ("_count", "_angle", "_ref", "_m", "_min", "_max", "correction", "dead_axes", "n_fits",
+                    "n_rejected", "_n_avg", "_avg", "_t_last", "dead_rows")
 
     def __init__(self, total_field_ut: float, settings: MagneticCorrectionSettings = MagneticCorrectionSettings()):
         if settings.method not in ("lsq", "minmax", "off"):
@@ -257,9 +265,21 @@ class MagneticInterferenceCorrector:
         self.n_rejected = 0
         self._n_avg = 0
         self._avg = np.zeros(4)
-        self._out = np.zeros(3)
         self._t_last = np.nan  # time of the last sample seen (batch continues from it)
         self.dead_rows = np.zeros(0, bool)  # per row of the last batch: a radial axis was dead
+
+    @property
+    def t_last(self) -> float:
+        """Time of the last sample seen (NaN before any): the stage's clock."""
+        return self._t_last
+
+    def state(self) -> StageState:
+        """A snapshot of the whole state (copies): ``restore`` sets it back."""
+        return snapshot(self, self.STATE_FIELDS)
+
+    def restore(self, state: StageState) -> None:
+        """Set the state from a snapshot of ``state()`` (of a corrector with the same settings)."""
+        restore_fields(self, state, self.STATE_FIELDS)
 
     def _restart(self):
         self._count = 0
@@ -394,10 +414,7 @@ class MagneticInterferenceCorrector:
                 # a stop breaks the window: the next fit needs a fresh revolution
                 self._restart()
         c = self.correction
-        self._out[0] = (bx - c.offset_x) * c.scale_x
-        self._out[1] = (by - c.offset_y) * c.scale_y
-        self._out[2] = mag[2]
-        return self._out
+        return np.array([(bx - c.offset_x) * c.scale_x, (by - c.offset_y) * c.scale_y, mag[2]], float)
 
     def batch(self, time, mag, omega_z, gap=None):
         """Correct arrays; returns (mag_corrected (n, 3), corrections (n, 4) of

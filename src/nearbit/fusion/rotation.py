@@ -17,6 +17,7 @@ from dataclasses import dataclass
 import numpy as np
 
 from ..settings import Settings, setting
+from .stage import StageState, restore_fields, snapshot
 
 
 @dataclass(frozen=True)
@@ -32,16 +33,34 @@ class RotationCompensationSettings(Settings):
 
 
 class RotationCompensator:
-    """Per-sample: ``update(acc, gyr, dt) -> acc_compensated``; ``batch`` over arrays gives
-    the same numbers. State: the tracked (ω_z, ω̇_z)."""
+    """Per-sample: ``update(acc, gyr, dt, t=None) -> acc_compensated`` (a new array); ``batch``
+    over arrays gives the same numbers. State: the tracked (ω_z, ω̇_z) and the clock
+    ``t_last`` (the time of the last sample, from which a batch continues); ``state()`` /
+    ``restore()`` snapshot and set it (the stage interface of :mod:`nearbit.fusion.pipeline`)."""
+
+    #: the mutable state (``state()`` copies these); the rest is settings
+    STATE_FIELDS = ("omega", "omega_dot", "_t_last")
 
     def __init__(self, settings: RotationCompensationSettings = RotationCompensationSettings()):
         self.s = settings
         self.rx, self.ry = (float(v) for v in settings.offset_m)
         self.omega = np.nan
         self.omega_dot = 0.0
-        self._out = np.zeros(3)
-        self._t_last = np.nan  # time of the last sample of the previous batch
+        self._t_last = np.nan  # time of the last sample seen (batch, or update with t=)
+
+    @property
+    def t_last(self) -> float:
+        """Time of the last sample (NaN before any): the stage's clock, from which a batch
+        continues (set by ``batch`` and by ``update(..., t=...)``)."""
+        return self._t_last
+
+    def state(self) -> StageState:
+        """A snapshot of the whole state (copies): ``restore`` sets it back."""
+        return snapshot(self, self.STATE_FIELDS)
+
+    def restore(self, state: StageState) -> None:
+        """Set the state from a snapshot of ``state()`` (of a compensator with the same settings)."""
+        restore_fields(self, state, self.STATE_FIELDS)
 
     @property
     def active(self) -> bool:
@@ -54,11 +73,14 @@ class RotationCompensator:
         beta = (1.0 - p) ** 2 / dt
         return alpha, beta
 
-    def update(self, acc, gyr, dt):
+    def update(self, acc, gyr, dt, *, t=None):
+        """One sample: acc m/s², gyr rad/s, dt (s) since the previous sample; ``t`` (s), when
+        given, is recorded as the stage's clock (a later batch continues from it)."""
+        if t is not None:
+            self._t_last = t
         wz = gyr[2]
         if not np.isfinite(wz):
-            self._out[:] = acc
-            return self._out
+            return np.array(acc, float)
         if not np.isfinite(self.omega):
             self.omega, self.omega_dot = wz, 0.0
         else:
@@ -68,10 +90,8 @@ class RotationCompensator:
             self.omega = pred + alpha * resid
             self.omega_dot = self.omega_dot + beta * resid
         w2 = wz * wz
-        self._out[0] = acc[0] - w2 * self.rx - self.omega_dot * self.ry
-        self._out[1] = acc[1] - w2 * self.ry + self.omega_dot * self.rx
-        self._out[2] = acc[2]
-        return self._out
+        return np.array([acc[0] - w2 * self.rx - self.omega_dot * self.ry,
+                         acc[1] - w2 * self.ry + self.omega_dot * self.rx, acc[2]], float)
 
     def batch(self, acc, gyr, time):
         """Compensate arrays acc (n, 3), gyr (n, 3) at times time (n,)."""

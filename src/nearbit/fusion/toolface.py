@@ -28,6 +28,7 @@ import numpy as np
 
 from ..conventions.formulas import toolface_offset, wrap_2pi
 from ..settings import Settings, setting
+from .stage import StageState, restore_fields, snapshot
 
 
 @dataclass(frozen=True)
@@ -80,11 +81,24 @@ def dynamic_toolface(inc, azi_mag, mtf, dip, gtf_fallback, settings: ToolfaceSet
 
 class DynamicToolface:
     """Streaming M7: ``update(inc, azi_mag, mtf, gtf_fallback, inc_sigma=None) -> gtf`` (rad,
-    NaN where undefined); ``batch`` is :func:`dynamic_toolface`."""
+    NaN where undefined); ``batch`` is :func:`dynamic_toolface` (new arrays). A function of
+    the row alone: no state and no clock, so ``state()`` is an empty snapshot and ``restore``
+    only checks it (the stage interface of :mod:`nearbit.fusion.pipeline`)."""
+
+    #: no mutable state
+    STATE_FIELDS = ()
 
     def __init__(self, dip_deg: float, settings: ToolfaceSettings = ToolfaceSettings()):
         self.dip = np.radians(dip_deg)
         self.s = settings
+
+    def state(self) -> StageState:
+        """The (empty) snapshot."""
+        return snapshot(self, self.STATE_FIELDS)
+
+    def restore(self, state: StageState) -> None:
+        """Check that ``state`` is a snapshot of this stage (there is nothing to set)."""
+        restore_fields(self, state, self.STATE_FIELDS)
 
     def update(self, inc, azi_mag, mtf, gtf_fallback, inc_sigma=None):
         g, _, _ = dynamic_toolface(np.array([inc]), np.array([azi_mag]), np.array([mtf]), self.dip,

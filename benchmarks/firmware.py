@@ -565,7 +565,7 @@ def report_chain(f: dict) -> None:
     for obj in fl[opts[0]]["cores"]:
         rows.append((f"flash: {obj}", [f"{fl[o]['cores'][obj]:,}" for o in opts]))
     rows.append(("flash: the cores (kept in the image)", [kb(fl[o]["groups"]["core"]) for o in opts]))
-    rows.append(("flash: libm (fw_math + newlib's double) / soft-float / libc",
+    rows.append(("flash: libm (fw_math + newlib's fmodf) / soft-float / libc",
                  [f"{fl[o]['groups']['libm']:,} / {fl[o]['groups']['soft-float (libgcc)']:,} / "
                   f"{fl[o]['groups']['libc']:,}" for o in opts]))
     rows.append(("flash: harness (startup, main, semihosting, driver)",

@@ -13,6 +13,26 @@ the other equals running the whole chain sample by sample (tested), and the chai
 real time. Settings come from :class:`PaperSettings` (TOML table ``[paper]`` with sub-tables
 ``magnetic``, ``rotation``, ``accel_assist``, ``kf1``, ``kf2``, ``kf3``, ``toolface``).
 
+The stage interface (every stage class: M8 ``MagneticInterferenceCorrector``, M3
+``RotationCompensator``, M2 ``FluxgateAssistedAccel``, KF1 ``AttitudeEKF``, KF2 ``DepthFilter``,
+KF3 ``TrajectoryUKF`` with :class:`StationDriver`, M7 ``DynamicToolface``, ``DirectSurvey``, and
+:class:`PaperPipeline` itself; tests/test_stage_interface.py holds them to it):
+
+* ``update(...)`` takes one sample, ``batch(...)`` arrays of them; the two give the same
+  numbers, and both return new arrays (no buffer of the stage's own: the caller may keep or
+  change what it gets).
+* ``state()`` returns a snapshot (:class:`nearbit.fusion.stage.StageState`: the class name and
+  copies of the fields the class lists in ``STATE_FIELDS``; it pickles) and ``restore(snapshot)``
+  sets it back, into the same stage or a fresh one of the same settings, which then continues
+  bit for bit. Settings, and constants and work arrays derived from them, are not state.
+* Each stage keeps its own clock, ``t_last``: the time of the last sample, from which a later
+  ``batch`` takes its first step. ``batch`` sets it; a stage whose ``update`` is given a step
+  ``dt`` rather than a time (M3, M2, KF2) records it when called with the keyword ``t=``, as
+  this pipeline's per-sample path does (without ``t`` the clock is left alone: the positional
+  calls the compiled types of nearbit._core mimic). M8 and KF1 take the time itself.
+  KF1's vibration estimate is the read-only ``vibration``; :func:`usable_readings` is the
+  screen of flagged rows both paths apply before the stages.
+
 The compiled chain: when ``nearbit._core._chain`` was built and NEARBIT_PURE_PYTHON is not set
 (the switch KF1 uses), ``PaperPipeline.batch`` and ``update`` run on one C ``Chain`` object
 (nb_chain.h: every stage's core in one struct), so they mix and chunks equal one batch; the
@@ -49,6 +69,7 @@ from .kf2 import DepthFilter, DepthFilterSettings
 from .kf3 import TrajectoryFilterSettings, TrajectoryUKF, angles_of, axis, extrapolate_arc
 from .magnetic import MagneticCorrectionSettings, MagneticInterferenceCorrector
 from .rotation import RotationCompensationSettings, RotationCompensator
+from .stage import StageState, restore_fields, snapshot
 from .toolface import ToolfaceSettings, dynamic_toolface
 
 TWO_PI = 2.0 * np.pi
@@ -238,7 +259,13 @@ def settings_page() -> str:
 
 class StationDriver:
     """Feeds KF3 with stations from KF1's per-sample angles and carries KF3's estimate back
-    to every sample (extrapolated along the arc from the last station)."""
+    to every sample (extrapolated along the arc from the last station). ``update`` per sample
+    returns floats, ``batch`` new arrays; the clock is the time of the last station
+    (``_t_station``, from the samples' t); ``state()`` / ``restore()`` snapshot and set the
+    whole state, the two UKFs' and which of them is active included."""
+
+    #: the mutable state besides the two UKFs and which one is active
+    STATE_FIELDS = ("_sum", "_n", "_t_station", "_md_station", "_sig")
 
     def __init__(self, settings: TrajectoryFilterSettings):
         self.s = settings
@@ -250,6 +277,22 @@ class StationDriver:
         self._t_station = np.nan
         self._md_station = np.nan
         self._sig = (np.nan, np.nan)
+
+    def state(self) -> StageState:
+        """A snapshot of the whole state (copies): ``restore`` sets it back."""
+        active = None if self.ukf is None else ("depth" if self.ukf is self.ukf_depth else "time")
+        return snapshot(self, self.STATE_FIELDS, ukf_depth=self.ukf_depth.state(), ukf_time=self.ukf_time.state(),
+                        active=active)
+
+    def restore(self, state: StageState) -> None:
+        """Set the state from a snapshot of ``state()`` (of a driver with the same settings)."""
+        restore_fields(self, state, self.STATE_FIELDS, nested=("ukf_depth", "ukf_time", "active"))
+        self.ukf_depth.restore(state["ukf_depth"])
+        self.ukf_time.restore(state["ukf_time"])
+        active = state["active"]
+        if active not in (None, "depth", "time"):
+            raise ValueError(f"StationDriver.restore: unknown active filter {active!r}")
+        self.ukf = None if active is None else (self.ukf_depth if active == "depth" else self.ukf_time)
 
     def _advance(self, t, md, inc, azi, sig_inc, sig_azi):
         """Station bookkeeping for one sample; returns the active UKF and the arc length
@@ -325,7 +368,16 @@ class StationDriver:
 
 
 class PaperPipeline:
-    """The seed's method, M8 → M3 → M2 → KF1 → KF2 → KF3 → M7, on one stream."""
+    """The seed's method, M8 → M3 → M2 → KF1 → KF2 → KF3 → M7, on one stream. ``update`` per
+    sample (a dict of the row's outputs), ``batch`` over a stream; ``state()`` / ``restore()``
+    snapshot and set the whole state: the path (compiled chain or Python stages), the chain's
+    raw state, every Python stage's and the pipeline's own (its clock ``_t_prev``, whether a
+    depth was ever known, the last reopening correction)."""
+
+    #: the pipeline's own mutable state (the stages' is theirs)
+    STATE_FIELDS = ("_t_prev", "_md_known_ever", "_corr_prev")
+    #: the Python stages, by attribute
+    STAGES = ("magnetic", "rotation", "assist", "kf1", "kf2", "stations")
 
     def __init__(self, reference: ReferenceField, accel_offset_m=(0.0, 0.0),
                  settings: PaperSettings | None = None):
@@ -352,6 +404,33 @@ class PaperPipeline:
         self._md_known_ever = False
         self._corr_prev = None
 
+    def state(self) -> StageState:
+        """A snapshot of the whole state (copies): ``restore`` sets it back."""
+        return snapshot(self, self.STATE_FIELDS, path=self._path,
+                        chain=None if self._chain is None else self._chain.state(),
+                        **{name: getattr(self, name).state() for name in self.STAGES})
+
+    def restore(self, state: StageState) -> None:
+        """Set the state from a snapshot of ``state()`` (of a pipeline with the same reference,
+        offset and settings). The path is the snapshot's: a snapshot taken on the compiled chain
+        needs it built (and restores onto a Chain, made here if this pipeline has none yet)."""
+        restore_fields(self, state, self.STATE_FIELDS, nested=("path", "chain") + self.STAGES)
+        path = state["path"]
+        if path == "chain":
+            if self._chain is None:
+                if not HAVE_CHAIN:
+                    raise RuntimeError("PaperPipeline.restore: the snapshot was taken on the compiled chain, "
+                                       "which is not built")
+                self._chain = _chain.Chain(self._given, self.ref, self._given.rotation.offset_m)
+            self._chain.restore(state["chain"])
+        elif path in (None, "python"):
+            self._chain = None
+        else:
+            raise ValueError(f"PaperPipeline.restore: unknown path {path!r}")
+        self._path = path
+        for name in self.STAGES:
+            getattr(self, name).restore(state[name])
+
     # per-sample path -----------------------------------------------------------------
     def update(self, t, acc, mag, gyr, md=np.nan, flags=0):
         """One sample; returns a dict of the row's outputs (angles in degrees)."""
@@ -361,16 +440,17 @@ class PaperPipeline:
             out = {"time_s": r[0], "status": _status_text(r[-1])}
             out.update(zip(_chain.COLUMNS, r[1:-1]))
             return out
-        acc, mag, gyr = _usable(np.asarray(acc, float), np.asarray(mag, float), np.asarray(gyr, float), flags)
+        acc, mag, gyr = usable_readings(np.asarray(acc, float), np.asarray(mag, float), np.asarray(gyr, float),
+                                        flags)
         dt = 0.0 if not np.isfinite(self._t_prev) else t - self._t_prev
         self._t_prev = t
-        mag_c = self.magnetic.update(t, mag, gyr[2], dt if dt > 0 else 0.0, bool(flags & FLAG_GAP)).copy()
-        acc_c = self.rotation.update(acc, gyr, dt if dt > 0 else 1e-3).copy() if self.rotation.active else acc
-        self.rotation._t_last = t  # a later batch continues from here
+        # each stage records t as its clock (a later batch continues from it); an inactive M3
+        # (no offset) passes the readings through and its batch reads no clock
+        mag_c = self.magnetic.update(t, mag, gyr[2], dt if dt > 0 else 0.0, bool(flags & FLAG_GAP))
+        acc_c = self.rotation.update(acc, gyr, dt if dt > 0 else 1e-3, t=t) if self.rotation.active else acc
         dead = bool(self.magnetic.dead_axes)
         mag_k1 = np.full(3, np.nan) if dead else mag_c
-        acc_a = self.assist.update(acc_c, mag_k1, gyr, dt).copy()
-        self.assist._t_last = t  # a later batch continues from here
+        acc_a = self.assist.update(acc_c, mag_k1, gyr, dt, t=t)
         c = self.magnetic.correction
         corr = np.array([c.offset_x, c.offset_y, c.scale_x, c.scale_y])
         trusted, reopen = self._mag_state(corr[None], np.array([c.valid]), gyr[None, 2])
@@ -380,7 +460,7 @@ class PaperPipeline:
                                mag_trusted=bool(trusted[0]))
         q = self.kf1.q.copy() if have else np.full(4, np.nan)
         p = self.kf1.P[:3, :3].copy() if have else np.full((3, 3), np.nan)
-        vib = self.kf1._vib.copy() if have else np.full(3, np.nan)
+        vib = self.kf1.vibration if have else np.full(3, np.nan)
         kf1_status = self.kf1.status
         rows = _Rows.single(t, md, acc_c, gyr, q, p, vib, kf1_status, flags, corr, c.valid, dead)
         return self._finish(rows, step=True).row(0)
@@ -392,7 +472,7 @@ class PaperPipeline:
             cols, status = chain.batch(stream.time, stream.acc, stream.mag, stream.gyr, stream.md, stream.flags)
             return _chain_result(stream.time, dict(zip(_chain.COLUMNS, cols)), chain_status_strings(status), self.ref)
         t = stream.time
-        acc, mag, gyr = _usable(stream.acc, stream.mag, stream.gyr, stream.flags)
+        acc, mag, gyr = usable_readings(stream.acc, stream.mag, stream.gyr, stream.flags)
         mag_c, corr, corr_valid = self.magnetic.batch(t, mag, gyr[:, 2], (stream.flags & FLAG_GAP) != 0)
         dead = self.magnetic.dead_rows
         # a dead radial fluxgate axis: no fluxgate measurement for M2 and KF1 (reported per row)
@@ -407,8 +487,8 @@ class PaperPipeline:
         rows = _Rows(t, md, acc_c, gyr, q, p, vib, kf1_status, stream.flags, corr, corr_valid, dead)
         out = self._finish(rows, step=False)
         if len(t):
-            # the per-sample path continues from here
-            self._t_prev = self._t_kf2 = float(t[-1])
+            # the per-sample path continues from here (each stage's batch set its own clock)
+            self._t_prev = float(t[-1])
         return out.result(self.ref)
 
     def _compiled(self):
@@ -452,11 +532,10 @@ class PaperPipeline:
         rest = (np.abs(rows.gyr[:, 2]) * 60.0 / TWO_PI < s.rest_rpm) & (
             np.sum(np.nan_to_num(rows.vib, nan=np.inf), axis=1) < 3 * (s.rest_vibration_g * self.ref.gravity) ** 2)
         if step:
-            dt = 0.0 if not np.isfinite(getattr(self, "_t_kf2", np.nan)) else rows.t[0] - self._t_kf2
-            self._t_kf2 = rows.t[0]
-            self.kf2._t_last = rows.t[0]  # a later batch continues from here
+            t_kf2 = self.kf2.t_last
+            dt = 0.0 if not np.isfinite(t_kf2) else rows.t[0] - t_kf2
             m, r = self.kf2.update(dt, a_ax[0], rows.vib[0, 2] if np.isfinite(rows.vib[0, 2]) else 1.0,
-                                   rows.md[0], bool(rest[0]))
+                                   rows.md[0], bool(rest[0]), t=rows.t[0])
             md_est, rop = np.array([m]), np.array([r])
         else:
             md_est, rop = self.kf2.batch(rows.t, a_ax, np.where(np.isfinite(rows.vib[:, 2]), rows.vib[:, 2], 1.0),
@@ -498,9 +577,12 @@ class PaperPipeline:
         return rows
 
 
-def _usable(acc, mag, gyr, flags):
-    """Readings a stage may use: rows flagged NaN or saturated give no accelerometer or
-    fluxgate measurement (the gyro is kept where finite)."""
+def usable_readings(acc, mag, gyr, flags):
+    """The readings the stages may use, for one row (acc, mag, gyr (3,), flags an int) or
+    many ((n, 3) each, flags (n,)): rows flagged NaN or saturated (FLAG_NAN, FLAG_SATURATED)
+    give no accelerometer or fluxgate measurement (NaN); the gyro is kept where finite (its
+    non-finite readings become NaN). Without a flagged row the arrays are returned as given
+    (no copy); with one, new arrays."""
     flags = np.asarray(flags)
     bad = (flags & (FLAG_NAN | FLAG_SATURATED)) != 0
     if not np.any(bad):
@@ -509,6 +591,10 @@ def _usable(acc, mag, gyr, flags):
     mag = np.where(np.expand_dims(bad, -1), np.nan, mag)
     gyr = np.where(np.isfinite(gyr), gyr, np.nan)
     return acc, mag, gyr
+
+
+#: the former private name (kept for callers that import it)
+_usable = usable_readings
 
 
 class _Rows:

@@ -40,7 +40,7 @@ from ..streams.results import SurveyResult, join_status
 from ..streams.stream import FLAG_GAP, ReferenceField, SensorStream, flag_reasons
 from .accel_assist import FluxgateAssistedAccel
 from .kf1 import AttitudeEKF, angle_sigmas
-from .pipeline import PaperPipeline, PaperSettings, _usable
+from .pipeline import PaperPipeline, PaperSettings, usable_readings
 from .toolface import along_field, near_vertical
 
 TWO_PI = 2.0 * np.pi
@@ -275,7 +275,7 @@ def _offline_passes(blocks, reference, s_given, pipe, spill):
         if meta is None:
             meta = stream
         t = stream.time
-        acc, mag, gyr = _usable(stream.acc, stream.mag, stream.gyr, stream.flags)
+        acc, mag, gyr = usable_readings(stream.acc, stream.mag, stream.gyr, stream.flags)
         mag_c, corr, valid = stages.magnetic.batch(t, mag, gyr[:, 2], (stream.flags & FLAG_GAP) != 0)
         dead = np.array(stages.magnetic.dead_rows, bool)
         acc_c = stages.rotation.batch(acc, gyr, t)

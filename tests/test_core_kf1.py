@@ -490,3 +490,14 @@ def test_pure_python_switch(monkeypatch):
     assert not kf1_mod._use_core()
     monkeypatch.delenv("NEARBIT_PURE_PYTHON")
     assert kf1_mod._use_core() == HAVE_CORE
+
+
+@needs_core
+def test_a_missing_state_attribute_is_an_error_not_a_default():
+    # the binding reads the filter's whole state from the object: a field that is not there
+    # must fail loudly, never run on a made-up value
+    ekf = AttitudeEKF(np.array([20.0, 0.0, 40.0]), 9.81)
+    del ekf._t_axial_since
+    t = np.arange(3) * 0.01
+    with pytest.raises(AttributeError, match="_t_axial_since"):
+        ekf.batch(t, np.zeros((3, 3)), np.tile([0.0, 0.0, 9.81], (3, 1)), np.tile([20.0, 0.0, 40.0], (3, 1)))

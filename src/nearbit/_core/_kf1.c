@@ -100,14 +100,11 @@ static int read_doubles(PyObject *obj, double *out, Py_ssize_t n, const char *wh
     return 0;
 }
 
-static int get_double(PyObject *obj, PyObject *name, double *out, double missing) {
+/* A missing attribute is an error (AttributeError), never a default: the object must be an
+ * AttitudeEKF whose state is complete (its __init__ sets every field). */
+static int get_double(PyObject *obj, PyObject *name, double *out) {
     PyObject *v = PyObject_GetAttr(obj, name);
-    if (v == NULL) {
-        if (!PyErr_ExceptionMatches(PyExc_AttributeError)) return -1;
-        PyErr_Clear();
-        *out = missing;
-        return 0;
-    }
+    if (v == NULL) return -1;
     *out = PyFloat_AsDouble(v);
     Py_DECREF(v);
     return (*out == -1.0 && PyErr_Occurred()) ? -1 : 0;
@@ -206,29 +203,29 @@ static int load_state(PyObject *ekf, nb_kf1_state *st) {
     }
     Py_DECREF(s);
     nb_kf1_set_settings(st, &set); /* the filter's nb_real copy (the same values in this double build) */
-    if (get_array(ekf, A_M_N, st->m_n, 3) < 0 || get_double(ekf, attr[A_G], &st->g, 0.0) < 0 ||
+    if (get_array(ekf, A_M_N, st->m_n, 3) < 0 || get_double(ekf, attr[A_G], &st->g) < 0 ||
         get_array(ekf, A_Q, st->q, 4) < 0 || get_array(ekf, A_BIAS, st->bias, 3) < 0 ||
-        get_double(ekf, attr[A_MAG_BIAS_Z], &st->mag_bias_z, 0.0) < 0 ||
+        get_double(ekf, attr[A_MAG_BIAS_Z], &st->mag_bias_z) < 0 ||
         get_array(ekf, A_P, &st->P[0][0], NB_KF1_NX * NB_KF1_NX) < 0 ||
         get_int64(ekf, A_N_GATED, &st->n_gated) < 0 || get_array(ekf, A_Q_REL, st->q_rel, 4) < 0 ||
         get_array(ekf, A_SUM_G, st->sum_g, 3) < 0 || get_array(ekf, A_SUM_B, st->sum_b, 3) < 0 ||
-        get_double(ekf, attr[A_SUM_GG], &st->sum_gg, 0.0) < 0 ||
-        get_int64(ekf, A_N_ALIGN, &st->n_align) < 0 || get_double(ekf, attr[A_T0], &st->t0, NAN) < 0 ||
-        get_double(ekf, attr[A_T_FIRST], &st->t_first, NAN) < 0 ||
-        get_double(ekf, attr[A_T_PREV], &st->t_prev, NAN) < 0 ||
+        get_double(ekf, attr[A_SUM_GG], &st->sum_gg) < 0 ||
+        get_int64(ekf, A_N_ALIGN, &st->n_align) < 0 || get_double(ekf, attr[A_T0], &st->t0) < 0 ||
+        get_double(ekf, attr[A_T_FIRST], &st->t_first) < 0 ||
+        get_double(ekf, attr[A_T_PREV], &st->t_prev) < 0 ||
         get_array(ekf, A_W_PREV, st->w_prev, 3) < 0 || get_array(ekf, A_VIB, st->vib, 3) < 0 ||
-        get_double(ekf, attr[A_DT], &st->dt, 1e-3) < 0 ||
-        get_double(ekf, attr[A_DIP_ERROR], &st->dip_error, 0.0) < 0 ||
+        get_double(ekf, attr[A_DT], &st->dt) < 0 ||
+        get_double(ekf, attr[A_DIP_ERROR], &st->dip_error) < 0 ||
         get_int64(ekf, A_N_MAG_REJECTED, &st->n_mag_rejected) < 0 ||
         get_int64(ekf, A_N_REACQUIRED, &st->n_reacquired) < 0 || get_array(ekf, A_MAG_AVG, st->mag_avg, 3) < 0 ||
-        get_double(ekf, attr[A_MAG_AVG_BZ], &st->mag_avg_bz, 0.0) < 0 ||
-        get_double(ekf, attr[A_T_AXIAL_SINCE], &st->t_axial_since, NAN) < 0 ||
-        get_double(ekf, attr[A_T_MAG_BAD], &st->t_mag_bad, NAN) < 0 ||
-        get_double(ekf, attr[A_T_QC_BAD], &st->t_qc_bad, NAN) < 0 ||
-        get_double(ekf, attr[A_T_INNO_GOOD], &st->t_inno_good, NAN) < 0 ||
-        get_array(ekf, A_SUM_GA, st->sum_ga, 3) < 0 || get_double(ekf, attr[A_SUM_GGA], &st->sum_gga, 0.0) < 0 ||
+        get_double(ekf, attr[A_MAG_AVG_BZ], &st->mag_avg_bz) < 0 ||
+        get_double(ekf, attr[A_T_AXIAL_SINCE], &st->t_axial_since) < 0 ||
+        get_double(ekf, attr[A_T_MAG_BAD], &st->t_mag_bad) < 0 ||
+        get_double(ekf, attr[A_T_QC_BAD], &st->t_qc_bad) < 0 ||
+        get_double(ekf, attr[A_T_INNO_GOOD], &st->t_inno_good) < 0 ||
+        get_array(ekf, A_SUM_GA, st->sum_ga, 3) < 0 || get_double(ekf, attr[A_SUM_GGA], &st->sum_gga) < 0 ||
         get_int64(ekf, A_N_GA, &st->n_ga) < 0 ||
-        get_double(ekf, attr[A_T_HEADING_SINCE], &st->t_heading_since, NAN) < 0)
+        get_double(ekf, attr[A_T_HEADING_SINCE], &st->t_heading_since) < 0)
         return -1;
     v = PyObject_GetAttr(ekf, attr[A_HEADING_KNOWN]);
     if (v == NULL) return -1;

@@ -40,6 +40,8 @@ SATURATION_REL_TOL = 1e-3
 #: the unit of what is judged over many rows (see :func:`iter_stream`) and of the chunked
 #: processing, so memory stays flat whatever the file's length
 BLOCK_ROWS = 1 << 17
+#: rows per row group of a Parquet file nearbit writes
+PARQUET_ROW_GROUP = 1 << 17
 #: bytes pyarrow's CSV reader parses at a time (larger blocks read no faster here and hold
 #: several times their size in the reader's threads: 16 MiB held 280 MB, 1 MiB 110 MB)
 CSV_BLOCK_BYTES = 1 << 20
@@ -726,12 +728,11 @@ class TableWriter:
         self._tmp = self._stack.enter_context(atomic_path(self.path))
         self._writer = None
         self._schema = None
+        self._pending, self._n_pending = [], 0
         self.rows = 0
 
     def write(self, columns: dict, null_masks: Optional[dict] = None) -> None:
         import pyarrow as pa
-        import pyarrow.csv as pacsv
-        import pyarrow.parquet as pq
 
         arrays = {}
         for name, values in columns.items():
@@ -743,6 +744,30 @@ class TableWriter:
             else:
                 arrays[name] = pa.array(values)
         table = pa.table(arrays)
+        if self.path.suffix.lower() in (".parquet", ".pq"):
+            # whole row groups of PARQUET_ROW_GROUP rows: a row group per small piece would grow
+            # the file's footer (held in memory until the end) with the run's length
+            self._pending.append(table)
+            self._n_pending += table.num_rows
+            self.rows += table.num_rows
+            if self._n_pending >= PARQUET_ROW_GROUP:
+                self._flush()
+            return
+        self._write(table)
+        self.rows += table.num_rows
+
+    def _flush(self) -> None:
+        if self._pending:
+            import pyarrow as pa
+
+            table = pa.concat_tables(self._pending) if len(self._pending) > 1 else self._pending[0]
+            self._pending, self._n_pending = [], 0
+            self._write(table)
+
+    def _write(self, table) -> None:
+        import pyarrow.csv as pacsv
+        import pyarrow.parquet as pq
+
         try:
             if self._writer is None:
                 self._schema = table.schema
@@ -756,10 +781,11 @@ class TableWriter:
             self._writer.write_table(table)
         except OSError as exc:
             raise StreamError(f"{self.path}: cannot write: {exc.strerror or exc}") from None
-        self.rows += table.num_rows
 
     def close(self, failed: bool = False) -> None:
         """Finish the file (rename it into place), or with ``failed`` remove the temporary."""
+        if not failed:
+            self._flush()
         if self._writer is not None:
             writer, self._writer = self._writer, None
             try:

@@ -41,7 +41,7 @@ SATURATION_REL_TOL = 1e-3
 #: processing, so memory stays flat whatever the file's length
 BLOCK_ROWS = 1 << 17
 #: rows per row group of a Parquet file nearbit writes
-PARQUET_ROW_GROUP = 1 << 17
+PARQUET_ROW_GROUP = 1 << 16
 #: bytes pyarrow's CSV reader parses at a time (larger blocks read no faster here and hold
 #: several times their size in the reader's threads: 16 MiB held 280 MB, 1 MiB 110 MB)
 CSV_BLOCK_BYTES = 1 << 20

@@ -39,7 +39,7 @@ def _extensions():
         out.append(Extension(
             f"nearbit._core.{name}",
             sources=sources,
-            depends=[f"{CORE}/{c[:-2]}.h" for c in core] + [f"{CORE}/nb_real.h"],
+            depends=[f"{CORE}/{c[:-2]}.h" for c in core] + [f"{CORE}/nb_real.h", f"{CORE}/nb_py.h"],
             include_dirs=[CORE],
             extra_compile_args=cflags,
             optional=True,

@@ -17,7 +17,7 @@ the connections); each at -O2 and at -Os.
 2. builds the bare-metal harness (firmware/) with ``arm-none-eabi-gcc -mcpu=cortex-m4
    -mfpu=fpv4-sp-d16 -mfloat-abi=hard OPT -DNB_SINGLE`` with the harness's portable float libm
    (firmware/fw_math.c, the one checked bit for bit), with newlib's libm, and (chain) with
-   -DFW_STAGES, a copy of the step that reads SysTick between the stages; the same harness for
+   -DFW_STAGES, nb_chain_step with its stage hooks reading SysTick (firmware/fw_stages.h); the same harness for
    the host with gcc -O2, in single precision (the same fw_math.c) and in double;
 3. runs the target images on QEMU (semihosting for the files; ``-icount shift=0``, so that
    virtual time counts instructions and the SysTick read around each fw_step call gives its
@@ -230,12 +230,13 @@ def build_target(work: Path, drv: dict, libm: str, opt: str, stages: bool = Fals
     core_flags = FW_LIBM if libm == "fw" else []
     for src in drv["core"]:
         o = b / (Path(src).stem + ".o")
-        run([ARM_CC, *flags, *COMMON, "-pedantic", *core_flags, *inc, "-c", CORE / src, "-o", o])
+        # -DFW_STAGES: nb_chain_step's NB_STAGE_MARK hooks read SysTick (firmware/fw_stages.h)
+        marks = ["-DFW_TARGET", "-include", str(FW / "fw_stages.h")] if stages and src == "nb_chain.c" else []
+        run([ARM_CC, *flags, *COMMON, "-pedantic", *core_flags, *marks, *inc, "-c", CORE / src, "-o", o])
         objs.append(o)
     harness = [drv["driver"], "main.c", "io_semihost.c", "startup_m4.c"] + (["fw_math.c"] if libm == "fw" else [])
     for src in harness:
         o = b / (Path(src).stem + ".o")
-        # the driver's per-stage copy of the step calls the core's libm as the core does
         extra = ((["-DFW_STAGES"] if stages else []) + core_flags) if src == drv["driver"] else []
         run([ARM_CC, *flags, *COMMON, "-DFW_TARGET", *extra, *inc, "-c", FW / src, "-o", o])
         objs.append(o)
@@ -514,7 +515,7 @@ def run_chain(a, work: Path, checks) -> dict:
             r["ram_bytes"] = r["state_bytes"] + r["stack_step"]
             if elf_st is not None:
                 out_s, st_s, insns_s = run_qemu(elf_st, work / f"in_{m}_f32.bin", work / f"run_qemu{opt}_{m}_stages")
-                check(f"[{m} {opt}] the per-stage copy's rows == nb_chain_step's (bit for bit)",
+                check(f"[{m} {opt}] the per-stage image's rows == the plain image's (bit for bit)",
                       same_bits(np.ascontiguousarray(out_s[:, :out_q.shape[1]]), out_q))
                 tk = out_s[:, out_q.shape[1]:].astype(float) * ratio
                 def top(sel, k):

@@ -15,10 +15,10 @@
  *      then events: 1 when M8 tested a window in this step (a fit accepted or rejected), 2 when
  *      KF3 took a station (the rows of the worst cases).
  *
- * Built with -DFW_STAGES (target only) the driver runs a copy of nb_chain_step with SysTick
- * read between the stages (FW_NSTAGE more out columns: the ticks of each stage); its rows must
- * be nb_chain_step's bit for bit (the script checks that), so the copy is the core's. The copy
- * is the measurement's, not a second chain: nb_chain.c is the reference for it.
+ * Built with -DFW_STAGES (target only; nb_chain.c then built with -include fw_stages.h, whose
+ * NB_STAGE_MARK reads SysTick at the hooks between nb_chain_step's stages) the driver gives
+ * FW_NSTAGE more out columns: the ticks of each stage. The step is nb_chain_step itself (no
+ * copy); its rows must equal the plain build's bit for bit (the script checks that).
  */
 #include <stddef.h>
 #include <stdint.h>
@@ -119,7 +119,7 @@ static const fw_cfg_field settings[] = {
 #define FW_NOUT_ROW 21
 
 #ifdef FW_STAGES
-#define FW_NSTAGE 11
+#include "fw_stages.h" /* FW_NSTAGE */
 #else
 #define FW_NSTAGE 0
 #endif
@@ -163,194 +163,10 @@ int fw_init(const double cfg[]) {
     return 0;
 }
 
-/* ------------------------------------------------------------------ the per-stage copy */
+/* ------------------------------------------------------------------ the per-stage counters */
 #ifdef FW_STAGES
-#ifndef FW_TARGET
-#error "FW_STAGES reads the target's SysTick"
+uint32_t fw_stage_ticks[FW_NSTAGE], fw_stage_prev;
 #endif
-#define SYST_CVR (*(volatile uint32_t *)0xE000E018u)
-/* the ticks since the last mark into stage k (SysTick counts down, 24 bits) */
-#define MARK(k)                                                    \
-    do {                                                           \
-        uint32_t now_;                                             \
-        __asm__ volatile("" ::: "memory");                         \
-        now_ = SYST_CVR;                                           \
-        tk[k] += (prev_ - now_) & 0xFFFFFFu;                       \
-        prev_ = now_;                                              \
-        __asm__ volatile("" ::: "memory");                         \
-    } while (0)
-
-/* nb_chain.c's helpers, as they are there */
-#define NB_R2D (NB_R(180.0) / NB_PI)
-static int finite3(const nb_real v[3]) { return nb_isfinite(v[0]) && nb_isfinite(v[1]) && nb_isfinite(v[2]); }
-static void set_nan3(nb_real v[3]) { v[0] = v[1] = v[2] = NB_NAN; }
-static nb_real norm3(const nb_real v[3]) { return nb_sqrt(v[0] * v[0] + v[1] * v[1] + v[2] * v[2]); }
-static int zero3(const nb_real v[3]) { return v[0] == NB_R(0.0) && v[1] == NB_R(0.0) && v[2] == NB_R(0.0); }
-static nb_real wrap_deg(nb_real a) {
-    nb_real o = nb_mod(a, NB_R(360.0));
-    return o >= NB_R(360.0) ? NB_R(0.0) : o;
-}
-static nb_real rpm_of(nb_real w) { return nb_fabs(w) * NB_R(60.0) / NB_TWO_PI; }
-
-/* nb_chain_step, operation by operation, with the marks: stages 0 screen (+ _usable, dt),
- * 1 M8, 2 M3, 3 M2, 4 _mag_state, 5 KF1 (update + readers), 6 KF1's angles, 7 their sigma,
- * 8 KF2, 9 KF3, 10 M7 + status + the row */
-static void step_stages(nb_chain_state *st, const nb_chain_sample *in, nb_chain_row *out, uint32_t tk[FW_NSTAGE]) {
-    nb_real acc[3], mag[3], gyr[3], mag_c[3], mag_k1[3], acc_c[3], acc_a[3];
-    nb_real corr[4], q[4], p3[9], vib[3], a4[4], sig[4];
-    nb_real inc1, azi1, gtf1, mtf1, inc3, azi3, gtf, mtf, azi, md_est, rop, md_out, wz, a_ax, vsum, v;
-    const nb_time t = in->t;
-    nb_time dt;
-    uint32_t flags = in->flags, status, prev_;
-    int i, j, valid, dead, gap, trusted, reopen, have, k1, no_heading, vertical = 0, along = 0, lag, rest;
-
-    for (i = 0; i < FW_NSTAGE; ++i) tk[i] = 0u;
-    prev_ = SYST_CVR;
-    for (i = 0; i < 3; ++i) {
-        acc[i] = in->acc[i];
-        mag[i] = in->mag[i];
-        gyr[i] = in->gyr[i];
-    }
-    if (st->screen && !(flags & NB_FLAG_OUTLIER)) {
-        const int fa = finite3(acc), fm = finite3(mag), fg = finite3(gyr);
-        int bad_acc, bad_mag, bad_gyr;
-        if (!(fa && fm && fg)) flags |= NB_FLAG_NAN;
-        bad_acc = fa && (norm3(acc) > st->gross_acc || zero3(acc));
-        bad_mag = fm && (norm3(mag) > st->gross_mag || zero3(mag));
-        bad_gyr = fg && (nb_fabs(gyr[0]) > (nb_real)NB_CHAIN_GROSS_GYRO_RAD_S ||
-                         nb_fabs(gyr[1]) > (nb_real)NB_CHAIN_GROSS_GYRO_RAD_S ||
-                         nb_fabs(gyr[2]) > (nb_real)NB_CHAIN_GROSS_GYRO_RAD_S);
-        if (bad_acc) set_nan3(acc);
-        if (bad_mag) set_nan3(mag);
-        if (bad_gyr) set_nan3(gyr);
-        if (bad_acc || bad_mag || bad_gyr) flags |= NB_FLAG_OUTLIER;
-    }
-    if (flags & (NB_FLAG_NAN | NB_FLAG_SATURATED)) {
-        set_nan3(acc);
-        set_nan3(mag);
-    }
-    for (i = 0; i < 3; ++i)
-        if (!nb_isfinite(gyr[i])) gyr[i] = NB_NAN;
-    gap = (flags & NB_FLAG_GAP) != 0;
-    wz = gyr[2];
-    dt = nb_isfinite(st->t_prev) ? t - st->t_prev : 0.0;
-    MARK(0);
-
-    nb_m8_update(&st->m8, t, mag, wz, (nb_real)dt, gap, mag_c);
-    valid = nb_m8_correction(&st->m8, corr);
-    dead = nb_m8_dead(&st->m8) != 0;
-    for (i = 0; i < 3; ++i) mag_k1[i] = dead ? NB_NAN : mag_c[i];
-    MARK(1);
-    if (st->m3_active)
-        nb_m3_step(&st->m3, acc, gyr, (nb_real)dt, acc_c);
-    else
-        for (i = 0; i < 3; ++i) acc_c[i] = acc[i];
-    MARK(2);
-    nb_m2_step(&st->m2, acc_c, mag_k1, gyr, (nb_real)dt, acc_a);
-    MARK(3);
-
-    trusted = st->m8_off || valid || !(nb_isfinite(wz) && rpm_of(wz) >= st->min_rpm);
-    reopen = 0;
-    if (valid) {
-        const nb_real *p = st->corr_prev;
-        if (!st->have_corr_prev ||
-            (nb_fabs(corr[0] - p[0]) + nb_fabs(corr[1] - p[1]) +
-             st->total * (nb_fabs(corr[2] - p[2]) + nb_fabs(corr[3] - p[3]))) > st->reopen_thr) {
-            reopen = 1;
-            st->have_corr_prev = 1;
-            for (i = 0; i < 4; ++i) st->corr_prev[i] = corr[i];
-        }
-    }
-    MARK(4);
-
-    if (reopen) nb_kf1_reopen(&st->kf1);
-    have = nb_kf1_update(&st->kf1, t, gyr, acc_a, mag_k1, acc_c, gap, trusted);
-    k1 = nb_kf1_status(&st->kf1);
-    if (have) {
-        nb_kf1_get_q(&st->kf1, q);
-        for (i = 0; i < 3; ++i)
-            for (j = 0; j < 3; ++j) p3[3 * i + j] = st->kf1.P[i][j];
-        nb_kf1_get_vib(&st->kf1, vib);
-    } else {
-        for (i = 0; i < 4; ++i) q[i] = NB_NAN;
-        for (i = 0; i < 9; ++i) p3[i] = NB_NAN;
-        set_nan3(vib);
-    }
-    MARK(5);
-
-    nb_attitude_angles(q, st->m_n, a4);
-    inc1 = a4[0];
-    azi1 = a4[1];
-    gtf1 = a4[2];
-    mtf1 = a4[3];
-    MARK(6);
-    nb_angle_sigmas(q, p3, st->m_n, NB_ANGLE_SIGMAS_EPS, st->tilt_floor, sig);
-    MARK(7);
-
-    a_ax = st->g * nb_cos(inc1) - acc_c[2];
-    vsum = NB_R(0.0);
-    for (i = 0; i < 3; ++i) {
-        v = nb_isfinite(vib[i]) ? vib[i] : (nb_real)INFINITY;
-        vsum = i ? vsum + v : v;
-    }
-    rest = rpm_of(wz) < st->rest_rpm && vsum < st->rest_var3;
-    nb_kf2_step(&st->kf2, dt, a_ax, nb_isfinite(vib[2]) ? vib[2] : NB_R(1.0), in->md, rest, &md_est, &rop);
-    if (nb_isfinite(in->md)) st->md_known_ever = 1;
-    md_out = st->md_known_ever ? md_est : NB_NAN;
-    MARK(8);
-
-    no_heading = k1 == NB_KF1_NO_HEADING;
-    if (!st->use_kf3) {
-        inc3 = inc1;
-        azi3 = azi1;
-    } else {
-        nb_stations_step(&st->stations, t, md_out, no_heading ? NB_NAN : inc1, azi1, sig[0], sig[1], &inc3, &azi3);
-        if (no_heading) inc3 = inc1;
-    }
-    MARK(9);
-
-    nb_toolface_update(&st->toolface, inc3, nb_mod(azi3 - st->declination, NB_TWO_PI), mtf1, gtf1, sig[0], &gtf,
-                       &vertical, &along);
-    if (no_heading) along = 0;
-    if (no_heading && !vertical) gtf = gtf1;
-    mtf = (along || no_heading) ? NB_NAN : mtf1;
-    azi = (vertical || no_heading) ? NB_NAN : azi3;
-    lag = nb_fabs(inc3 - inc1) > NB_R(3.0) * sig[0] ||
-          (!vertical && !no_heading && nb_fabs(nb_mod(azi3 - azi1 + NB_PI, NB_TWO_PI) - NB_PI) > NB_R(3.0) * sig[1]);
-
-    status = flags & (NB_FLAG_NAN | NB_FLAG_SATURATED | NB_FLAG_GAP | NB_FLAG_OUTLIER);
-    switch (k1) {
-    case NB_KF1_OK:
-        if (vertical) status |= NB_CHAIN_ST_NEAR_VERTICAL;
-        if (along) status |= NB_CHAIN_ST_ALONG_FIELD;
-        if (lag) status |= NB_CHAIN_ST_TRAJECTORY_LAG;
-        break;
-    case NB_KF1_WARM_UP: status |= NB_CHAIN_ST_WARM_UP; break;
-    case NB_KF1_PREDICTED: status |= NB_CHAIN_ST_PREDICTED; break;
-    case NB_KF1_MAG_DISTURBED: status |= NB_CHAIN_ST_MAG_DISTURBED; break;
-    default: status |= NB_CHAIN_ST_NO_HEADING; break;
-    }
-    if (dead) status |= NB_CHAIN_ST_MAG_DEAD_AXIS;
-
-    out->t = t;
-    out->inc = inc3 * NB_R2D;
-    out->azi = azi * NB_R2D;
-    out->gtf = gtf * NB_R2D;
-    out->mtf = mtf * NB_R2D;
-    out->md = md_out;
-    for (i = 0; i < 4; ++i) out->sig[i] = sig[i] * NB_R2D;
-    out->inc1 = inc1 * NB_R2D;
-    out->azi1 = wrap_deg(azi1 * NB_R2D);
-    out->gtf1 = wrap_deg(gtf1 * NB_R2D);
-    out->rop = rop * NB_R(3600.0);
-    for (i = 0; i < 4; ++i) out->corr[i] = corr[i];
-    out->mag_corrected = valid != 0;
-    out->status = status;
-    out->flags = flags;
-    st->t_prev = t;
-    MARK(10);
-}
-#endif /* FW_STAGES */
 
 /* ------------------------------------------------------------------ one row */
 static int32_t m8_tests(const nb_chain_state *c) { return c->m8.n_fits + c->m8.n_rejected; }
@@ -372,11 +188,10 @@ void fw_step(nb_time t, const nb_real in[], nb_real out[]) {
     s.md = in[9];
     s.flags = (uint32_t)in[10];
 #ifdef FW_STAGES
-    {
-        uint32_t tk[FW_NSTAGE];
-        step_stages(&chain, &s, &r, tk);
-        for (i = 0; i < FW_NSTAGE; ++i) out[FW_NOUT_ROW + i] = (nb_real)tk[i];
-    }
+    for (i = 0; i < FW_NSTAGE; ++i) fw_stage_ticks[i] = 0u;
+    fw_stage_prev = FW_SYST_CVR;
+    nb_chain_step(&chain, &s, &r); /* nb_chain.c built with fw_stages.h: its marks fill the ticks */
+    for (i = 0; i < FW_NSTAGE; ++i) out[FW_NOUT_ROW + i] = (nb_real)fw_stage_ticks[i];
 #else
     nb_chain_step(&chain, &s, &r);
 #endif

@@ -37,6 +37,7 @@
  */
 #define PY_SSIZE_T_CLEAN
 #include <Python.h>
+#include "nb_py.h"
 #include <string.h>
 
 #include "nb_angles.h"
@@ -48,18 +49,6 @@
 static PyObject *np_empty, *np_asarray, *str_float64, *str_bool, *str_uint8, *str_c;
 
 /* ------------------------------------------------------------------ buffers */
-static int is_native_double(const Py_buffer *v) {
-    const char *f = v->format;
-    if (v->itemsize != 8 || f == NULL) return 0;
-    if (f[0] == '@' || f[0] == '=') ++f;
-#if PY_LITTLE_ENDIAN
-    else if (f[0] == '<') ++f;
-#else
-    else if (f[0] == '>' || f[0] == '!') ++f;
-#endif
-    return f[0] == 'd' && f[1] == '\0';
-}
-
 #define MAX_DIM 32
 
 typedef struct {
@@ -116,7 +105,7 @@ static int in_get(PyObject *obj, in_t *b, int ntail, Py_ssize_t t0, Py_ssize_t t
     if (b->arr == NULL) return -1;
     if (PyObject_GetBuffer(b->arr, &b->v, PyBUF_C_CONTIGUOUS | PyBUF_FORMAT) < 0) return -1;
     b->held = 1;
-    if (!is_native_double(&b->v)) {
+    if (!nb_py_is_native(&b->v, 'd', 8)) {
         PyErr_Format(PyExc_ValueError, "%s: expected float64 values", what);
         return -1;
     }
@@ -581,21 +570,6 @@ fail:
 }
 
 /* ------------------------------------------------------------------ state() / restore() */
-static PyObject *state_bytes(const void *st, size_t n) { return PyBytes_FromStringAndSize((const char *)st, (Py_ssize_t)n); }
-
-static int state_restore(void *st, size_t n, PyObject *arg, const char *type) {
-    Py_buffer v;
-    if (PyObject_GetBuffer(arg, &v, PyBUF_SIMPLE) < 0) return -1;
-    if ((size_t)v.len != n) {
-        PyErr_Format(PyExc_ValueError, "%s.restore: expected %zu bytes, got %zd", type, n, v.len);
-        PyBuffer_Release(&v);
-        return -1;
-    }
-    memcpy(st, v.buf, n);
-    PyBuffer_Release(&v);
-    return 0;
-}
-
 /* ------------------------------------------------------------------ DynamicToolface */
 typedef struct {
     PyObject_HEAD
@@ -665,19 +639,15 @@ fail:
 
 static PyObject *tf_state(ToolfaceObject *self, PyObject *unused) {
     (void)unused;
-    return state_bytes(&self->st, sizeof self->st);
+    return nb_py_state_bytes(&self->st, sizeof self->st);
 }
 
 static PyObject *tf_restore(ToolfaceObject *self, PyObject *arg) {
-    if (state_restore(&self->st, sizeof self->st, arg, "DynamicToolface") < 0) return NULL;
+    if (nb_py_state_read(arg, &self->st, sizeof self->st, "DynamicToolface", 0) < 0) return NULL;
     Py_RETURN_NONE;
 }
 
-static PyObject *tf_sizeof_state(PyObject *cls, PyObject *unused) {
-    (void)cls;
-    (void)unused;
-    return PyLong_FromSize_t(sizeof(nb_toolface_state));
-}
+NB_PY_SIZEOF(tf_sizeof_state, nb_toolface_state)
 
 static PyObject *tf_get(ToolfaceObject *self, void *which) {
     switch ((int)(Py_ssize_t)which) {
@@ -849,19 +819,15 @@ static PyObject *ds_batch_rows(DirectObject *self, PyObject *args, PyObject *kwa
 
 static PyObject *ds_state(DirectObject *self, PyObject *unused) {
     (void)unused;
-    return state_bytes(&self->st, sizeof self->st);
+    return nb_py_state_bytes(&self->st, sizeof self->st);
 }
 
 static PyObject *ds_restore(DirectObject *self, PyObject *arg) {
-    if (state_restore(&self->st, sizeof self->st, arg, "DirectSurvey") < 0) return NULL;
+    if (nb_py_state_read(arg, &self->st, sizeof self->st, "DirectSurvey", 0) < 0) return NULL;
     Py_RETURN_NONE;
 }
 
-static PyObject *ds_sizeof_state(PyObject *cls, PyObject *unused) {
-    (void)cls;
-    (void)unused;
-    return PyLong_FromSize_t(sizeof(nb_direct_state));
-}
+NB_PY_SIZEOF(ds_sizeof_state, nb_direct_state)
 
 static PyObject *ds_get(DirectObject *self, void *which) {
     switch ((int)(Py_ssize_t)which) {
@@ -938,13 +904,8 @@ static struct PyModuleDef moduledef = {PyModuleDef_HEAD_INIT, "_angles",
                                        -1, methods, NULL, NULL, NULL, NULL};
 
 PyMODINIT_FUNC PyInit__angles(void) {
-    PyObject *m, *np;
-    np = PyImport_ImportModule("numpy");
-    if (np == NULL) return NULL;
-    np_empty = PyObject_GetAttrString(np, "empty");
-    np_asarray = PyObject_GetAttrString(np, "asarray");
-    Py_DECREF(np);
-    if (np_empty == NULL || np_asarray == NULL) return NULL;
+    PyObject *m;
+    if (nb_py_numpy(&np_empty, &np_asarray, "asarray") < 0) return NULL;
     str_float64 = PyUnicode_InternFromString("float64");
     str_bool = PyUnicode_InternFromString("bool");
     str_uint8 = PyUnicode_InternFromString("uint8");

@@ -21,6 +21,7 @@
  */
 #define PY_SSIZE_T_CLEAN
 #include <Python.h>
+#include "nb_py.h"
 #include <math.h>
 #include <stddef.h>
 #include <string.h>
@@ -312,18 +313,6 @@ static int read_settings(PyObject *settings, PyObject *reference, nb_chain_setti
 }
 
 /* ------------------------------------------------------------------ buffers */
-static int is_native(const Py_buffer *v, char code, Py_ssize_t itemsize) {
-    const char *f = v->format;
-    if (v->itemsize != itemsize || f == NULL) return 0;
-    if (f[0] == '@' || f[0] == '=') ++f;
-#if PY_LITTLE_ENDIAN
-    else if (f[0] == '<') ++f;
-#else
-    else if (f[0] == '>' || f[0] == '!') ++f;
-#endif
-    return (f[0] == code || (code == 'I' && itemsize == 4 && f[0] == 'L' && sizeof(long) == 4)) && f[1] == '\0';
-}
-
 typedef struct {
     PyObject *arr;
     Py_buffer v;
@@ -357,7 +346,7 @@ static int buf_in(PyObject *obj, int u32, Py_ssize_t n, int cols, buf_t *b, cons
         return -1;
     }
     b->held = 1;
-    if (!(u32 ? is_native(&b->v, 'I', 4) : is_native(&b->v, 'd', 8))) {
+    if (!(u32 ? nb_py_is_native(&b->v, 'I', 4) : nb_py_is_native(&b->v, 'd', 8))) {
         PyErr_Format(PyExc_ValueError, "%s: unexpected element type", what);
         buf_release(b);
         return -1;
@@ -405,7 +394,7 @@ static int read3(PyObject *obj, nb_real out[3], const char *what) {
         return 0;
     }
     if (PyObject_GetBuffer(obj, &v, PyBUF_C_CONTIGUOUS | PyBUF_FORMAT) == 0) {
-        if (is_native(&v, 'd', 8) && v.len == 24) {
+        if (nb_py_is_native(&v, 'd', 8) && v.len == 24) {
             const double *d = (const double *)v.buf;
             for (i = 0; i < 3; ++i) out[i] = (nb_real)d[i];
             PyBuffer_Release(&v);
@@ -448,18 +437,6 @@ typedef struct {
     int busy;
     int ready;
 } ChainObject;
-
-#define BUSY_CHECK(self, rv)                                                                    \
-    do {                                                                                        \
-        if ((self)->busy) {                                                                     \
-            PyErr_SetString(PyExc_RuntimeError, "the chain is running a batch in another thread"); \
-            return rv;                                                                          \
-        }                                                                                       \
-        if (!(self)->ready) {                                                                   \
-            PyErr_SetString(PyExc_RuntimeError, "the chain was not initialised");              \
-            return rv;                                                                          \
-        }                                                                                       \
-    } while (0)
 
 static int chain_init(ChainObject *self, PyObject *args, PyObject *kwargs) {
     static char *kwlist[] = {"settings", "reference", "accel_offset_m", "screen", NULL};
@@ -522,7 +499,7 @@ static PyObject *chain_update(ChainObject *self, PyObject *const *args, Py_ssize
     nb_chain_row row;
     double t, md = NAN;
     unsigned long fl = 0;
-    BUSY_CHECK(self, NULL);
+    NB_PY_READY(self, NULL, "chain");
     if (nargs < 4 || nargs > 6) {
         PyErr_SetString(PyExc_TypeError, "update(t, acc, mag, gyr, md=nan, flags=0)");
         return NULL;
@@ -552,7 +529,7 @@ static PyObject *chain_batch(ChainObject *self, PyObject *args, PyObject *kwargs
     buf_t bt, ba, bm, bg, bd, bf, bc, bs;
     Py_ssize_t n, k;
     int have_md = 0, have_fl = 0;
-    BUSY_CHECK(self, NULL);
+    NB_PY_READY(self, NULL, "chain");
     if (!PyArg_ParseTupleAndKeywords(args, kwargs, "OOOO|OO:batch", kwlist, &o_t, &o_acc, &o_mag, &o_gyr, &o_md,
                                      &o_fl))
         return NULL;
@@ -622,29 +599,17 @@ done:
 
 static PyObject *chain_state(ChainObject *self, PyObject *unused) {
     (void)unused;
-    BUSY_CHECK(self, NULL);
-    return PyBytes_FromStringAndSize((const char *)&self->st, (Py_ssize_t)sizeof self->st);
+    NB_PY_READY(self, NULL, "chain");
+    return nb_py_state_bytes(&self->st, sizeof self->st);
 }
 
 static PyObject *chain_restore(ChainObject *self, PyObject *obj) {
-    Py_buffer v;
-    BUSY_CHECK(self, NULL);
-    if (PyObject_GetBuffer(obj, &v, PyBUF_SIMPLE) < 0) return NULL;
-    if ((size_t)v.len != sizeof self->st) {
-        PyErr_Format(PyExc_ValueError, "Chain.restore: expected %zu bytes of state, got %zd", sizeof self->st, v.len);
-        PyBuffer_Release(&v);
-        return NULL;
-    }
-    memcpy(&self->st, v.buf, sizeof self->st);
-    PyBuffer_Release(&v);
+    NB_PY_READY(self, NULL, "chain");
+    if (nb_py_state_read(obj, &self->st, sizeof self->st, "Chain", 1) < 0) return NULL;
     Py_RETURN_NONE;
 }
 
-static PyObject *chain_sizeof_state(PyObject *cls, PyObject *unused) {
-    (void)cls;
-    (void)unused;
-    return PyLong_FromSize_t(sizeof(nb_chain_state));
-}
+NB_PY_SIZEOF(chain_sizeof_state, nb_chain_state)
 
 static PyMethodDef chain_methods[] = {
     {"update", (PyCFunction)(void (*)(void))chain_update, METH_FASTCALL,
@@ -667,17 +632,9 @@ static PyTypeObject ChainType = {
     .tp_new = PyType_GenericNew,
 };
 
-static PyObject *mod_sizeof_state(PyObject *m, PyObject *unused) {
-    (void)m;
-    (void)unused;
-    return PyLong_FromSize_t(sizeof(nb_chain_state));
-}
+NB_PY_SIZEOF(mod_sizeof_state, nb_chain_state)
 
-static PyObject *mod_sizeof_settings(PyObject *m, PyObject *unused) {
-    (void)m;
-    (void)unused;
-    return PyLong_FromSize_t(sizeof(nb_chain_settings));
-}
+NB_PY_SIZEOF(mod_sizeof_settings, nb_chain_settings)
 
 static PyMethodDef module_methods[] = {
     {"sizeof_state", mod_sizeof_state, METH_NOARGS, "bytes of nb_chain_state"},

@@ -17,6 +17,7 @@
  */
 #define PY_SSIZE_T_CLEAN
 #include <Python.h>
+#include "nb_py.h"
 #include <stddef.h>
 #include <string.h>
 
@@ -55,25 +56,13 @@ static const char *setting_names[N_SETTINGS] = {
 static PyObject *setting_attr[N_SETTINGS];
 
 /* ------------------------------------------------------------------ buffers */
-static int is_native_double(const Py_buffer *v) {
-    const char *f = v->format;
-    if (v->itemsize != 8 || f == NULL) return 0;
-    if (f[0] == '@' || f[0] == '=') ++f;
-#if PY_LITTLE_ENDIAN
-    else if (f[0] == '<') ++f;
-#else
-    else if (f[0] == '>' || f[0] == '!') ++f;
-#endif
-    return f[0] == 'd' && f[1] == '\0';
-}
-
 /* Copy n doubles out of obj (any array-like; numpy.ascontiguousarray when not already a
  * C-contiguous float64 buffer). */
 static int read_doubles(PyObject *obj, double *out, Py_ssize_t n, const char *what) {
     Py_buffer v;
     PyObject *arr;
     if (PyObject_GetBuffer(obj, &v, PyBUF_C_CONTIGUOUS | PyBUF_FORMAT) == 0) {
-        if (is_native_double(&v) && v.len == n * 8) {
+        if (nb_py_is_native(&v, 'd', 8) && v.len == n * 8) {
             memcpy(out, v.buf, (size_t)n * 8);
             PyBuffer_Release(&v);
             return 0;
@@ -88,7 +77,7 @@ static int read_doubles(PyObject *obj, double *out, Py_ssize_t n, const char *wh
         Py_DECREF(arr);
         return -1;
     }
-    if (!is_native_double(&v) || v.len != n * 8) {
+    if (!nb_py_is_native(&v, 'd', 8) || v.len != n * 8) {
         PyBuffer_Release(&v);
         Py_DECREF(arr);
         PyErr_Format(PyExc_ValueError, "%s: expected %zd values", what, n);
@@ -341,7 +330,7 @@ static PyObject *kf1_batch(PyObject *self, PyObject *const *args, Py_ssize_t nar
     }
     if (PyObject_GetBuffer(args[TIME], &b[TIME].v, PyBUF_C_CONTIGUOUS | PyBUF_FORMAT) < 0) return NULL;
     b[TIME].held = 1;
-    if (!is_native_double(&b[TIME].v)) {
+    if (!nb_py_is_native(&b[TIME].v, 'd', 8)) {
         PyErr_SetString(PyExc_ValueError, "batch: time must be C-contiguous float64");
         goto done;
     }
@@ -394,17 +383,9 @@ done:
     Py_RETURN_NONE;
 }
 
-static PyObject *kf1_sizeof_state(PyObject *self, PyObject *unused) {
-    (void)self;
-    (void)unused;
-    return PyLong_FromSize_t(sizeof(nb_kf1_state));
-}
+NB_PY_SIZEOF(kf1_sizeof_state, nb_kf1_state)
 
-static PyObject *kf1_sizeof_settings(PyObject *self, PyObject *unused) {
-    (void)self;
-    (void)unused;
-    return PyLong_FromSize_t(sizeof(nb_kf1_settings));
-}
+NB_PY_SIZEOF(kf1_sizeof_settings, nb_kf1_settings)
 
 static PyMethodDef methods[] = {
     {"update", (PyCFunction)(void (*)(void))kf1_update, METH_FASTCALL,
@@ -422,14 +403,9 @@ static struct PyModuleDef moduledef = {PyModuleDef_HEAD_INIT, "_kf1",
                                        methods, NULL, NULL, NULL, NULL};
 
 PyMODINIT_FUNC PyInit__kf1(void) {
-    PyObject *m, *np;
+    PyObject *m;
     int i;
-    np = PyImport_ImportModule("numpy");
-    if (np == NULL) return NULL;
-    np_empty = PyObject_GetAttrString(np, "empty");
-    np_ascontig = PyObject_GetAttrString(np, "ascontiguousarray");
-    Py_DECREF(np);
-    if (np_empty == NULL || np_ascontig == NULL) return NULL;
+    if (nb_py_numpy(&np_empty, &np_ascontig, "ascontiguousarray") < 0) return NULL;
     str_float64 = PyUnicode_InternFromString("float64");
     shape3 = Py_BuildValue("(n)", (Py_ssize_t)3);
     shape4 = Py_BuildValue("(n)", (Py_ssize_t)4);

@@ -29,6 +29,7 @@
  */
 #define PY_SSIZE_T_CLEAN
 #include <Python.h>
+#include "nb_py.h"
 #include <string.h>
 
 #include "nb_kf3.h"
@@ -40,18 +41,6 @@
 static PyObject *np_empty, *np_ascontig, *str_float64;
 
 /* ------------------------------------------------------------------ buffers */
-static int is_native_double(const Py_buffer *v) {
-    const char *f = v->format;
-    if (v->itemsize != 8 || f == NULL) return 0;
-    if (f[0] == '@' || f[0] == '=') ++f;
-#if PY_LITTLE_ENDIAN
-    else if (f[0] == '<') ++f;
-#else
-    else if (f[0] == '>' || f[0] == '!') ++f;
-#endif
-    return f[0] == 'd' && f[1] == '\0';
-}
-
 /* A read view of obj as C-contiguous float64 (converted with numpy.ascontiguousarray when it
  * is not one); n < 0: any length (returned in *n). Release with in_release. */
 typedef struct {
@@ -72,7 +61,7 @@ static int in_get(PyObject *obj, inbuf *b, Py_ssize_t *n, const char *what) {
     }
     b->holder = arr;
     b->have = 1;
-    if (!is_native_double(&b->view) || b->view.ndim > 2) {
+    if (!nb_py_is_native(&b->view, 'd', 8) || b->view.ndim > 2) {
         PyErr_Format(PyExc_ValueError, "%s: expected float64 values", what);
         return -1;
     }
@@ -138,21 +127,8 @@ static PyObject *settings_dict(const nb_kf3_settings *s) {
                          s->min_measurement_sigma_deg);
 }
 
-static int busy_error(int busy) {
-    if (busy) PyErr_SetString(PyExc_RuntimeError, "the filter is running a batch in another thread");
-    return busy;
-}
-
 static PyObject *restore_into(void *dst, size_t size, PyObject *arg, const char *what) {
-    Py_buffer v;
-    if (PyObject_GetBuffer(arg, &v, PyBUF_SIMPLE) < 0) return NULL;
-    if ((size_t)v.len != size) {
-        PyErr_Format(PyExc_ValueError, "%s.restore: expected %zu bytes, got %zd", what, size, v.len);
-        PyBuffer_Release(&v);
-        return NULL;
-    }
-    memcpy(dst, v.buf, size);
-    PyBuffer_Release(&v);
+    if (nb_py_state_read(arg, dst, size, what, 0) < 0) return NULL;
     Py_RETURN_NONE;
 }
 
@@ -180,7 +156,7 @@ static int ukf_init(UKFObject *self, PyObject *args, PyObject *kw) {
                                      &s.station_spacing_s, &s.curvature_sigma_deg_per_30m,
                                      &s.curvature_sigma_deg_per_s, &s.min_measurement_sigma_deg, &use_depth))
         return -1;
-    if (busy_error(self->busy)) return -1;
+    if (nb_py_busy(self->busy, "filter")) return -1;
     nb_kf3_init(&self->st, &s, use_depth);
     return 0;
 }
@@ -188,7 +164,7 @@ static int ukf_init(UKFObject *self, PyObject *args, PyObject *kw) {
 static PyObject *ukf_station(UKFObject *self, PyObject *args) {
     double ds, dt, inc, azi, si, sa;
     if (!PyArg_ParseTuple(args, "dddddd:station", &ds, &dt, &inc, &azi, &si, &sa)) return NULL;
-    if (busy_error(self->busy)) return NULL;
+    if (nb_py_busy(self->busy, "filter")) return NULL;
     nb_kf3_station(&self->st, ds, dt, inc, azi, si, sa);
     Py_RETURN_NONE;
 }
@@ -203,7 +179,7 @@ static PyObject *ukf_batch(UKFObject *self, PyObject *args) {
     int i;
     memset(b, 0, sizeof b);
     if (!PyArg_ParseTuple(args, "OOOOOO:batch", &o[0], &o[1], &o[2], &o[3], &o[4], &o[5])) return NULL;
-    if (busy_error(self->busy)) return NULL;
+    if (nb_py_busy(self->busy, "filter")) return NULL;
     for (i = 0; i < 6; ++i) {
         if (in_get(o[i], &b[i], &n, names[i]) < 0 || b[i].view.ndim != 1) {
             if (!PyErr_Occurred()) PyErr_Format(PyExc_ValueError, "%s: expected a 1-D array", names[i]);
@@ -249,7 +225,7 @@ done:
 static PyObject *ukf_extrapolate(UKFObject *self, PyObject *args) {
     double ds, inc, azi;
     if (!PyArg_ParseTuple(args, "d:extrapolate", &ds)) return NULL;
-    if (busy_error(self->busy)) return NULL;
+    if (nb_py_busy(self->busy, "filter")) return NULL;
     nb_kf3_extrapolate(&self->st, ds, &inc, &azi);
     return Py_BuildValue("(dd)", inc, azi);
 }
@@ -259,7 +235,7 @@ static PyObject *ukf_sigma_points(UKFObject *self, PyObject *unused) {
     int chol;
     PyObject *arr;
     (void)unused;
-    if (busy_error(self->busy)) return NULL;
+    if (nb_py_busy(self->busy, "filter")) return NULL;
     chol = nb_kf3_sigma_points(&self->st, pts);
     arr = array_of(&pts[0][0], 9, 4);
     if (arr == NULL) return NULL;
@@ -268,14 +244,14 @@ static PyObject *ukf_sigma_points(UKFObject *self, PyObject *unused) {
 
 static PyObject *ukf_state(UKFObject *self, PyObject *unused) {
     (void)unused;
-    if (busy_error(self->busy)) return NULL;
+    if (nb_py_busy(self->busy, "filter")) return NULL;
     return PyBytes_FromStringAndSize((const char *)&self->st, (Py_ssize_t)sizeof(nb_kf3_state));
 }
 
 static PyObject *ukf_restore(UKFObject *self, PyObject *arg) {
     nb_kf3_state tmp;
     PyObject *r;
-    if (busy_error(self->busy)) return NULL;
+    if (nb_py_busy(self->busy, "filter")) return NULL;
     r = restore_into(&tmp, sizeof tmp, arg, "TrajectoryUKF");
     if (r == NULL) return NULL;
     if (tmp.n_stations < 0 || (tmp.use_depth != 0 && tmp.use_depth != 1)) {
@@ -287,11 +263,7 @@ static PyObject *ukf_restore(UKFObject *self, PyObject *arg) {
     return r;
 }
 
-static PyObject *ukf_sizeof_state(PyObject *cls, PyObject *unused) {
-    (void)cls;
-    (void)unused;
-    return PyLong_FromSize_t(sizeof(nb_kf3_state));
-}
+NB_PY_SIZEOF(ukf_sizeof_state, nb_kf3_state)
 
 static PyObject *ukf_get_x(UKFObject *self, void *c) {
     (void)c;
@@ -304,7 +276,7 @@ static int ukf_set_x(UKFObject *self, PyObject *v, void *c) {
         PyErr_SetString(PyExc_AttributeError, "x cannot be deleted");
         return -1;
     }
-    if (busy_error(self->busy)) return -1;
+    if (nb_py_busy(self->busy, "filter")) return -1;
     return read_fixed(v, self->st.x, 4, "x");
 }
 
@@ -319,7 +291,7 @@ static int ukf_set_P(UKFObject *self, PyObject *v, void *c) {
         PyErr_SetString(PyExc_AttributeError, "P cannot be deleted");
         return -1;
     }
-    if (busy_error(self->busy)) return -1;
+    if (nb_py_busy(self->busy, "filter")) return -1;
     return read_fixed(v, &self->st.P[0][0], 16, "P");
 }
 
@@ -341,7 +313,7 @@ static int ukf_set_n(UKFObject *self, PyObject *v, void *c) {
         PyErr_SetString(PyExc_ValueError, "n_stations: out of range");
         return -1;
     }
-    if (busy_error(self->busy)) return -1;
+    if (nb_py_busy(self->busy, "filter")) return -1;
     self->st.n_stations = (int32_t)n;
     return 0;
 }
@@ -360,7 +332,7 @@ static int ukf_set_last_ds(UKFObject *self, PyObject *v, void *c) {
     }
     d = PyFloat_AsDouble(v);
     if (d == -1.0 && PyErr_Occurred()) return -1;
-    if (busy_error(self->busy)) return -1;
+    if (nb_py_busy(self->busy, "filter")) return -1;
     self->st.last_ds = d;
     return 0;
 }
@@ -435,7 +407,7 @@ static int drv_init(DriverObject *self, PyObject *args, PyObject *kw) {
                                      &s.station_spacing_s, &s.curvature_sigma_deg_per_30m,
                                      &s.curvature_sigma_deg_per_s, &s.min_measurement_sigma_deg))
         return -1;
-    if (busy_error(self->busy)) return -1;
+    if (nb_py_busy(self->busy, "filter")) return -1;
     nb_stations_init(&self->st, &s);
     return 0;
 }
@@ -443,7 +415,7 @@ static int drv_init(DriverObject *self, PyObject *args, PyObject *kw) {
 static PyObject *drv_update(DriverObject *self, PyObject *args) {
     double t, md, inc, azi, si, sa, oi, oa;
     if (!PyArg_ParseTuple(args, "dddddd:update", &t, &md, &inc, &azi, &si, &sa)) return NULL;
-    if (busy_error(self->busy)) return NULL;
+    if (nb_py_busy(self->busy, "filter")) return NULL;
     nb_stations_step(&self->st, t, md, inc, azi, si, sa, &oi, &oa);
     return Py_BuildValue("(dd)", oi, oa);
 }
@@ -459,7 +431,7 @@ static PyObject *drv_batch(DriverObject *self, PyObject *args) {
     int i;
     memset(b, 0, sizeof b);
     if (!PyArg_ParseTuple(args, "OOOOOO:batch", &o[0], &o[1], &o[2], &o[3], &o[4], &o[5])) return NULL;
-    if (busy_error(self->busy)) return NULL;
+    if (nb_py_busy(self->busy, "filter")) return NULL;
     for (i = 0; i < 6; ++i) {
         in[i] = NULL;
         if (i == 1 && o[i] == Py_None) continue; /* no depth: NaN in every row */
@@ -523,14 +495,14 @@ static PyObject *drv_filter_state(DriverObject *self, PyObject *arg) {
 
 static PyObject *drv_state(DriverObject *self, PyObject *unused) {
     (void)unused;
-    if (busy_error(self->busy)) return NULL;
+    if (nb_py_busy(self->busy, "filter")) return NULL;
     return PyBytes_FromStringAndSize((const char *)&self->st, (Py_ssize_t)sizeof(nb_stations_state));
 }
 
 static PyObject *drv_restore(DriverObject *self, PyObject *arg) {
     nb_stations_state tmp;
     PyObject *r;
-    if (busy_error(self->busy)) return NULL;
+    if (nb_py_busy(self->busy, "filter")) return NULL;
     r = restore_into(&tmp, sizeof tmp, arg, "StationDriver");
     if (r == NULL) return NULL;
     if (tmp.active < NB_STATIONS_NONE || tmp.active > NB_STATIONS_TIME || tmp.n < 0 || tmp.ukf_depth.use_depth != 1 ||
@@ -543,11 +515,7 @@ static PyObject *drv_restore(DriverObject *self, PyObject *arg) {
     return r;
 }
 
-static PyObject *drv_sizeof_state(PyObject *cls, PyObject *unused) {
-    (void)cls;
-    (void)unused;
-    return PyLong_FromSize_t(sizeof(nb_stations_state));
-}
+NB_PY_SIZEOF(drv_sizeof_state, nb_stations_state)
 
 static PyObject *drv_get_active(DriverObject *self, void *c) {
     (void)c;
@@ -714,13 +682,8 @@ static struct PyModuleDef moduledef = {PyModuleDef_HEAD_INIT, "_kf3",
                                        module_methods, NULL, NULL, NULL, NULL};
 
 PyMODINIT_FUNC PyInit__kf3(void) {
-    PyObject *m, *np;
-    np = PyImport_ImportModule("numpy");
-    if (np == NULL) return NULL;
-    np_empty = PyObject_GetAttrString(np, "empty");
-    np_ascontig = PyObject_GetAttrString(np, "ascontiguousarray");
-    Py_DECREF(np);
-    if (np_empty == NULL || np_ascontig == NULL) return NULL;
+    PyObject *m;
+    if (nb_py_numpy(&np_empty, &np_ascontig, "ascontiguousarray") < 0) return NULL;
     str_float64 = PyUnicode_InternFromString("float64");
     if (str_float64 == NULL) return NULL;
     if (PyType_Ready(&UKFType) < 0 || PyType_Ready(&DriverType) < 0) return NULL;

@@ -26,6 +26,7 @@
 #include <string.h>
 
 #include "nb_m8.h"
+#include "nb_py.h"
 
 static PyObject *np_empty, *np_ascontig, *str_float64, *str_bool;
 
@@ -212,7 +213,7 @@ done:
 
 static PyObject *m8_state(M8Object *self, PyObject *unused) {
     (void)unused;
-    return PyBytes_FromStringAndSize((const char *)&self->st, (Py_ssize_t)sizeof(nb_m8_state));
+    return nb_py_state_bytes(&self->st, sizeof(nb_m8_state));
 }
 
 static PyObject *m8_restore(M8Object *self, PyObject *arg) {
@@ -237,17 +238,9 @@ static PyObject *m8_restore(M8Object *self, PyObject *arg) {
     Py_RETURN_NONE;
 }
 
-static PyObject *mod_sizeof_state(PyObject *self, PyObject *unused) {
-    (void)self;
-    (void)unused;
-    return PyLong_FromSize_t(sizeof(nb_m8_state));
-}
+NB_PY_SIZEOF(mod_sizeof_state, nb_m8_state)
 
-static PyObject *mod_sizeof_settings(PyObject *self, PyObject *unused) {
-    (void)self;
-    (void)unused;
-    return PyLong_FromSize_t(sizeof(nb_m8_settings));
-}
+NB_PY_SIZEOF(mod_sizeof_settings, nb_m8_settings)
 
 /* ------------------------------------------------------------------ attributes */
 static PyObject *get_correction(M8Object *self, void *c) {
@@ -370,13 +363,8 @@ static struct PyModuleDef moduledef = {PyModuleDef_HEAD_INIT, "_m8",
                                        module_methods, NULL, NULL, NULL, NULL};
 
 PyMODINIT_FUNC PyInit__m8(void) {
-    PyObject *m, *np;
-    np = PyImport_ImportModule("numpy");
-    if (np == NULL) return NULL;
-    np_empty = PyObject_GetAttrString(np, "empty");
-    np_ascontig = PyObject_GetAttrString(np, "ascontiguousarray");
-    Py_DECREF(np);
-    if (np_empty == NULL || np_ascontig == NULL) return NULL;
+    PyObject *m;
+    if (nb_py_numpy(&np_empty, &np_ascontig, "ascontiguousarray") < 0) return NULL;
     str_float64 = PyUnicode_InternFromString("float64");
     str_bool = PyUnicode_InternFromString("bool");
     if (str_float64 == NULL || str_bool == NULL) return NULL;

@@ -26,6 +26,7 @@
  */
 #define PY_SSIZE_T_CLEAN
 #include <Python.h>
+#include "nb_py.h"
 #include <math.h>
 #include <string.h>
 
@@ -40,18 +41,6 @@ static PyObject *np_asarray, *np_empty, *kw_float64, *kw_bool;
 static const char *form_names[4] = {"gyro", "rotation", "paper", "off"};
 
 /* ------------------------------------------------------------------ buffers */
-static int is_native(const Py_buffer *v, char code, Py_ssize_t itemsize) {
-    const char *f = v->format;
-    if (v->itemsize != itemsize || f == NULL) return 0;
-    if (f[0] == '@' || f[0] == '=') ++f;
-#if PY_LITTLE_ENDIAN
-    else if (f[0] == '<') ++f;
-#else
-    else if (f[0] == '>' || f[0] == '!') ++f;
-#endif
-    return f[0] == code && f[1] == '\0';
-}
-
 typedef struct {
     PyObject *arr;
     Py_buffer v;
@@ -85,7 +74,7 @@ static int buf_in(PyObject *obj, int as_bool, buf_t *b, const char *what) {
         return -1;
     }
     b->held = 1;
-    if (!(as_bool ? is_native(&b->v, '?', 1) : is_native(&b->v, 'd', 8))) {
+    if (!(as_bool ? nb_py_is_native(&b->v, '?', 1) : nb_py_is_native(&b->v, 'd', 8))) {
         PyErr_Format(PyExc_ValueError, "%s: expected %s values", what, as_bool ? "bool" : "float64");
         buf_release(b);
         return -1;
@@ -141,7 +130,7 @@ static int read3(PyObject *obj, double out[3], const char *what) {
     Py_buffer v;
     buf_t b;
     if (PyObject_GetBuffer(obj, &v, PyBUF_C_CONTIGUOUS | PyBUF_FORMAT) == 0) {
-        if (is_native(&v, 'd', 8) && v.len == 24) {
+        if (nb_py_is_native(&v, 'd', 8) && v.len == 24) {
             memcpy(out, v.buf, 24);
             PyBuffer_Release(&v);
             return 0;
@@ -252,31 +241,6 @@ static int settings_arg(PyObject *args, PyObject **settings, const char *type) {
     return 0;
 }
 
-#define BUSY_CHECK(self)                                                                         \
-    do {                                                                                         \
-        if ((self)->busy) {                                                                      \
-            PyErr_SetString(PyExc_RuntimeError, "the filter is running a batch in another thread"); \
-            return NULL;                                                                         \
-        }                                                                                        \
-    } while (0)
-
-static PyObject *state_bytes(const void *st, size_t size) {
-    return PyBytes_FromStringAndSize((const char *)st, (Py_ssize_t)size);
-}
-
-static int state_read(PyObject *obj, void *st, size_t size, const char *type) {
-    Py_buffer v;
-    if (PyObject_GetBuffer(obj, &v, PyBUF_SIMPLE) < 0) return -1;
-    if ((size_t)v.len != size) {
-        PyErr_Format(PyExc_ValueError, "%s.restore: expected %zu bytes of state, got %zd", type, size, v.len);
-        PyBuffer_Release(&v);
-        return -1;
-    }
-    memcpy(st, v.buf, size);
-    PyBuffer_Release(&v);
-    return 0;
-}
-
 static int set_time(nb_time *t, PyObject *value) {
     double x;
     if (value == NULL) {
@@ -341,7 +305,7 @@ static int m3_init(M3Object *self, PyObject *args, PyObject *kwargs) {
 static PyObject *m3_update(M3Object *self, PyObject *args) {
     PyObject *a, *g, *d;
     double acc[3], gyr[3], dt, out[3];
-    BUSY_CHECK(self);
+    NB_PY_BUSY(self, NULL, "filter");
     if (!PyArg_UnpackTuple(args, "update", 3, 3, &a, &g, &d)) return NULL;
     if (read3(a, acc, "acc") < 0 || read3(g, gyr, "gyr") < 0 || to_double(d, &dt, "dt") < 0) return NULL;
     nb_m3_step(&self->st, acc, gyr, dt, out);
@@ -352,7 +316,7 @@ static PyObject *m3_batch(M3Object *self, PyObject *args) {
     PyObject *a, *g, *t;
     buf_t bt, ba, bg, bo;
     Py_ssize_t n;
-    BUSY_CHECK(self);
+    NB_PY_BUSY(self, NULL, "filter");
     if (!PyArg_UnpackTuple(args, "batch", 3, 3, &a, &g, &t)) return NULL;
     if (buf_in(t, 0, &bt, "time") < 0) return NULL;
     if (bt.v.ndim != 1) {
@@ -386,21 +350,17 @@ static PyObject *m3_batch(M3Object *self, PyObject *args) {
 
 static PyObject *m3_state(M3Object *self, PyObject *unused) {
     (void)unused;
-    BUSY_CHECK(self);
-    return state_bytes(&self->st, sizeof self->st);
+    NB_PY_BUSY(self, NULL, "filter");
+    return nb_py_state_bytes(&self->st, sizeof self->st);
 }
 
 static PyObject *m3_restore(M3Object *self, PyObject *obj) {
-    BUSY_CHECK(self);
-    if (state_read(obj, &self->st, sizeof self->st, "RotationCompensator") < 0) return NULL;
+    NB_PY_BUSY(self, NULL, "filter");
+    if (nb_py_state_read(obj, &self->st, sizeof self->st, "RotationCompensator", 1) < 0) return NULL;
     Py_RETURN_NONE;
 }
 
-static PyObject *m3_sizeof_state(PyObject *unused1, PyObject *unused2) {
-    (void)unused1;
-    (void)unused2;
-    return PyLong_FromSize_t(sizeof(nb_m3_state));
-}
+NB_PY_SIZEOF(m3_sizeof_state, nb_m3_state)
 
 static PyObject *m3_get_active(M3Object *self, void *c) {
     (void)c;
@@ -534,7 +494,7 @@ static PyObject *m2_update(M2Object *self, PyObject *args, PyObject *kwargs) {
     static char *kwlist[] = {"acc", "mag", "gyr", "dt", NULL};
     PyObject *a, *m, *g = Py_None, *d = NULL;
     double acc[3], mag[3], gyr[3], dt = 0.0, out[3];
-    BUSY_CHECK(self);
+    NB_PY_BUSY(self, NULL, "filter");
     if (!PyArg_ParseTupleAndKeywords(args, kwargs, "OO|OO:update", kwlist, &a, &m, &g, &d)) return NULL;
     if (read3(a, acc, "acc") < 0 || read3(m, mag, "mag") < 0) return NULL;
     if (g != Py_None && read3(g, gyr, "gyr") < 0) return NULL;
@@ -549,7 +509,7 @@ static PyObject *m2_batch(M2Object *self, PyObject *args, PyObject *kwargs) {
     buf_t ba, bm, bg, bt, bo;
     Py_ssize_t n;
     int rc;
-    BUSY_CHECK(self);
+    NB_PY_BUSY(self, NULL, "filter");
     if (!PyArg_ParseTupleAndKeywords(args, kwargs, "OO|OO:batch", kwlist, &a, &m, &g, &t)) return NULL;
     if (self->st.s.form == NB_M2_GYRO && (g == Py_None || t == Py_None)) {
         PyErr_SetString(PyExc_ValueError, "accelerometer assist form 'gyro' needs the gyro and the time");
@@ -602,21 +562,21 @@ static PyObject *m2_batch(M2Object *self, PyObject *args, PyObject *kwargs) {
 
 static PyObject *m2_reset(M2Object *self, PyObject *unused) {
     (void)unused;
-    BUSY_CHECK(self);
+    NB_PY_BUSY(self, NULL, "filter");
     nb_m2_reset(&self->st);
     Py_RETURN_NONE;
 }
 
 static PyObject *m2_state(M2Object *self, PyObject *unused) {
     (void)unused;
-    BUSY_CHECK(self);
-    return state_bytes(&self->st, sizeof self->st);
+    NB_PY_BUSY(self, NULL, "filter");
+    return nb_py_state_bytes(&self->st, sizeof self->st);
 }
 
 static PyObject *m2_restore(M2Object *self, PyObject *obj) {
     nb_m2_state st;
-    BUSY_CHECK(self);
-    if (state_read(obj, &st, sizeof st, "FluxgateAssistedAccel") < 0) return NULL;
+    NB_PY_BUSY(self, NULL, "filter");
+    if (nb_py_state_read(obj, &st, sizeof st, "FluxgateAssistedAccel", 1) < 0) return NULL;
     if (!nb_m2_settings_valid(&st.s)) {
         PyErr_SetString(PyExc_ValueError, "FluxgateAssistedAccel.restore: the state's settings are not valid");
         return NULL;
@@ -625,11 +585,7 @@ static PyObject *m2_restore(M2Object *self, PyObject *obj) {
     Py_RETURN_NONE;
 }
 
-static PyObject *m2_sizeof_state(PyObject *unused1, PyObject *unused2) {
-    (void)unused1;
-    (void)unused2;
-    return PyLong_FromSize_t(sizeof(nb_m2_state));
-}
+NB_PY_SIZEOF(m2_sizeof_state, nb_m2_state)
 
 static PyObject *m2_get_form(M2Object *self, void *c) {
     (void)c;
@@ -747,7 +703,7 @@ static PyObject *kf2_update(KF2Object *self, PyObject *args, PyObject *kwargs) {
     PyObject *od, *oa, *ov, *om = NULL, *orest = NULL;
     double dt, a, var = NAN, md_known = NAN, md, rop;
     int rest = 0;
-    BUSY_CHECK(self);
+    NB_PY_BUSY(self, NULL, "filter");
     if (!PyArg_ParseTupleAndKeywords(args, kwargs, "OOO|OO:update", kwlist, &od, &oa, &ov, &om, &orest)) return NULL;
     if (to_double(od, &dt, "dt") < 0 || to_double(oa, &a, "a_axial") < 0) return NULL;
     /* accel_var is read only without accel_sigma_ms2 (as float(accel_var) in the reference) */
@@ -765,7 +721,7 @@ static PyObject *kf2_batch(KF2Object *self, PyObject *args, PyObject *kwargs) {
     Py_ssize_t n;
     double var_all = NAN;
     int fail = 1;
-    BUSY_CHECK(self);
+    NB_PY_BUSY(self, NULL, "filter");
     if (!PyArg_ParseTupleAndKeywords(args, kwargs, "OOO|OO:batch", kwlist, &ot, &oa, &ov, &om, &orest)) return NULL;
     bt.held = ba.held = bv.held = bm.held = br.held = bmd.held = brop.held = 0;
     bt.arr = ba.arr = bv.arr = bm.arr = br.arr = bmd.arr = brop.arr = NULL;
@@ -811,21 +767,17 @@ done:
 
 static PyObject *kf2_state(KF2Object *self, PyObject *unused) {
     (void)unused;
-    BUSY_CHECK(self);
-    return state_bytes(&self->st, sizeof self->st);
+    NB_PY_BUSY(self, NULL, "filter");
+    return nb_py_state_bytes(&self->st, sizeof self->st);
 }
 
 static PyObject *kf2_restore(KF2Object *self, PyObject *obj) {
-    BUSY_CHECK(self);
-    if (state_read(obj, &self->st, sizeof self->st, "DepthFilter") < 0) return NULL;
+    NB_PY_BUSY(self, NULL, "filter");
+    if (nb_py_state_read(obj, &self->st, sizeof self->st, "DepthFilter", 1) < 0) return NULL;
     Py_RETURN_NONE;
 }
 
-static PyObject *kf2_sizeof_state(PyObject *unused1, PyObject *unused2) {
-    (void)unused1;
-    (void)unused2;
-    return PyLong_FromSize_t(sizeof(nb_kf2_state));
-}
+NB_PY_SIZEOF(kf2_sizeof_state, nb_kf2_state)
 
 static PyObject *kf2_get_x(KF2Object *self, void *c) {
     (void)c;

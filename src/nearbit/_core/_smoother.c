@@ -27,6 +27,7 @@
  */
 #define PY_SSIZE_T_CLEAN
 #include <Python.h>
+#include "nb_py.h"
 #include <math.h>
 #include <stddef.h>
 #include <string.h>
@@ -108,31 +109,9 @@ static void release_all(buf_t *b, int n) {
         if (b[i].held) PyBuffer_Release(&b[i].v);
 }
 
-#define BUSY_CHECK(self, rv)                                                                          \
-    do {                                                                                              \
-        if ((self)->busy) {                                                                           \
-            PyErr_SetString(PyExc_RuntimeError, "the object is running a batch in another thread"); \
-            return rv;                                                                                \
-        }                                                                                             \
-        if (!(self)->ready) {                                                                         \
-            PyErr_SetString(PyExc_RuntimeError, "the object was not initialised");                   \
-            return rv;                                                                                \
-        }                                                                                             \
-    } while (0)
-
 /* raw state as bytes / from bytes */
-static PyObject *state_bytes(const void *st, size_t size) { return PyBytes_FromStringAndSize((const char *)st, (Py_ssize_t)size); }
-
 static PyObject *state_restore(void *st, size_t size, PyObject *obj, const char *what) {
-    Py_buffer v;
-    if (PyObject_GetBuffer(obj, &v, PyBUF_SIMPLE) < 0) return NULL;
-    if ((size_t)v.len != size) {
-        PyErr_Format(PyExc_ValueError, "%s.restore: expected %zu bytes of state, got %zd", what, size, v.len);
-        PyBuffer_Release(&v);
-        return NULL;
-    }
-    memcpy(st, v.buf, size);
-    PyBuffer_Release(&v);
+    if (nb_py_state_read(obj, st, size, what, 1) < 0) return NULL;
     Py_RETURN_NONE;
 }
 
@@ -227,7 +206,7 @@ static PyObject *pass_update(PassObject *self, PyObject *args, PyObject *kwargs)
     PyObject *o_a, *o_m, *o_g;
     double t, acc[3], mag[3], gyr[3], q[4], P[9];
     int gap = 0, reopen = 0, have;
-    BUSY_CHECK(self, NULL);
+    NB_PY_READY(self, NULL, "object");
     if (!PyArg_ParseTupleAndKeywords(args, kwargs, "dOOO|pp:update", kwlist, &t, &o_a, &o_m, &o_g, &gap, &reopen))
         return NULL;
     if (read_n(o_a, acc, 3, "acc_c") < 0 || read_n(o_m, mag, 3, "mag_c") < 0 || read_n(o_g, gyr, 3, "gyr") < 0)
@@ -245,7 +224,7 @@ static PyObject *pass_batch(PassObject *self, PyObject *args, PyObject *kwargs) 
     buf_t b[NB];
     int reverse = 0, ok = 0;
     Py_ssize_t n;
-    BUSY_CHECK(self, NULL);
+    NB_PY_READY(self, NULL, "object");
     memset(b, 0, sizeof b);
     if (!PyArg_ParseTupleAndKeywords(args, kwargs, "OOOOOOOOO|p:batch", kwlist, &o[T], &o[A], &o[M], &o[G], &o[GAP],
                                      &o[RO], &o[QO], &o[PO], &o[SO], &reverse))
@@ -296,20 +275,16 @@ done:
 
 static PyObject *pass_state(PassObject *self, PyObject *unused) {
     (void)unused;
-    BUSY_CHECK(self, NULL);
-    return state_bytes(&self->st, sizeof self->st);
+    NB_PY_READY(self, NULL, "object");
+    return nb_py_state_bytes(&self->st, sizeof self->st);
 }
 
 static PyObject *pass_restore(PassObject *self, PyObject *obj) {
-    BUSY_CHECK(self, NULL);
+    NB_PY_READY(self, NULL, "object");
     return state_restore(&self->st, sizeof self->st, obj, "Pass");
 }
 
-static PyObject *pass_sizeof_state(PyObject *cls, PyObject *unused) {
-    (void)cls;
-    (void)unused;
-    return PyLong_FromSize_t(sizeof(nb_smoother_pass));
-}
+NB_PY_SIZEOF(pass_sizeof_state, nb_smoother_pass)
 
 static PyMethodDef pass_methods[] = {
     {"update", (PyCFunction)(void (*)(void))pass_update, METH_VARARGS | METH_KEYWORDS,
@@ -368,7 +343,7 @@ static PyObject *smoother_update(SmootherObject *self, PyObject *args, PyObject 
     int sf, sb, dead = 0;
     unsigned int flags = 0;
     uint32_t status;
-    BUSY_CHECK(self, NULL);
+    NB_PY_READY(self, NULL, "object");
     if (!PyArg_ParseTupleAndKeywords(args, kwargs, "OOiOOi|Ip:update", kwlist, &oqf, &opf, &sf, &oqb, &opb, &sb,
                                      &flags, &dead))
         return NULL;
@@ -387,7 +362,7 @@ static PyObject *smoother_batch(SmootherObject *self, PyObject *args, PyObject *
     buf_t b[NB];
     int ok = 0;
     Py_ssize_t n;
-    BUSY_CHECK(self, NULL);
+    NB_PY_READY(self, NULL, "object");
     memset(b, 0, sizeof b);
     if (!PyArg_ParseTupleAndKeywords(args, kwargs, "OOOOOOOOOO:batch", kwlist, &o[QF], &o[PF], &o[SF], &o[QB],
                                      &o[PB], &o[SB], &o[FL], &o[DE], &o[OUT], &o[SO]))
@@ -435,20 +410,16 @@ done:
 
 static PyObject *smoother_state(SmootherObject *self, PyObject *unused) {
     (void)unused;
-    BUSY_CHECK(self, NULL);
-    return state_bytes(&self->st, sizeof self->st);
+    NB_PY_READY(self, NULL, "object");
+    return nb_py_state_bytes(&self->st, sizeof self->st);
 }
 
 static PyObject *smoother_restore(SmootherObject *self, PyObject *obj) {
-    BUSY_CHECK(self, NULL);
+    NB_PY_READY(self, NULL, "object");
     return state_restore(&self->st, sizeof self->st, obj, "Smoother");
 }
 
-static PyObject *smoother_sizeof_state(PyObject *cls, PyObject *unused) {
-    (void)cls;
-    (void)unused;
-    return PyLong_FromSize_t(sizeof(nb_smoother_state));
-}
+NB_PY_SIZEOF(smoother_sizeof_state, nb_smoother_state)
 
 static PyMethodDef smoother_methods[] = {
     {"update", (PyCFunction)(void (*)(void))smoother_update, METH_VARARGS | METH_KEYWORDS,

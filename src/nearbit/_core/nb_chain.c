@@ -107,6 +107,14 @@ static nb_real wrap_deg(nb_real a) {
 /* |w| in rpm, as the reference writes it: abs(w) * 60 / 2 pi */
 static nb_real rpm_of(nb_real w) { return nb_fabs(w) * NB_R(60.0) / NB_TWO_PI; }
 
+/* NB_STAGE_MARK(k): the end of stage k of nb_chain_step (0 screen (+ _usable, dt), 1 M8, 2 M3,
+ * 3 M2, 4 _mag_state, 5 KF1 (update + readers), 6 KF1's angles, 7 their sigma, 8 KF2, 9 KF3,
+ * 10 M7 + status + the row). A build may define it to time the stages (the firmware's per-stage
+ * build: firmware/fw_stages.h reads SysTick); otherwise the marks vanish. */
+#ifndef NB_STAGE_MARK
+#define NB_STAGE_MARK(id) ((void)0)
+#endif
+
 void nb_chain_step(nb_chain_state *st, const nb_chain_sample *in, nb_chain_row *out) {
     nb_real acc[3], mag[3], gyr[3], mag_c[3], mag_k1[3], acc_c[3], acc_a[3];
     nb_real corr[4], q[4], p3[9], vib[3], a4[4], sig[4];
@@ -148,18 +156,22 @@ void nb_chain_step(nb_chain_state *st, const nb_chain_sample *in, nb_chain_row *
     wz = gyr[2];
     /* every stage's batch: dt = t - t_prev, 0 on the first row */
     dt = nb_isfinite(st->t_prev) ? t - st->t_prev : 0.0;
+    NB_STAGE_MARK(0);
 
     /* M8, then no fluxgates for M2 and KF1 while a radial axis is dead */
     nb_m8_update(&st->m8, t, mag, wz, (nb_real)dt, gap, mag_c);
     valid = nb_m8_correction(&st->m8, corr);
     dead = nb_m8_dead(&st->m8) != 0;
     for (i = 0; i < 3; ++i) mag_k1[i] = dead ? NB_NAN : mag_c[i];
+    NB_STAGE_MARK(1);
     /* M3 (the first row's dt is not used: the tracker starts there), M2 */
     if (st->m3_active)
         nb_m3_step(&st->m3, acc, gyr, (nb_real)dt, acc_c);
     else
         for (i = 0; i < 3; ++i) acc_c[i] = acc[i];
+    NB_STAGE_MARK(2);
     nb_m2_step(&st->m2, acc_c, mag_k1, gyr, (nb_real)dt, acc_a);
+    NB_STAGE_MARK(3);
 
     /* PaperPipeline._mag_state */
     trusted = st->m8_off || valid || !(nb_isfinite(wz) && rpm_of(wz) >= st->min_rpm);
@@ -174,6 +186,7 @@ void nb_chain_step(nb_chain_state *st, const nb_chain_sample *in, nb_chain_row *
             for (i = 0; i < 4; ++i) st->corr_prev[i] = corr[i];
         }
     }
+    NB_STAGE_MARK(4);
 
     /* KF1 */
     if (reopen) nb_kf1_reopen(&st->kf1);
@@ -190,6 +203,7 @@ void nb_chain_step(nb_chain_state *st, const nb_chain_sample *in, nb_chain_row *
         for (i = 0; i < 9; ++i) p3[i] = NB_NAN;
         set_nan3(vib);
     }
+    NB_STAGE_MARK(5);
 
     /* _finish: KF1's angles and their sigma */
     nb_attitude_angles(q, st->m_n, a4);
@@ -197,7 +211,9 @@ void nb_chain_step(nb_chain_state *st, const nb_chain_sample *in, nb_chain_row *
     azi1 = a4[1];
     gtf1 = a4[2];
     mtf1 = a4[3];
+    NB_STAGE_MARK(6);
     nb_angle_sigmas(q, p3, st->m_n, NB_ANGLE_SIGMAS_EPS, st->tilt_floor, sig);
+    NB_STAGE_MARK(7);
 
     /* KF2 on a = g cos I - acc_z, at rest below rest_rpm with little vibration */
     a_ax = st->g * nb_cos(inc1) - acc_c[2];
@@ -210,6 +226,7 @@ void nb_chain_step(nb_chain_state *st, const nb_chain_sample *in, nb_chain_row *
     nb_kf2_step(&st->kf2, dt, a_ax, nb_isfinite(vib[2]) ? vib[2] : NB_R(1.0), in->md, rest, &md_est, &rop);
     if (nb_isfinite(in->md)) st->md_known_ever = 1;
     md_out = st->md_known_ever ? md_est : NB_NAN;
+    NB_STAGE_MARK(8);
 
     /* KF3 on stations (rows without a heading give none and keep KF1's inclination) */
     no_heading = k1 == NB_KF1_NO_HEADING;
@@ -220,6 +237,7 @@ void nb_chain_step(nb_chain_state *st, const nb_chain_sample *in, nb_chain_row *
         nb_stations_step(&st->stations, t, md_out, no_heading ? NB_NAN : inc1, azi1, sig[0], sig[1], &inc3, &azi3);
         if (no_heading) inc3 = inc1;
     }
+    NB_STAGE_MARK(9);
 
     /* M7 */
     nb_toolface_update(&st->toolface, inc3, nb_mod(azi3 - st->declination, NB_TWO_PI), mtf1, gtf1, sig[0], &gtf,
@@ -263,4 +281,5 @@ void nb_chain_step(nb_chain_state *st, const nb_chain_sample *in, nb_chain_row *
     out->status = status;
     out->flags = flags;
     st->t_prev = t;
+    NB_STAGE_MARK(10);
 }

@@ -483,6 +483,11 @@ def test_settings_defaults_match_the_c_header():
     body = text.split("} nb_kf1_settings;")[0].split("typedef struct {")[1]
     names = [line.split("double", 1)[1].split(";")[0].strip() for line in body.splitlines() if "double " in line]
     assert names == [f.name for f in fields(d)]
+    # the one list every binding reads the settings by (NB_KF1_SETTINGS_FIELDS) is the struct's
+    xs = text.split("#define NB_KF1_SETTINGS_FIELDS(X)", 1)[1].split("\n\n", 1)[0]
+    import re
+
+    assert re.findall(r"X\((\w+)\)", xs) == names
 
 
 def test_pure_python_switch(monkeypatch):

@@ -76,21 +76,8 @@ static const field_t t_rotation[] = {F("offset_m", K_SKIP, m3.offset_m),
                                      F("rate_tracker_tc_s", K_REAL, m3.rate_tracker_tc_s), END};
 static const field_t t_assist[] = {F("form", K_M2_FORM, m2.form), F("gain", K_REAL, m2.gain),
                                    F("paper_min_ut", K_REAL, m2.paper_min_ut), END};
-static const field_t t_kf1[] = {
-    F("gyro_noise_dps", K_DOUBLE, kf1.gyro_noise_dps), F("gyro_bias_dps", K_DOUBLE, kf1.gyro_bias_dps),
-    F("gyro_bias_walk_dps_per_sqrt_s", K_DOUBLE, kf1.gyro_bias_walk_dps_per_sqrt_s),
-    F("accel_noise_ms2", K_DOUBLE, kf1.accel_noise_ms2), F("mag_noise_ut", K_DOUBLE, kf1.mag_noise_ut),
-    F("vibration_tc_s", K_DOUBLE, kf1.vibration_tc_s), F("align_s", K_DOUBLE, kf1.align_s),
-    F("align_wait_s", K_DOUBLE, kf1.align_wait_s), F("gate_sigma", K_DOUBLE, kf1.gate_sigma),
-    F("reopen_deg", K_DOUBLE, kf1.reopen_deg), F("axial_mag_bias_ut", K_DOUBLE, kf1.axial_mag_bias_ut),
-    F("rephase_deg", K_DOUBLE, kf1.rephase_deg), F("align_target_deg", K_DOUBLE, kf1.align_target_deg),
-    F("align_max_s", K_DOUBLE, kf1.align_max_s), F("mag_total_tol_ut", K_DOUBLE, kf1.mag_total_tol_ut),
-    F("mag_dip_tol_deg", K_DOUBLE, kf1.mag_dip_tol_deg), F("mag_gate_sigma", K_DOUBLE, kf1.mag_gate_sigma),
-    F("mag_test_tc_s", K_DOUBLE, kf1.mag_test_tc_s), F("mag_return_s", K_DOUBLE, kf1.mag_return_s),
-    F("mag_reacquire_s", K_DOUBLE, kf1.mag_reacquire_s), F("axial_refit_s", K_DOUBLE, kf1.axial_refit_s),
-    F("axial_bias_min_obs", K_DOUBLE, kf1.axial_bias_min_obs),
-    F("mag_dip_sigma_deg", K_DOUBLE, kf1.mag_dip_sigma_deg),
-    F("mag_sharpens_inclination", K_DOUBLE, kf1.mag_sharpens_inclination), END};
+#define NB_CHAIN_KF1(f) F(#f, K_DOUBLE, kf1.f),
+static const field_t t_kf1[] = {NB_KF1_SETTINGS_FIELDS(NB_CHAIN_KF1) END};
 static const field_t t_kf2[] = {
     {"accel_sigma_ms2", K_OPT_REAL, offsetof(nb_chain_settings, kf2.accel_sigma_ms2),
      offsetof(nb_chain_settings, kf2.have_accel_sigma)},

@@ -46,13 +46,9 @@ static const char *attr_names[A_COUNT] = {
     "_sum_ga", "_sum_gga", "_n_ga", "heading_known", "_t_heading_since"};
 static PyObject *attr[A_COUNT];
 
-#define N_SETTINGS 24
-static const char *setting_names[N_SETTINGS] = {
-    "gyro_noise_dps", "gyro_bias_dps", "gyro_bias_walk_dps_per_sqrt_s", "accel_noise_ms2",
-    "mag_noise_ut", "vibration_tc_s", "align_s", "align_wait_s", "gate_sigma", "reopen_deg",
-    "axial_mag_bias_ut", "rephase_deg", "align_target_deg", "align_max_s", "mag_total_tol_ut",
-    "mag_dip_tol_deg", "mag_gate_sigma", "mag_test_tc_s", "mag_return_s", "mag_reacquire_s", "axial_refit_s",
-    "axial_bias_min_obs", "mag_dip_sigma_deg", "mag_sharpens_inclination"};
+#define NB_KF1_NAME(f) #f,
+static const char *setting_names[] = {NB_KF1_SETTINGS_FIELDS(NB_KF1_NAME)};
+#define N_SETTINGS ((int)(sizeof setting_names / sizeof setting_names[0]))
 static PyObject *setting_attr[N_SETTINGS];
 
 /* ------------------------------------------------------------------ buffers */
@@ -155,20 +151,8 @@ static int set_int64(PyObject *obj, int a, int64_t x) {
 }
 
 /* ------------------------------------------------------------------ state <-> object */
-static const size_t setting_offset[N_SETTINGS] = {
-    offsetof(nb_kf1_settings, gyro_noise_dps), offsetof(nb_kf1_settings, gyro_bias_dps),
-    offsetof(nb_kf1_settings, gyro_bias_walk_dps_per_sqrt_s), offsetof(nb_kf1_settings, accel_noise_ms2),
-    offsetof(nb_kf1_settings, mag_noise_ut), offsetof(nb_kf1_settings, vibration_tc_s),
-    offsetof(nb_kf1_settings, align_s), offsetof(nb_kf1_settings, align_wait_s),
-    offsetof(nb_kf1_settings, gate_sigma), offsetof(nb_kf1_settings, reopen_deg),
-    offsetof(nb_kf1_settings, axial_mag_bias_ut), offsetof(nb_kf1_settings, rephase_deg),
-    offsetof(nb_kf1_settings, align_target_deg), offsetof(nb_kf1_settings, align_max_s),
-    offsetof(nb_kf1_settings, mag_total_tol_ut), offsetof(nb_kf1_settings, mag_dip_tol_deg),
-    offsetof(nb_kf1_settings, mag_gate_sigma), offsetof(nb_kf1_settings, mag_test_tc_s),
-    offsetof(nb_kf1_settings, mag_return_s), offsetof(nb_kf1_settings, mag_reacquire_s),
-    offsetof(nb_kf1_settings, axial_refit_s),
-    offsetof(nb_kf1_settings, axial_bias_min_obs), offsetof(nb_kf1_settings, mag_dip_sigma_deg),
-    offsetof(nb_kf1_settings, mag_sharpens_inclination)};
+#define NB_KF1_OFFSET(f) offsetof(nb_kf1_settings, f),
+static const size_t setting_offset[] = {NB_KF1_SETTINGS_FIELDS(NB_KF1_OFFSET)};
 
 static int load_state(PyObject *ekf, nb_kf1_state *st) {
     PyObject *s, *v;

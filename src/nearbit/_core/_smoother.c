@@ -116,26 +116,11 @@ static PyObject *state_restore(void *st, size_t size, PyObject *obj, const char 
 }
 
 /* ------------------------------------------------------------------ Pass */
-#define N_KF1 24
-static const char *const kf1_names[N_KF1] = {
-    "gyro_noise_dps", "gyro_bias_dps", "gyro_bias_walk_dps_per_sqrt_s", "accel_noise_ms2",
-    "mag_noise_ut", "vibration_tc_s", "align_s", "align_wait_s", "gate_sigma", "reopen_deg",
-    "axial_mag_bias_ut", "rephase_deg", "align_target_deg", "align_max_s", "mag_total_tol_ut",
-    "mag_dip_tol_deg", "mag_gate_sigma", "mag_test_tc_s", "mag_return_s", "mag_reacquire_s", "axial_refit_s",
-    "axial_bias_min_obs", "mag_dip_sigma_deg", "mag_sharpens_inclination"};
-static const size_t kf1_off[N_KF1] = {
-    offsetof(nb_kf1_settings, gyro_noise_dps), offsetof(nb_kf1_settings, gyro_bias_dps),
-    offsetof(nb_kf1_settings, gyro_bias_walk_dps_per_sqrt_s), offsetof(nb_kf1_settings, accel_noise_ms2),
-    offsetof(nb_kf1_settings, mag_noise_ut), offsetof(nb_kf1_settings, vibration_tc_s),
-    offsetof(nb_kf1_settings, align_s), offsetof(nb_kf1_settings, align_wait_s),
-    offsetof(nb_kf1_settings, gate_sigma), offsetof(nb_kf1_settings, reopen_deg),
-    offsetof(nb_kf1_settings, axial_mag_bias_ut), offsetof(nb_kf1_settings, rephase_deg),
-    offsetof(nb_kf1_settings, align_target_deg), offsetof(nb_kf1_settings, align_max_s),
-    offsetof(nb_kf1_settings, mag_total_tol_ut), offsetof(nb_kf1_settings, mag_dip_tol_deg),
-    offsetof(nb_kf1_settings, mag_gate_sigma), offsetof(nb_kf1_settings, mag_test_tc_s),
-    offsetof(nb_kf1_settings, mag_return_s), offsetof(nb_kf1_settings, mag_reacquire_s),
-    offsetof(nb_kf1_settings, axial_refit_s), offsetof(nb_kf1_settings, axial_bias_min_obs),
-    offsetof(nb_kf1_settings, mag_dip_sigma_deg), offsetof(nb_kf1_settings, mag_sharpens_inclination)};
+#define NB_KF1_NAME(f) #f,
+static const char *const kf1_names[] = {NB_KF1_SETTINGS_FIELDS(NB_KF1_NAME)};
+#define NB_KF1_OFFSET(f) offsetof(nb_kf1_settings, f),
+static const size_t kf1_off[] = {NB_KF1_SETTINGS_FIELDS(NB_KF1_OFFSET)};
+#define N_KF1 ((int)(sizeof kf1_off / sizeof kf1_off[0]))
 
 typedef struct {
     PyObject_HEAD

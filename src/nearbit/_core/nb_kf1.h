@@ -76,6 +76,15 @@ typedef struct {
     double mag_sharpens_inclination;      /* 0: the fluxgates never move inclination */
 } nb_kf1_settings;
 
+/* The settings' fields, in order, once for every binding that reads them by name:
+ * NB_KF1_SETTINGS_FIELDS(X) expands X(name) for each field of nb_kf1_settings. */
+#define NB_KF1_SETTINGS_FIELDS(X) \
+    X(gyro_noise_dps) X(gyro_bias_dps) X(gyro_bias_walk_dps_per_sqrt_s) X(accel_noise_ms2) \
+    X(mag_noise_ut) X(vibration_tc_s) X(align_s) X(align_wait_s) X(gate_sigma) X(reopen_deg) \
+    X(axial_mag_bias_ut) X(rephase_deg) X(align_target_deg) X(align_max_s) X(mag_total_tol_ut) \
+    X(mag_dip_tol_deg) X(mag_gate_sigma) X(mag_test_tc_s) X(mag_return_s) X(mag_reacquire_s) \
+    X(axial_refit_s) X(axial_bias_min_obs) X(mag_dip_sigma_deg) X(mag_sharpens_inclination)
+
 #define NB_KF1_SETTINGS_DEFAULT \
     {0.05, 0.2, 1e-4, 0.01, 0.3, 1.0, 2.0, 20.0, 4.0, 10.0, 0.0, 5.0, 3.0, 10.0, 0.3, 0.45, 4.0, 0.5, 1.0, 30.0, 5.0, \
      0.34, 0.15, 1.0}

@@ -3,7 +3,7 @@
  *
  * A multiplicative quaternion EKF with 8 error states (attitude 3, gyro bias 3, axial fluxgate
  * bias 1, reference dip 1): alignment by de-rotated averaging and TRIAD, exact exponential
- * propagation, Joseph updates (accelerometers, then fluxgates), on-the-fly vibration estimate
+ * propagation, Joseph updates (fluxgates, then accelerometers), on-the-fly vibration estimate
  * with shock gating, magnetic disturbance rejection (total field, dip and innovation tests;
  * heading re-acquisition), reopen, mag_trusted and gaps.
  * The Python class is the reference; this core follows it operation by operation and the

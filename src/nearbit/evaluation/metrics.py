@@ -106,7 +106,7 @@ def format_table(stats: dict, title: str = "") -> str:
         lines.append(
             f"{a:<6}{s.n_scored:>9d}{s.n_missing:>9d}{s.max:>10.3f}{s.min:>10.4f}{s.mean:>10.3f}"
             f"{s.variance:>11.4f}{s.rms:>10.3f}{s.p95:>10.3f}")
-    lines.append("(degrees; max/min/mean of |error|, variance of the signed error)")
+    lines.append("(degrees; max/min/mean of |error|; variance of the signed error in deg²)")
     return "\n".join(lines)
 
 

@@ -10,10 +10,12 @@ import subprocess
 import sys
 from pathlib import Path
 
+import numpy as np
 import pytest
 
 from nearbit.sim import scenario_from_dict, simulate
 from nearbit.streams import write_stream
+from nearbit.streams.stream import FLAG_GAP, FLAG_SATURATED, SensorStream
 
 #: a rotating, ramping, wobbling run with no vibration, noise, offset or interference;
 #: the reference field is not a round one and the declination is non-zero on purpose
@@ -146,3 +148,73 @@ def short_sensors_csv(tmp_path_factory):
     path = tmp_path_factory.mktemp("short") / "sensors.csv"
     write_stream(stream, path)
     return path
+
+
+#: the accelerometers' offset of XCHECK (m)
+XCHECK_OFFSET = (0.012, -0.004)
+#: a run for the cross-checks of the compiled cores against the Python reference
+#: (tests/test_core_chain.py, test_core_smoother.py): interference, stops, stick-slip, a
+#: change of attitude, shocks, a known depth on every row
+XCHECK = {
+    "name": "core-xcheck",
+    "sample_rate_hz": 100.0,
+    "seed": 21,
+    "md_channel": "all",
+    "field": {"total_ut": 49.1, "dip_deg": 61.0, "declination_deg": -4.5, "latitude_deg": 50.0},
+    "initial": {"inclination_deg": 28.0, "azimuth_deg": 355.0, "toolface_deg": 40.0},
+    "sensors": {"accel": {"noise_ms2": 0.02, "offset_m": list(XCHECK_OFFSET)},
+                "mag": {"noise_ut": 0.1, "hard_iron_ut": [2.0, -1.5, 0.0],
+                        "soft_iron": [[1.05, 0.0, 0.0], [0.0, 0.96, 0.0], [0.0, 0.0, 1.0]]},
+                "gyro": {"noise_dps": 0.05, "bias_dps": [0.05, -0.05, 0.1]}},
+    "segment": [
+        {"duration_s": 12.0, "rpm": 60.0, "rpm_ramp_s": 1.0, "vibration_g": [0.5, 0.5, 0.2]},
+        {"duration_s": 3.0, "static": True, "rpm_ramp_s": 0.5},
+        {"duration_s": 10.0, "rpm": 90.0, "stick_slip": 0.3, "inclination_deg": 40.0, "azimuth_deg": 10.0,
+         "ramp_s": 6.0, "vibration_g": [1.0, 1.0, 0.3], "shock_rate_hz": 1.0, "shock_g": 8.0},
+        {"duration_s": 5.0, "rpm": 60.0},
+    ],
+}
+
+
+def xcheck_stream(**overrides):
+    """XCHECK simulated, with top-level keys of the scenario replaced."""
+    d = copy.deepcopy(XCHECK)
+    d.update(overrides)
+    return simulate(scenario_from_dict(d, "<core-xcheck>"))[0]
+
+
+def replace_stream(stream, **kw):
+    """The stream with some of its arrays or its reference replaced."""
+    args = dict(time=stream.time, acc=stream.acc, mag=stream.mag, gyr=stream.gyr, md=stream.md,
+                flags=stream.flags, reference=stream.reference)
+    args.update(kw)
+    return SensorStream(**args)
+
+
+def dirty_stream(stream):
+    """NaN rows (unflagged, as a stream built in memory), saturated rows, gaps, gross errors of
+    each sensor, a late md channel."""
+    acc, mag, gyr = stream.acc.copy(), stream.mag.copy(), stream.gyr.copy()
+    flags = stream.flags.copy()
+    n = len(stream)
+    acc[300, 1] = np.nan           # NaN accelerometer (unflagged: the screen flags it)
+    mag[1200:1203, 0] = np.nan     # NaN fluxgates while rotating
+    gyr[1500, 2] = np.inf          # an infinite gyro reading
+    gyr[1501] = np.nan
+    flags[900:905] |= FLAG_SATURATED
+    acc[1700] = (700.0, 0.0, 0.0)  # gross: beyond 60 g
+    mag[1800] = 0.0                # gross: a dead fluxgate triad
+    mag[1801] = (300.0, 1.0, 1.0)  # gross: beyond 4 F
+    gyr[1900, 0] = 80.0            # gross: beyond 60 rad/s
+    acc[2000] = 0.0                # gross: all zero
+    keep = np.ones(n, bool)
+    keep[2200:2260] = False        # a gap of 0.6 s
+    keep[2600:2603] = False
+    flags[2260] |= FLAG_GAP
+    flags[2603] |= FLAG_GAP
+    md = stream.md.copy()
+    md[:1000] = np.nan             # the depth known late
+    s = replace_stream(stream, acc=acc, mag=mag, gyr=gyr, md=md, flags=flags)
+    idx = np.flatnonzero(keep)
+    return replace_stream(s, time=s.time[idx], acc=s.acc[idx], mag=s.mag[idx], gyr=s.gyr[idx], md=s.md[idx],
+                    flags=s.flags[idx])

@@ -21,7 +21,6 @@ Skipped when the extension was not built; the standalone C checks need gcc on PA
 """
 from __future__ import annotations
 
-import copy
 import importlib.util
 import shutil
 import subprocess
@@ -35,9 +34,10 @@ import nearbit
 from nearbit.api import _clean
 from nearbit.fusion import pipeline as pl
 from nearbit.fusion.pipeline import PaperPipeline, PaperSettings
-from nearbit.sim import scenario_from_dict, simulate
+from nearbit.sim import simulate
 from nearbit.sim.scenario import load_scenario
-from nearbit.streams.stream import FLAG_GAP, FLAG_SATURATED, SensorStream
+
+from conftest import XCHECK, dirty_stream, replace_stream, xcheck_stream
 
 try:
     from nearbit._core import _angles, _chain, chain_status_strings
@@ -122,82 +122,19 @@ def shipped():
     return {name: simulate(load_scenario(name), duration_s=DURATION[name])[0] for name in SCENARIOS}
 
 
-BASE = {
-    "name": "chain-xcheck",
-    "sample_rate_hz": 100.0,
-    "seed": 21,
-    "md_channel": "all",
-    "field": {"total_ut": 49.1, "dip_deg": 61.0, "declination_deg": -4.5, "latitude_deg": 50.0},
-    "initial": {"inclination_deg": 28.0, "azimuth_deg": 355.0, "toolface_deg": 40.0},
-    "sensors": {"accel": {"noise_ms2": 0.02, "offset_m": list(OFFSET)},
-                "mag": {"noise_ut": 0.1, "hard_iron_ut": [2.0, -1.5, 0.0],
-                        "soft_iron": [[1.05, 0.0, 0.0], [0.0, 0.96, 0.0], [0.0, 0.0, 1.0]]},
-                "gyro": {"noise_dps": 0.05, "bias_dps": [0.05, -0.05, 0.1]}},
-    "segment": [
-        {"duration_s": 12.0, "rpm": 60.0, "rpm_ramp_s": 1.0, "vibration_g": [0.5, 0.5, 0.2]},
-        {"duration_s": 3.0, "static": True, "rpm_ramp_s": 0.5},
-        {"duration_s": 10.0, "rpm": 90.0, "stick_slip": 0.3, "inclination_deg": 40.0, "azimuth_deg": 10.0,
-         "ramp_s": 6.0, "vibration_g": [1.0, 1.0, 0.3], "shock_rate_hz": 1.0, "shock_g": 8.0},
-        {"duration_s": 5.0, "rpm": 60.0},
-    ],
-}
-
-
-def _base_stream(**overrides):
-    d = copy.deepcopy(BASE)
-    d.update(overrides)
-    return simulate(scenario_from_dict(d, "<chain-xcheck>"))[0]
-
-
-def _replace(stream, **kw):
-    args = dict(time=stream.time, acc=stream.acc, mag=stream.mag, gyr=stream.gyr, md=stream.md,
-                flags=stream.flags, reference=stream.reference)
-    args.update(kw)
-    return SensorStream(**args)
-
-
-def _dirty(stream):
-    """NaN rows (unflagged, as a stream built in memory), saturated rows, gaps, gross errors of
-    each sensor, a late md channel."""
-    acc, mag, gyr = stream.acc.copy(), stream.mag.copy(), stream.gyr.copy()
-    flags = stream.flags.copy()
-    n = len(stream)
-    acc[300, 1] = np.nan           # NaN accelerometer (unflagged: the screen flags it)
-    mag[1200:1203, 0] = np.nan     # NaN fluxgates while rotating
-    gyr[1500, 2] = np.inf          # an infinite gyro reading
-    gyr[1501] = np.nan
-    flags[900:905] |= FLAG_SATURATED
-    acc[1700] = (700.0, 0.0, 0.0)  # gross: beyond 60 g
-    mag[1800] = 0.0                # gross: a dead fluxgate triad
-    mag[1801] = (300.0, 1.0, 1.0)  # gross: beyond 4 F
-    gyr[1900, 0] = 80.0            # gross: beyond 60 rad/s
-    acc[2000] = 0.0                # gross: all zero
-    keep = np.ones(n, bool)
-    keep[2200:2260] = False        # a gap of 0.6 s
-    keep[2600:2603] = False
-    flags[2260] |= FLAG_GAP
-    flags[2603] |= FLAG_GAP
-    md = stream.md.copy()
-    md[:1000] = np.nan             # the depth known late
-    s = _replace(stream, acc=acc, mag=mag, gyr=gyr, md=md, flags=flags)
-    idx = np.flatnonzero(keep)
-    return _replace(s, time=s.time[idx], acc=s.acc[idx], mag=s.mag[idx], gyr=s.gyr[idx], md=s.md[idx],
-                    flags=s.flags[idx])
-
-
 @pytest.fixture(scope="module")
 def dirty():
-    return _dirty(_base_stream())
+    return dirty_stream(xcheck_stream())
 
 
 @pytest.fixture(scope="module")
 def no_fluxgate():
     """No usable fluxgate for the first 32 s (a dead x axis: M8 finds it, KF1 gets no fluxgates
     and aligns on gravity alone after align_wait_s: 'no_heading'), then the axis lives."""
-    s = _base_stream(segment=BASE["segment"] + [{"duration_s": 15.0, "rpm": 50.0}])
+    s = xcheck_stream(segment=XCHECK["segment"] + [{"duration_s": 15.0, "rpm": 50.0}])
     mag = s.mag.copy()
     mag[s.time < 32.0, 0] = 7.5
-    return _replace(s, mag=mag, md=None)
+    return replace_stream(s, mag=mag, md=None)
 
 
 # ------------------------------------------------------------------ parity
@@ -271,7 +208,7 @@ def test_reference_dip_sigma_and_no_offset(shipped):
     ref_field = stream.reference
     import dataclasses
 
-    stream2 = _replace(stream, reference=dataclasses.replace(ref_field, dip_sigma_deg=0.0))
+    stream2 = replace_stream(stream, reference=dataclasses.replace(ref_field, dip_sigma_deg=0.0))
     s = _settings("nearbit")
     _assert_match(_reference(stream2, s, offset=(0.0, 0.0)), _chain_cols(stream2, s, offset=(0.0, 0.0))[0], "dip σ",
                   False)

@@ -24,7 +24,6 @@ Skipped when the extension was not built; the standalone C checks need gcc on PA
 """
 from __future__ import annotations
 
-import copy
 import shutil
 import subprocess
 from pathlib import Path
@@ -36,9 +35,11 @@ import nearbit
 from nearbit import api
 from nearbit.fusion import smoother as sm
 from nearbit.fusion.pipeline import PaperPipeline, PaperSettings
-from nearbit.sim import scenario_from_dict, simulate
+from nearbit.sim import simulate
 from nearbit.sim.scenario import load_scenario
-from nearbit.streams.stream import FLAG_GAP, FLAG_SATURATED, SensorStream
+from nearbit.streams.stream import FLAG_GAP
+
+from conftest import XCHECK, dirty_stream, replace_stream, xcheck_stream
 
 try:
     from nearbit._core import _smoother
@@ -112,86 +113,26 @@ def shipped():
     return {name: simulate(load_scenario(name), duration_s=25.0)[0] for name in SCENARIOS}
 
 
-BASE = {
-    "name": "smoother-xcheck",
-    "sample_rate_hz": 100.0,
-    "seed": 23,
-    "md_channel": "all",
-    "field": {"total_ut": 49.1, "dip_deg": 61.0, "declination_deg": -4.5, "latitude_deg": 50.0},
-    "initial": {"inclination_deg": 28.0, "azimuth_deg": 355.0, "toolface_deg": 40.0},
-    "sensors": {"accel": {"noise_ms2": 0.02, "offset_m": list(OFFSET)},
-                "mag": {"noise_ut": 0.1, "hard_iron_ut": [2.0, -1.5, 0.0],
-                        "soft_iron": [[1.05, 0.0, 0.0], [0.0, 0.96, 0.0], [0.0, 0.0, 1.0]]},
-                "gyro": {"noise_dps": 0.05, "bias_dps": [0.05, -0.05, 0.1]}},
-    "segment": [
-        {"duration_s": 10.0, "rpm": 60.0, "rpm_ramp_s": 1.0, "vibration_g": [0.5, 0.5, 0.2]},
-        {"duration_s": 3.0, "static": True, "rpm_ramp_s": 0.5},
-        {"duration_s": 8.0, "rpm": 90.0, "stick_slip": 0.3, "inclination_deg": 40.0, "azimuth_deg": 10.0,
-         "ramp_s": 5.0, "vibration_g": [1.0, 1.0, 0.3], "shock_rate_hz": 1.0, "shock_g": 8.0},
-        {"duration_s": 5.0, "rpm": 60.0},
-    ],
-}
-
-
-def _base_stream(**overrides):
-    d = copy.deepcopy(BASE)
-    d.update(overrides)
-    return simulate(scenario_from_dict(d, "<smoother-xcheck>"))[0]
-
-
-def _replace(stream, **kw):
-    args = dict(time=stream.time, acc=stream.acc, mag=stream.mag, gyr=stream.gyr, md=stream.md,
-                flags=stream.flags, reference=stream.reference)
-    args.update(kw)
-    return SensorStream(**args)
-
-
-def _dirty(stream):
-    """NaN rows, saturated rows, gaps, gross errors of each sensor, a late md channel."""
-    acc, mag, gyr = stream.acc.copy(), stream.mag.copy(), stream.gyr.copy()
-    flags = stream.flags.copy()
-    n = len(stream)
-    acc[300, 1] = np.nan
-    mag[1200:1203, 0] = np.nan
-    gyr[1500, 2] = np.inf
-    gyr[1501] = np.nan
-    flags[900:905] |= FLAG_SATURATED
-    acc[1700] = (700.0, 0.0, 0.0)
-    mag[1800] = 0.0
-    gyr[1900, 0] = 80.0
-    keep = np.ones(n, bool)
-    keep[2000:2060] = False  # a gap of 0.6 s
-    keep[2400:2403] = False
-    flags[2060] |= FLAG_GAP
-    flags[2403] |= FLAG_GAP
-    md = stream.md.copy()
-    md[:1000] = np.nan
-    s = _replace(stream, acc=acc, mag=mag, gyr=gyr, md=md, flags=flags)
-    idx = np.flatnonzero(keep)
-    return _replace(s, time=s.time[idx], acc=s.acc[idx], mag=s.mag[idx], gyr=s.gyr[idx], md=s.md[idx],
-                    flags=s.flags[idx])
-
-
 @pytest.fixture(scope="module")
 def dirty():
-    return _dirty(_base_stream())
+    return dirty_stream(xcheck_stream())
 
 
 @pytest.fixture(scope="module")
 def no_fluxgate():
     """No usable fluxgate for the first 30 s (a dead x axis), then the axis lives."""
-    s = _base_stream(segment=BASE["segment"] + [{"duration_s": 12.0, "rpm": 50.0}])
+    s = xcheck_stream(segment=XCHECK["segment"] + [{"duration_s": 12.0, "rpm": 50.0}])
     mag = s.mag.copy()
     mag[s.time < 30.0, 0] = 7.5
-    return _replace(s, mag=mag, md=None)
+    return replace_stream(s, mag=mag, md=None)
 
 
 @pytest.fixture(scope="module")
 def dead_later():
-    s = _base_stream()
+    s = xcheck_stream()
     mag = s.mag.copy()
     mag[1500:, 1] = -3.0
-    return _replace(s, mag=mag)
+    return replace_stream(s, mag=mag)
 
 
 # ------------------------------------------------------------------ the offline method
@@ -204,10 +145,10 @@ def test_shipped_scenarios_match_the_reference(shipped, name):
 @pytest.mark.parametrize("case", ["dirty", "no_fluxgate", "dead_later", "dead_always"])
 def test_dirty_streams_match_the_reference(dirty, no_fluxgate, dead_later, case):
     if case == "dead_always":
-        s = _base_stream()
+        s = xcheck_stream()
         mag = s.mag.copy()
         mag[:, 0] = 7.5
-        stream = _replace(s, mag=mag, md=None)
+        stream = replace_stream(s, mag=mag, md=None)
     else:
         stream = {"dirty": dirty, "no_fluxgate": no_fluxgate, "dead_later": dead_later}[case]
     ref = _run(stream, compiled=False)
@@ -236,7 +177,7 @@ def test_fully_python_reference(dirty):
 
 def test_near_vertical_and_along_field_rows():
     # near vertical (no azimuth, no GTF), then the tool axis along the field (no MTF)
-    stream = _base_stream(initial={"inclination_deg": 0.4, "azimuth_deg": 0.0, "toolface_deg": 40.0},
+    stream = xcheck_stream(initial={"inclination_deg": 0.4, "azimuth_deg": 0.0, "toolface_deg": 40.0},
                           segment=[{"duration_s": 8.0, "rpm": 60.0},
                                    {"duration_s": 8.0, "rpm": 60.0, "inclination_deg": 29.0, "azimuth_deg": 175.5,
                                     "ramp_s": 4.0}])
@@ -250,7 +191,7 @@ def test_near_vertical_and_along_field_rows():
 # ------------------------------------------------------------------ pieces
 def test_reopen_rows_equal_mag_state():
     rng = np.random.default_rng(5)
-    ref = api._clean(_base_stream(), _base_stream().reference).reference
+    ref = api._clean(xcheck_stream(), xcheck_stream().reference).reference
     n = 3000
     corr = np.repeat(rng.normal(0.0, 1.0, (60, 4)) * [2.0, 2.0, 0.02, 0.02] + [0, 0, 1, 1], 50, axis=0)
     corr[1000:1100] += 1e-3  # small changes: below the threshold

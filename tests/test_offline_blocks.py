@@ -86,11 +86,15 @@ def test_a_dead_fluxgate_axis_is_carried_across_blocks(dead_from):
 
 def test_the_api_streams_every_method_in_blocks():
     stream = _stream(seed=5)
+    stream.mag[700] = [400.0, 0.0, 0.0]  # a gross error: screened once, flagged 'outlier' alone
+    stream.acc[701, 0] = np.nan
     ref = stream.reference
     for method in ("nearbit-offline", "nearbit", "direct"):
         whole = api.process(stream, method=method, reference=ref)
         pieces = list(api.process_blocks(_blocks(stream, [333]), method=method, reference=ref))
         _same(whole, concat_results(pieces))
+        assert whole.status[700] == "outlier" or whole.status[700].startswith("outlier+"), whole.status[700]
+        assert "nan_reading" in whole.status[701]
 
 
 def test_spill_goes_to_disk_and_is_removed(tmp_path, monkeypatch):

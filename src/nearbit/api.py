@@ -44,12 +44,14 @@ def process_blocks(blocks, method: str = DEFAULT_METHOD, reference: Optional[Ref
     blocks (the backward pass over state spilled to a temporary folder)."""
     if reference is None:
         raise ValueError("a reference field is needed (total field, dip, declination)")
-    pieces = (_clean(p, reference) for b in blocks for p in _pieces(b, PIECE_ROWS))
+    pieces = (p for b in blocks for p in _pieces(b, PIECE_ROWS))
     if method == "nearbit-offline":
         from .fusion.smoother import process_offline_blocks
 
         settings = _settings(method, config)
-        return process_offline_blocks(pieces, reference, accel_offset_m, settings)
+        return process_offline_blocks((_clean(p, reference) for p in pieces), reference, accel_offset_m, settings)
+    # the processor screens each piece itself (once: a second screen would also flag the
+    # triads the first set to NaN as NaN readings)
     runner = StreamProcessor(method, reference, accel_offset_m, config)
     return (runner.process(p) for p in pieces)
 

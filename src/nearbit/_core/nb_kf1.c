@@ -50,6 +50,25 @@ static int finite3(const nb_real v[3]) { return isfinite(v[0]) && isfinite(v[1])
 
 /* out = init (NULL: 0) + sum_t coef[t] rows[t], over NX-vectors, the terms in order (out may
  * be init; the rows are read before out is written) */
+#if defined(__SSE2__) || defined(__ARM_NEON)
+/* with vector units (x86-64, AArch64) the loop over an array vectorises (the same operations
+ * per element, so the same results: about 1.5 % of the chain's time on x86-64) */
+static void lincomb(nb_real out[NX], const nb_real *init, int n, const nb_real *coef, const nb_real *const *rows) {
+    nb_real y[NX];
+    int t, k;
+    if (init) {
+        for (k = 0; k < NX; ++k) y[k] = init[k];
+    } else {
+        for (k = 0; k < NX; ++k) y[k] = NB_R(0.0);
+    }
+    for (t = 0; t < n; ++t) {
+        const nb_real a = coef[t], *r = rows[t];
+        for (k = 0; k < NX; ++k) y[k] += a * r[k];
+    }
+    for (k = 0; k < NX; ++k) out[k] = y[k];
+}
+#else
+/* scalar FPUs (the Cortex-M4F): eight named accumulators stay in registers */
 static void lincomb(nb_real out[NX], const nb_real *init, int n, const nb_real *coef, const nb_real *const *rows) {
     nb_real y0, y1, y2, y3, y4, y5, y6, y7;
     int t;
@@ -67,6 +86,7 @@ static void lincomb(nb_real out[NX], const nb_real *init, int n, const nb_real *
     out[0] = y0; out[1] = y1; out[2] = y2; out[3] = y3;
     out[4] = y4; out[5] = y5; out[6] = y6; out[7] = y7;
 }
+#endif
 
 /* ------------------------------------------------------------------ quaternions */
 /* _qmul: Hamilton product r = p (x) q (r may not alias p or q) */
@@ -819,8 +839,9 @@ static int accel_update(nb_kf1_state *st, const nb_real acc[3], const nb_real ac
     return 1;
 }
 
-/* _field_nav: the reference field with the dip error so far, and its dip derivative */
-static void field_nav(const nb_kf1_state *st, nb_real m_eff[3], nb_real dm[3]) {
+/* _field_nav: the reference field with the dip error so far, and its dip derivative; *hxy
+ * receives the reference's horizontal intensity hypot(m_n[0], m_n[1]) */
+static void field_nav(const nb_kf1_state *st, nb_real m_eff[3], nb_real dm[3], nb_real *hxy) {
     const nb_real *m = st->m_n;
     nb_real F = nb_sqrt(m[0] * m[0] + m[1] * m[1] + m[2] * m[2]);
     nb_real h = nb_hypot(m[0], m[1]);
@@ -829,6 +850,7 @@ static void field_nav(const nb_kf1_state *st, nb_real m_eff[3], nb_real dm[3]) {
         cd = m[0] / h;
         sd = m[1] / h;
     }
+    *hxy = h;
     dip = nb_atan2(m[2], h) + st->dip_error;
     c = nb_cos(dip);
     s = nb_sin(dip);
@@ -841,10 +863,11 @@ static void field_nav(const nb_kf1_state *st, nb_real m_eff[3], nb_real dm[3]) {
 }
 
 /* _mag_model: predicted fluxgate reading hm and its Jacobian rows H (3 x NX) at C_bn = c */
-static void mag_model(const nb_kf1_state *st, nb_real c[3][3], nb_real hm[3], nb_real H[NM][NX], nb_real m_eff[3]) {
+static void mag_model(const nb_kf1_state *st, nb_real c[3][3], nb_real hm[3], nb_real H[NM][NX], nb_real m_eff[3],
+                      nb_real *hxy) {
     nb_real dm[3], hm_field[3];
     int i, j;
-    field_nav(st, m_eff, dm);
+    field_nav(st, m_eff, dm, hxy);
     for (i = 0; i < 3; ++i) {
         hm_field[i] = c[0][i] * m_eff[0] + c[1][i] * m_eff[1] + c[2][i] * m_eff[2];
         hm[i] = hm_field[i];
@@ -890,7 +913,7 @@ static nb_real dip_sigma_of_tilt(const nb_kf1_state *st, const nb_real mh[3], co
  * filter's gravity) on every sample for mag_return_s, solve the heading from it; 1 when done */
 static int acquire_heading(nb_kf1_state *st, nb_time t, const nb_real mag[3]) {
     const nb_kf1_tuning *s = &st->s;
-    nb_real c[3][3], gb[3], mc[3], mh[3], m_eff[3], dm[3], proj[3][3], T[3][NX];
+    nb_real c[3][3], gb[3], mc[3], mh[3], m_eff[3], dm[3], hxy, proj[3][3], T[3][NX];
     nb_real F, nb, sin_dip, cos_dip, sig_tilt, sig_bz, ddip_db;
     int good = 0, i, j, k;
     dcm(st->q, c);
@@ -938,7 +961,7 @@ static int acquire_heading(nb_kf1_state *st, nb_time t, const nb_real mag[3]) {
             st->P[i][j] = T[i][j];
             st->P[j][i] = T[i][j];
         }
-    field_nav(st, m_eff, dm);
+    field_nav(st, m_eff, dm, &hxy);
     reacquire_heading(st, mc, m_eff);
     st->heading_known = 1;
     st->mag_avg[0] = st->mag_avg[1] = st->mag_avg[2] = NAN;
@@ -948,9 +971,9 @@ static int acquire_heading(nb_kf1_state *st, nb_time t, const nb_real mag[3]) {
 }
 
 /* _axial_observable: the tool axis lies out of the plane perpendicular to the magnetic
- * meridian by at least axial_bias_min_obs */
-static int axial_observable(const nb_kf1_state *st, nb_real c[3][3]) {
-    nb_real hn = py_max(nb_hypot(st->m_n[0], st->m_n[1]), NB_R(1e-12));
+ * meridian by at least axial_bias_min_obs (hxy: hypot(m_n[0], m_n[1]), from field_nav) */
+static int axial_observable(const nb_kf1_state *st, nb_real c[3][3], nb_real hxy) {
+    nb_real hn = py_max(hxy, NB_R(1e-12));
     nb_real hh0 = st->m_n[0] / hn, hh1 = st->m_n[1] / hn;
     nb_real dz = c[0][2] * -hh1 + c[1][2] * hh0; /* tool axis . magnetic east */
     return nb_sqrt(py_max(NB_R(1.0) - dz * dz, NB_R(0.0))) >= st->s.axial_bias_min_obs;
@@ -958,12 +981,12 @@ static int axial_observable(const nb_kf1_state *st, nb_real c[3][3]) {
 
 /* _axial_step: the axial-bias change that makes the low-passed field the reference (NaN: none) */
 static nb_real axial_step(const nb_kf1_state *st, const nb_real avg[3], nb_real c[3][3], nb_real F, nb_real tol_dip,
-                         const nb_real nu[3], nb_real S[NM][NM]) {
+                         const nb_real nu[3], nb_real S[NM][NM], nb_real hxy) {
     const nb_kf1_tuning *s = &st->s;
     nb_real h2, z_new, db, sin_dip, dip, v[NM], Sc[NM][NM], d2;
     int i, j;
     if (s->axial_mag_bias_ut <= NB_R(0.0)) return NAN;
-    if (!axial_observable(st, c)) return NAN;
+    if (!axial_observable(st, c, hxy)) return NAN;
     h2 = F * F - avg[0] * avg[0] - avg[1] * avg[1];
     if (!(h2 > NB_R(0.0))) return NAN;
     z_new = nb_copysign(nb_sqrt(h2), avg[2]);
@@ -988,9 +1011,9 @@ static nb_real axial_step(const nb_kf1_state *st, const nb_real avg[3], nb_real 
 
 /* _mag_check: 1 when the reading is the reference field (see the Python docstring); c, hm, H
  * then hold the linearisation at the current state, for mag_update, and when *lin, also
- * HP = H P and S = H P H^T + R there */
+ * HP = H P and S = H P H^T + R there; *hxy = hypot(m_n[0], m_n[1]) when it returns 1 */
 static int mag_check(nb_kf1_state *st, nb_time t, const nb_real mag[3], nb_real c[3][3], nb_real hm[3],
-                     nb_real H[NM][NX], nb_real HP[NM][NX], nb_real S[NM][NM], int *lin) {
+                     nb_real H[NM][NX], nb_real HP[NM][NX], nb_real S[NM][NM], nb_real *hxy, int *lin) {
     const nb_kf1_tuning *s = &st->s;
     nb_real gb[3], mc[3], mh[3], res[2], m_eff[3], Sw[NM][NM], nu[NM], sol[NM];
     nb_real F, nb, sin_dip, lam, cos_dip, sig_bz, sig_tilt, ddip_db, tol_b, tol_d, d2, db;
@@ -1026,7 +1049,7 @@ static int mag_check(nb_kf1_state *st, nb_time t, const nb_real mag[3], nb_real 
     tol_b = s->mag_total_tol_ut + NB_R(2.0) * nb_fabs(mh[2]) * sig_bz;
     tol_d = s->mag_dip_tol_deg * NB_DEG + NB_R(2.0) * (sig_tilt + ddip_db * sig_bz);
     qc_ok = nb_fabs(res[0]) <= tol_b && nb_fabs(res[1]) <= tol_d;
-    mag_model(st, c, hm, H, m_eff);
+    mag_model(st, c, hm, H, m_eff, hxy);
     {
         nb_real r2 = s->mag_noise_ut * s->mag_noise_ut, R3[NM];
         R3[0] = R3[1] = R3[2] = r2;
@@ -1049,10 +1072,10 @@ static int mag_check(nb_kf1_state *st, nb_time t, const nb_real mag[3], nb_real 
         st->t_inno_good = t;
         *lin = 0;
         dcm(st->q, c);
-        mag_model(st, c, hm, H, m_eff);
+        mag_model(st, c, hm, H, m_eff, hxy);
         return 1;
     }
-    db = qc_ok ? NAN : axial_step(st, avg, c, F, s->mag_dip_tol_deg * NB_DEG + NB_R(2.0) * sig_tilt, nu, S);
+    db = qc_ok ? NAN : axial_step(st, avg, c, F, s->mag_dip_tol_deg * NB_DEG + NB_R(2.0) * sig_tilt, nu, S, *hxy);
     if (!isfinite(db)) {
         st->t_axial_since = NB_TNAN;
         return 0;
@@ -1070,14 +1093,14 @@ static int mag_check(nb_kf1_state *st, nb_time t, const nb_real mag[3], nb_real 
     st->t_qc_bad = st->t_axial_since = NB_TNAN;
     st->t_inno_good = t;
     st->n_reacquired += 1;
-    mag_model(st, c, hm, H, m_eff); /* the new bias moves the predicted reading */
+    mag_model(st, c, hm, H, m_eff, hxy); /* the new bias moves the predicted reading */
     return 1;
 }
 
 /* _mag_update: fluxgate update of an accepted reading, linearised by mag_check (see the
  * Python docstring) */
 static void mag_update(nb_kf1_state *st, const nb_real mag[3], nb_real c[3][3], const nb_real hm[3],
-                       nb_real H[NM][NX], nb_real HP[NM][NX], nb_real S[NM][NM], int lin) {
+                       nb_real H[NM][NX], nb_real HP[NM][NX], nb_real S[NM][NM], nb_real hxy, int lin) {
     static const nb_real sin_vertical = NB_R(0.052335956242943835); /* sin 3 deg */
     nb_real gb[3], proj[3][3], u2[3] = {NB_R(0.0), NB_R(0.0), NB_R(0.0)};
     nb_real Rd[NM], z[NM], dx[NX], ci, si;
@@ -1103,7 +1126,7 @@ static void mag_update(nb_kf1_state *st, const nb_real mag[3], nb_real c[3][3], 
         Rd[i] = st->s.mag_noise_ut * st->s.mag_noise_ut;
         z[i] = mag[i] - hm[i];
     }
-    kalman(st, H, Rd, z, cols_mag, 5, nons_mag, 3, sharpens ? NULL : proj, axial_observable(st, c), lin ? HP : NULL, S,
+    kalman(st, H, Rd, z, cols_mag, 5, nons_mag, 3, sharpens ? NULL : proj, axial_observable(st, c, hxy), lin ? HP : NULL, S,
            dx);
     if (st->s.mag_sharpens_inclination != NB_R(0.0)) {
         rotate_by(st->q, dx[0], dx[1], dx[2]);
@@ -1135,9 +1158,10 @@ static int measure(nb_kf1_state *st, nb_time t, const nb_real acc[3], const nb_r
         /* the fluxgates' linearisation is dead before the accelerometers' update (the
          * firmware's stack) */
         nb_real c[3][3], hm[3], H[NM][NX], HP[NM][NX], S[NM][NM];
+        nb_real hxy;
         int lin;
-        if (mag_check(st, t, mag, c, hm, H, HP, S, &lin)) {
-            mag_update(st, mag, c, hm, H, HP, S, lin);
+        if (mag_check(st, t, mag, c, hm, H, HP, S, &hxy, &lin)) {
+            mag_update(st, mag, c, hm, H, HP, S, hxy, lin);
             status = NB_KF1_OK;
         } else {
             st->n_mag_rejected += 1;

@@ -268,12 +268,10 @@ def _offline_passes(blocks, reference, s_given, pipe, spill):
     md_known = []  # (time, md) of the first and last known depths
     prev_known = []  # per block: the last known (time, md) before it (None)
     carry = None
-    meta = None
+    starts = []  # per block: its first row's index in the whole stream
     for stream in blocks:
         if len(stream) == 0:
             continue
-        if meta is None:
-            meta = stream
         t = stream.time
         acc, mag, gyr = usable_readings(stream.acc, stream.mag, stream.gyr, stream.flags)
         mag_c, corr, valid = stages.magnetic.batch(t, mag, gyr[:, 2], (stream.flags & FLAG_GAP) != 0)
@@ -296,6 +294,7 @@ def _offline_passes(blocks, reference, s_given, pipe, spill):
                           ("corr", corr), ("valid", valid), ("dead", dead), ("flags", stream.flags),
                           ("md", np.full(len(t), np.nan) if md is None else md)):
             spill.put(n_blocks, name, arr)
+        starts.append(offset)
         n_blocks += 1
         offset += len(t)
     if n_blocks == 0:
@@ -329,11 +328,6 @@ def _offline_passes(blocks, reference, s_given, pipe, spill):
         b["gap"] = (b["flags"] & FLAG_GAP) != 0
         return b
 
-    starts = []
-    pos = 0
-    for k in range(n_blocks):
-        starts.append(pos)
-        pos += len(spill.get(k, "t"))
     # a change of the interference correction reopens KF1 as online (heading, toolface, the
     # axial bias, the disturbance tests); rows before the first fit already carry it
     for k in range(n_blocks):

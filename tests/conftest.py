@@ -6,6 +6,7 @@ modules that test them.
 from __future__ import annotations
 
 import copy
+import shutil
 import subprocess
 import sys
 from pathlib import Path
@@ -218,3 +219,12 @@ def dirty_stream(stream):
     idx = np.flatnonzero(keep)
     return replace_stream(s, time=s.time[idx], acc=s.acc[idx], mag=s.mag[idx], gyr=s.gyr[idx], md=s.md[idx],
                     flags=s.flags[idx])
+
+
+#: the compiled cores' sources, and the strict C99 flags every core must pass (double build;
+#: SINGLE added for the firmware's float build)
+CORE_DIR = Path(__import__("nearbit").__file__).resolve().parent / "_core"
+GCC = shutil.which("gcc")
+needs_gcc = pytest.mark.skipif(GCC is None, reason="no gcc on PATH")
+STRICT = ["-std=c99", "-Wall", "-Wextra", "-Werror", "-pedantic"]
+SINGLE = ["-DNB_SINGLE", "-Wdouble-promotion", "-Wfloat-conversion"]

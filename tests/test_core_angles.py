@@ -29,7 +29,6 @@ from __future__ import annotations
 import copy
 import shutil
 import subprocess
-from pathlib import Path
 
 import numpy as np
 import pytest
@@ -43,6 +42,7 @@ from nearbit.fusion.direct import REST_RATE_RAD_S, DirectSurvey, process_direct
 from nearbit.fusion.kf1 import UT_MIN_TRACE_RAD2, angle_sigmas
 from nearbit.sim import scenario_from_dict, simulate
 from nearbit.streams.stream import FLAG_NAN, FLAG_SATURATED, G_STANDARD
+from conftest import CORE_DIR, GCC, needs_gcc, SINGLE, STRICT
 
 try:
     from nearbit._core import _angles as A
@@ -50,7 +50,6 @@ except ImportError:  # not built (no compiler at install time)
     A = None
 
 needs_core = pytest.mark.skipif(A is None, reason="the compiled angles core (nearbit._core._angles) is not built")
-CORE_DIR = Path(nearbit.__file__).resolve().parent / "_core"
 
 ANGLE_ATOL = 1e-12  # rad; measured 9e-16
 SIG_RTOL = 1e-12    # relative to σ ...
@@ -656,10 +655,6 @@ def test_settings_defaults_match_the_c_header():
 
 
 # ------------------------------------------------------------------ the core as plain C
-GCC = shutil.which("gcc")
-needs_gcc = pytest.mark.skipif(GCC is None, reason="no gcc on PATH")
-STRICT = ["-std=c99", "-Wall", "-Wextra", "-Werror", "-pedantic"]
-SINGLE = ["-DNB_SINGLE", "-Wdouble-promotion", "-Wfloat-conversion"]
 
 DRIVER = r"""
 #include <stdio.h>

@@ -25,7 +25,6 @@ import importlib.util
 import shutil
 import subprocess
 import sysconfig
-from pathlib import Path
 
 import numpy as np
 import pytest
@@ -37,7 +36,7 @@ from nearbit.fusion.pipeline import PaperPipeline, PaperSettings
 from nearbit.sim import simulate
 from nearbit.sim.scenario import load_scenario
 
-from conftest import XCHECK, dirty_stream, replace_stream, xcheck_stream
+from conftest import CORE_DIR, dirty_stream, GCC, needs_gcc, replace_stream, SINGLE, STRICT, XCHECK, xcheck_stream
 
 try:
     from nearbit._core import _angles, _chain, chain_status_strings
@@ -45,11 +44,6 @@ except ImportError:  # not built: the C checks skip
     _chain = None
 
 needs_core = pytest.mark.skipif(_chain is None, reason="the compiled chain (nearbit._core._chain) is not built")
-CORE_DIR = Path(nearbit.__file__).resolve().parent / "_core"
-GCC = shutil.which("gcc")
-needs_gcc = pytest.mark.skipif(GCC is None, reason="no gcc on PATH")
-STRICT = ["-std=c99", "-Wall", "-Wextra", "-Werror", "-pedantic"]
-SINGLE = ["-DNB_SINGLE", "-Wdouble-promotion", "-Wfloat-conversion"]
 CORE_SOURCES = ["nb_chain.c", "nb_kf1.c", "nb_m8.c", "nb_m3.c", "nb_m2.c", "nb_kf2.c", "nb_kf3.c", "nb_angles.c"]
 
 TOL = 1e-9

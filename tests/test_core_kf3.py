@@ -18,7 +18,6 @@ import copy
 import dataclasses
 import shutil
 import subprocess
-from pathlib import Path
 
 import numpy as np
 import pytest
@@ -29,6 +28,7 @@ from nearbit.fusion import pipeline as pipeline_mod
 from nearbit.fusion.kf3 import TrajectoryFilterSettings, TrajectoryUKF
 from nearbit.fusion.pipeline import PaperPipeline, StationDriver
 from nearbit.sim import scenario_from_dict, simulate
+from conftest import CORE_DIR, SINGLE, STRICT
 
 try:
     from nearbit._core import _kf3
@@ -36,7 +36,6 @@ except ImportError:  # not built
     _kf3 = None
 
 needs_core = pytest.mark.skipif(_kf3 is None, reason="the compiled KF3 core (nearbit._core._kf3) is not built")
-CORE_DIR = Path(nearbit.__file__).resolve().parent / "_core"
 
 ATOL = 1e-9  # rad
 P_RTOL = 1e-9  # relative to the largest element of the covariance
@@ -519,8 +518,6 @@ def test_pipeline_kf3_inputs_match(md_channel, monkeypatch):
 
 
 # ============================================================================ strict C99
-STRICT = ["-std=c99", "-Wall", "-Wextra", "-Werror", "-pedantic"]
-SINGLE = ["-DNB_SINGLE", "-Wdouble-promotion", "-Wfloat-conversion"]
 
 
 @pytest.mark.skipif(shutil.which("gcc") is None, reason="no gcc on PATH")

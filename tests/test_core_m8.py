@@ -19,7 +19,6 @@ import copy
 import shutil
 import subprocess
 from dataclasses import asdict, fields
-from pathlib import Path
 
 import numpy as np
 import pytest
@@ -29,7 +28,7 @@ from nearbit.fusion import magnetic as mag_mod
 from nearbit.fusion.magnetic import MagneticCorrectionSettings, MagneticInterferenceCorrector
 from nearbit.sim import scenario_from_dict, simulate
 
-from conftest import unchecked
+from conftest import CORE_DIR, GCC, needs_gcc, SINGLE, STRICT, unchecked
 
 try:
     from nearbit._core import _m8
@@ -37,9 +36,6 @@ except ImportError:  # not built: the C checks skip
     _m8 = None
 
 needs_core = pytest.mark.skipif(_m8 is None, reason="the compiled M8 core (nearbit._core._m8) is not built")
-CORE_DIR = Path(nearbit.__file__).resolve().parent / "_core"
-GCC = shutil.which("gcc")
-needs_gcc = pytest.mark.skipif(GCC is None, reason="no gcc on PATH")
 
 ATOL_UT = 1e-9
 RTOL = 1e-9
@@ -368,8 +364,6 @@ def test_fit_from_sums_equals_a_fit_of_the_samples():
 
 
 # ------------------------------------------------------------------ the core as plain C
-STRICT = ["-std=c99", "-Wall", "-Wextra", "-Werror", "-pedantic"]
-SINGLE = ["-DNB_SINGLE", "-Wdouble-promotion", "-Wfloat-conversion"]
 
 
 @needs_gcc

@@ -18,7 +18,6 @@ import os
 import shutil
 import subprocess
 from dataclasses import asdict, fields
-from pathlib import Path
 
 import numpy as np
 import pytest
@@ -32,7 +31,7 @@ from nearbit.fusion.rotation import RotationCompensationSettings
 from nearbit.fusion.rotation import RotationCompensator as PyM3
 from nearbit.sim import load_scenario, scenario_from_dict, simulate
 
-from conftest import unchecked
+from conftest import CORE_DIR, needs_gcc, SINGLE, STRICT, unchecked
 
 try:
     from nearbit._core import _prefilter as C
@@ -40,7 +39,6 @@ except ImportError:  # not built (no compiler at install time)
     C = None
 
 needs_core = pytest.mark.skipif(C is None, reason="the compiled pre-filter core (nearbit._core._prefilter) is not built")
-CORE_DIR = Path(nearbit.__file__).resolve().parent / "_core"
 RTOL = 1e-9
 FORMS = ("gyro", "rotation", "paper", "off")
 
@@ -581,9 +579,6 @@ def test_footprint_is_small():
 
 # ------------------------------------------------------------------ the cores as plain C
 GCC = shutil.which(os.environ.get("CC", "gcc")) or shutil.which("gcc")
-needs_gcc = pytest.mark.skipif(GCC is None, reason="no gcc on PATH")
-STRICT = ["-std=c99", "-Wall", "-Wextra", "-Werror", "-pedantic"]
-SINGLE = ["-DNB_SINGLE", "-Wdouble-promotion", "-Wfloat-conversion"]
 LIBM = {"exp", "expf", "pow", "powf", "sin", "sinf", "cos", "cosf", "sincos", "sincosf", "atan2", "atan2f",
         "sqrt", "sqrtf", "fabs", "fabsf", "__stack_chk_fail"}
 

@@ -26,7 +26,6 @@ from __future__ import annotations
 
 import shutil
 import subprocess
-from pathlib import Path
 
 import numpy as np
 import pytest
@@ -39,7 +38,7 @@ from nearbit.sim import simulate
 from nearbit.sim.scenario import load_scenario
 from nearbit.streams.stream import FLAG_GAP
 
-from conftest import XCHECK, dirty_stream, replace_stream, xcheck_stream
+from conftest import CORE_DIR, dirty_stream, GCC, needs_gcc, replace_stream, SINGLE, STRICT, XCHECK, xcheck_stream
 
 try:
     from nearbit._core import _smoother
@@ -47,11 +46,6 @@ except ImportError:  # not built: the C checks skip
     _smoother = None
 
 needs_core = pytest.mark.skipif(_smoother is None, reason="nearbit._core._smoother is not built")
-CORE_DIR = Path(nearbit.__file__).resolve().parent / "_core"
-GCC = shutil.which("gcc")
-needs_gcc = pytest.mark.skipif(GCC is None, reason="no gcc on PATH")
-STRICT = ["-std=c99", "-Wall", "-Wextra", "-Werror", "-pedantic"]
-SINGLE = ["-DNB_SINGLE", "-Wdouble-promotion", "-Wfloat-conversion"]
 
 TOL = 1e-9
 SIGMA_RTOL = 1e-10

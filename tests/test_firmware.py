@@ -17,14 +17,12 @@ from pathlib import Path
 
 import numpy as np
 import pytest
+from conftest import GCC, SINGLE, STRICT
 
 ROOT = Path(__file__).resolve().parent.parent
 CORE = ROOT / "src" / "nearbit" / "_core"
 FW = ROOT / "firmware"
-GCC = shutil.which("gcc")
 TOOLS = all(shutil.which(t) for t in ("arm-none-eabi-gcc", "qemu-system-arm", "arm-none-eabi-size", "gcc"))
-STRICT = ["-std=c99", "-Wall", "-Wextra", "-Werror", "-pedantic"]
-SINGLE = ["-DNB_SINGLE", "-Wdouble-promotion", "-Wfloat-conversion"]
 
 
 def _script():

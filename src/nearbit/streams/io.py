@@ -493,8 +493,9 @@ class _StreamBuilder:
     line. line_of(i): the file line of data row i (default i + 2: one header line, no blank
     lines)."""
 
-    def __init__(self, path, units, ranges, reference, report, check_units, line_of=None):
+    def __init__(self, path, units, ranges, reference, report, check_units, line_of=None, detect_clipping=True):
         self.path, self.units, self.ranges, self.reference = path, units, ranges, reference
+        self.detect_clipping = detect_clipping  # runs of equal extremes, where no full scale is given
         self.report, self.check_units = report, check_units
         self.line = line_of or (lambda i: i + 2)
         self.n_rows = 0
@@ -543,7 +544,7 @@ class _StreamBuilder:
                 x = arr[:, k]
                 if rng is not None:
                     sat |= np.abs(x) >= rng * (1.0 - SATURATION_REL_TOL)
-                else:
+                elif self.detect_clipping:
                     sat |= _stuck_at_extreme(x, floor)
         flags[sat] |= FLAG_SATURATED
         if off == 0 and n > 2:

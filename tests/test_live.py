@@ -1,0 +1,212 @@
+"""`nearbit live`: the real-time chain on a stream as it arrives (stdin), against `process`."""
+from __future__ import annotations
+
+import json
+import signal
+import subprocess
+import sys
+import threading
+import time
+
+import numpy as np
+import pytest
+
+from conftest import run_cli
+from nearbit.streams.live import STARTUP_ROWS, LiveSession, format_rows, header_line
+
+
+@pytest.fixture(scope="module")
+def lab_run(tmp_path_factory):
+    """16 s of the shipped lab scenario (rotating, 1-3 g, 200 Hz) as CSV, its `process` result
+    file and the reference options."""
+    d = tmp_path_factory.mktemp("live")
+    r = run_cli("simulate", "lab", "--out", d, "--duration-s", "16")
+    assert r.returncode == 0, r.stderr
+    ref = json.loads((d / "run.json").read_text())["reference"]
+    opts = ["--field-ut", ref["total_ut"], "--dip-deg", ref["dip_deg"], "--declination-deg",
+            ref["declination_deg"], "--dip-sigma-deg", 0, "--accel-offset-m", "0.01,0"]
+    r = run_cli("process", d / "sensors.csv", "-o", d / "proc.csv", *opts)
+    assert r.returncode == 0, r.stderr
+    return d, [str(o) for o in opts]
+
+
+def live_proc(opts, *extra):
+    return subprocess.Popen([sys.executable, "-m", "nearbit.cli.main", "live", "-", *opts, *map(str, extra)],
+                            stdin=subprocess.PIPE, stdout=subprocess.PIPE, stderr=subprocess.PIPE)
+
+
+def drain(stream, into):
+    """Read a pipe to the end in a thread (so the child never blocks on a full pipe)."""
+    t = threading.Thread(target=lambda: into.append(stream.read()), daemon=True)
+    t.start()
+    return t
+
+
+def test_session_rows_equal_process_line_by_line_and_in_bursts(lab_run):
+    """The rows of lines fed one at a time, and in bursts of arbitrary size, are the bytes of
+    the process result file."""
+    import nearbit
+    from nearbit.streams.io import read_stream
+
+    d, _ = lab_run
+    want = (d / "proc.csv").read_bytes()
+    ref = nearbit.ReferenceField(**{k: v for k, v in json.loads((d / "run.json").read_text())["reference"].items()})
+    lines = (d / "sensors.csv").read_text().splitlines()
+    rng = np.random.default_rng(3)
+    for burst in (1, None):
+        s = LiveSession(lines[0], "nearbit", ref, (0.01, 0.0))
+        parts = []
+        i = 1
+        while i < len(lines):
+            n = 1 if burst else int(rng.integers(1, 40))
+            for line in lines[i:i + n]:
+                assert s.feed(line)
+            i += n
+            r = s.take()
+            if r is not None:
+                parts.append(r)
+        if (r := s.flush()) is not None:
+            parts.append(r)
+        got = header_line(parts[0]) + b"".join(format_rows(p) for p in parts)
+        assert got == want
+        assert s.rows_out == len(lines) - 1 and s.malformed == 0
+    # the first rows leave together once the start-up samples are in
+    s = LiveSession(lines[0], "nearbit", ref, (0.01, 0.0))
+    for line in lines[1:STARTUP_ROWS]:
+        s.feed(line)
+        assert s.take() is None
+    s.feed(lines[STARTUP_ROWS])
+    assert len(s.take()) == STARTUP_ROWS
+    stream, _ = read_stream(d / "sensors.csv")
+    assert len(stream) == len(lines) - 1
+
+
+def test_cli_stdout_and_tail_equal_process(lab_run, tmp_path):
+    d, opts = lab_run
+    tail = tmp_path / "tail.csv"
+    r = subprocess.run([sys.executable, "-m", "nearbit.cli.main", "live", "-", *opts, "-o", str(tail)],
+                       stdin=open(d / "sensors.csv", "rb"), capture_output=True, timeout=120)
+    assert r.returncode == 0, r.stderr
+    want = (d / "proc.csv").read_bytes()
+    assert r.stdout == want
+    assert tail.read_bytes() == want
+    n = want.count(b"\n") - 1
+    assert f"{n} line(s) in, {n} row(s) computed, 0 malformed".encode() in r.stderr
+
+
+def test_malformed_lines_are_named_counted_and_skipped(lab_run, tmp_path):
+    """Bad lines in the middle of a stream: each named by line on stderr, counted, skipped;
+    the rows of the good lines are those of process on the file without them."""
+    d, opts = lab_run
+    lines = (d / "sensors.csv").read_bytes().split(b"\n")
+    bad = [b"garbage", b"1,2,3", lines[300].replace(b",", b",x", 1), lines[299]]  # the last: time repeats
+    feed = lines[:400] + bad + lines[400:]
+    p = live_proc(opts, "-o", tmp_path / "tail.csv")
+    out, err = p.communicate(b"\n".join(feed), timeout=120)
+    assert p.returncode == 0, err
+    want = (d / "proc.csv").read_bytes()
+    assert out == want
+    text = err.decode()
+    for k, what in enumerate(("1 fields, the header has 10", "3 fields, the header has 10",
+                              "is not a number", "time not strictly increasing")):
+        assert f"<stdin>: line {401 + k}" in text and what in text.split(f"line {401 + k}", 1)[1].split("\n")[0]
+    assert "4 malformed line(s) skipped" in text
+
+
+def test_a_pause_is_a_gap_then_the_chain_goes_on(lab_run):
+    """Samples stop for 2 s (stream time) and come back: the first row after the pause is
+    flagged time_gap, and the chain re-acquires (rows with angles again)."""
+    import nearbit
+    from nearbit.streams.results import read_result
+
+    d, _ = lab_run
+    ref = nearbit.ReferenceField(**json.loads((d / "run.json").read_text())["reference"])
+    lines = (d / "sensors.csv").read_text().splitlines()
+    s = LiveSession(lines[0], "nearbit", ref, (0.01, 0.0))
+    parts = []
+    cut = 1800  # 9 s: the estimate is up (the lab warm-up is about 7 s)
+    for k, line in enumerate(lines[1:], start=1):
+        if k > cut:
+            t, rest = line.split(",", 1)
+            line = f"{float(t) + 2.0!r},{rest}"
+        s.feed(line)
+        if (r := s.take()) is not None:
+            parts.append(r)
+    rows = np.concatenate([p.status for p in parts])
+    inc = np.concatenate([p.inc for p in parts])
+    assert "time_gap" in str(rows[cut])
+    assert not any("time_gap" in str(x) for x in rows[cut + 1:])
+    assert np.isfinite(inc[cut - 50:cut]).all()
+    assert np.isfinite(inc[-50:]).all()
+
+
+def test_every_thins_stdout_not_the_tail(lab_run, tmp_path):
+    from nearbit.streams.results import read_result
+
+    d, opts = lab_run
+    tail = tmp_path / "tail.csv"
+    r = subprocess.run([sys.executable, "-m", "nearbit.cli.main", "live", "-", *opts, "-o", str(tail),
+                        "--every", "0.5"], stdin=open(d / "sensors.csv", "rb"), capture_output=True, timeout=120)
+    assert r.returncode == 0, r.stderr
+    (tmp_path / "out.csv").write_bytes(r.stdout)
+    t = read_result(tmp_path / "out.csv").time
+    assert len(t) == 32  # 16 s at one row every 0.5 s
+    assert np.all(np.diff(t) >= 0.5 - 1e-9)
+    assert tail.read_bytes() == (d / "proc.csv").read_bytes()
+    assert b"thinned (--every)" in r.stderr
+
+
+def test_sigterm_and_sigint_flush_and_leave_a_valid_tail(lab_run, tmp_path):
+    """Half the stream, then a signal: exit 0, every row of the lines sent is in the tail
+    file (a valid CSV, the first rows of process's), the counts on stderr; SIGUSR1 prints
+    the counts while running."""
+    from nearbit.streams.results import read_result
+
+    d, opts = lab_run
+    lines = (d / "sensors.csv").read_bytes().split(b"\n")
+    want = (d / "proc.csv").read_bytes().split(b"\n")
+    for sig in (signal.SIGTERM, signal.SIGINT):
+        tail = tmp_path / f"tail{int(sig)}.csv"
+        p = live_proc(opts, "-o", tail)
+        got = []
+        reader = drain(p.stdout, got)
+        p.stdin.write(b"\n".join(lines[:501]) + b"\n")
+        p.stdin.flush()
+        deadline = time.time() + 60
+        while time.time() < deadline and (not tail.exists() or tail.read_bytes().count(b"\n") < 501):
+            time.sleep(0.05)
+        p.send_signal(signal.SIGUSR1)
+        time.sleep(0.3)
+        p.send_signal(sig)
+        p.wait(timeout=60)
+        reader.join(timeout=10)
+        err = p.stderr.read().decode()
+        assert p.returncode == 0, err
+        assert "500 line(s) in, 500 row(s) computed" in err
+        assert f"stopped by {'SIGTERM' if sig == signal.SIGTERM else 'SIGINT'}" in err
+        assert err.count("live: 500 line(s) in") == 2  # SIGUSR1, then the end
+        assert tail.read_bytes() == b"\n".join(want[:501]) + b"\n"
+        assert len(read_result(tail).time) == 500
+        assert got[0] == tail.read_bytes()
+
+
+@pytest.mark.parametrize("header,message", [
+    (b"", "empty stream"),
+    (b"time_s,acc_x,acc_y\n1,2,3\n", "missing columns"),
+    (b"time_s;acc_x;acc_y;acc_z;mag_x;mag_y;mag_z;gyr_x;gyr_y;gyr_z\n", "semicolon-separated"),
+])
+def test_bad_header_is_one_line_exit_2(lab_run, header, message):
+    _, opts = lab_run
+    p = live_proc(opts)
+    out, err = p.communicate(header, timeout=60)
+    assert p.returncode == 2
+    assert message in err.decode() and len(err.decode().strip().splitlines()) == 1
+    assert b"Traceback" not in err
+
+
+def test_live_refuses_the_memory_method_and_bad_every(lab_run):
+    _, opts = lab_run
+    r = run_cli("live", "-", *opts, "--method", "nearbit-offline")
+    assert r.returncode == 2 and "nearbit-offline" in r.stderr
+    r = run_cli("live", "-", *opts, "--every", "-1")
+    assert r.returncode == 2 and "--every" in r.stderr

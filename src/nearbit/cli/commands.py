@@ -6,7 +6,6 @@ user's mistake is one line ``nearbit: ...`` and exit 2 (``report_user_errors``).
 """
 from __future__ import annotations
 
-import dataclasses
 import json
 from pathlib import Path
 
@@ -17,8 +16,8 @@ from ..config import ConfigError
 from ..streams.io import StreamError
 from .errors import UserError, report_user_errors
 from .inputs import load_stream_blocks, progress_of
-from .options import (check_not_input, check_range, in_range, parse_pair, reference_from_options, reference_options,
-                      with_unit_options)
+from .options import (check_not_input, check_range, in_range, parse_pair, reference_options,
+                      reference_with_dip_sigma, with_unit_options)
 
 
 @click.command()
@@ -94,10 +93,8 @@ def process(sensors, output, field_ut, dip_deg, declination_deg, lat, lon, date_
     json_path = Path(output).with_suffix(".json")
     if json_path.is_dir() or Path(output).is_dir():
         raise UserError(f"{json_path if json_path.is_dir() else output}: a folder is in the way of the result")
-    reference = reference_from_options(field_ut, dip_deg, declination_deg, lat, lon, date_text, alt_m, model,
-                                       gravity_ms2)
-    if dip_sigma_deg is not None:
-        reference = dataclasses.replace(reference, dip_sigma_deg=check_range("--dip-sigma-deg", dip_sigma_deg))
+    reference = reference_with_dip_sigma(field_ut, dip_deg, declination_deg, lat, lon, date_text, alt_m, model,
+                                         gravity_ms2, dip_sigma_deg)
     offset = parse_pair(accel_offset_m, "--accel-offset-m")
     config = None
     if config_path:

@@ -13,20 +13,28 @@ from .errors import warn
 from .options import check_range
 
 
-def load_stream(path, accel_unit, mag_unit, gyro_unit, depth_unit, accel_range_g, mag_range_ut,
-                gyro_range_dps, reference=None):
-    """The whole stream of ``path`` in memory (for a method that needs all of it); the
-    reader's warnings are passed on to the running command."""
+def units_and_ranges(accel_unit, mag_unit, gyro_unit, depth_unit, accel_range_g, mag_range_ut, gyro_range_dps):
+    """The reader's Units and SensorRanges of the unit and full-scale options (range-checked)."""
     for name, v in (("--accel-range-g", accel_range_g), ("--mag-range-ut", mag_range_ut),
                     ("--gyro-range-dps", gyro_range_dps)):
         if v is not None:
             check_range(name, v)
-    from ..streams.io import G_STANDARD, SensorRanges, Units, read_stream
+    from ..streams.io import G_STANDARD, SensorRanges, Units
+
+    return (Units(accel_unit, mag_unit, gyro_unit, depth_unit),
+            SensorRanges(None if accel_range_g is None else accel_range_g * G_STANDARD, mag_range_ut,
+                         None if gyro_range_dps is None else np.radians(gyro_range_dps)))
+
+
+def load_stream(path, accel_unit, mag_unit, gyro_unit, depth_unit, accel_range_g, mag_range_ut,
+                gyro_range_dps, reference=None):
+    """The whole stream of ``path`` in memory (for a method that needs all of it); the
+    reader's warnings are passed on to the running command."""
+    from ..streams.io import read_stream
 
     stream, report = read_stream(
-        path, Units(accel_unit, mag_unit, gyro_unit, depth_unit),
-        SensorRanges(None if accel_range_g is None else accel_range_g * G_STANDARD, mag_range_ut,
-                     None if gyro_range_dps is None else np.radians(gyro_range_dps)),
+        path, *units_and_ranges(accel_unit, mag_unit, gyro_unit, depth_unit, accel_range_g, mag_range_ut,
+                                gyro_range_dps),
         reference=reference,
     )
     for line in report.warnings:
@@ -39,16 +47,11 @@ def load_stream_blocks(path, accel_unit, mag_unit, gyro_unit, depth_unit, accel_
     """The stream of ``path`` block by block (memory stays flat whatever its length); the
     reader's warnings are passed on once the last block is read. A file whose header or first
     block is wrong fails here, before anything is written."""
-    for name, v in (("--accel-range-g", accel_range_g), ("--mag-range-ut", mag_range_ut),
-                    ("--gyro-range-dps", gyro_range_dps)):
-        if v is not None:
-            check_range(name, v)
-    from ..streams.io import G_STANDARD, SensorRanges, Units, iter_stream
+    from ..streams.io import iter_stream
 
     blocks, report = iter_stream(
-        path, Units(accel_unit, mag_unit, gyro_unit, depth_unit),
-        SensorRanges(None if accel_range_g is None else accel_range_g * G_STANDARD, mag_range_ut,
-                     None if gyro_range_dps is None else np.radians(gyro_range_dps)),
+        path, *units_and_ranges(accel_unit, mag_unit, gyro_unit, depth_unit, accel_range_g, mag_range_ut,
+                                gyro_range_dps),
         reference=reference,
     )
 

@@ -10,7 +10,6 @@ go to stderr at the end and on SIGUSR1.
 """
 from __future__ import annotations
 
-import dataclasses
 import os
 import signal
 import sys
@@ -19,7 +18,8 @@ from pathlib import Path
 import click
 
 from .errors import UserError, one_line, report_user_errors
-from .options import check_range, in_range, parse_pair, reference_from_options, reference_options, with_unit_options
+from .inputs import units_and_ranges
+from .options import in_range, parse_pair, reference_options, reference_with_dip_sigma, with_unit_options
 
 #: real-time methods (the memory method needs the whole stream)
 LIVE_METHODS = ("nearbit", "paper", "direct")
@@ -124,7 +124,7 @@ def live(source, tail_path, field_ut, dip_deg, declination_deg, lat, lon, date_t
     import numpy as np
 
     from ..config import ConfigError, load_config
-    from ..streams.io import G_STANDARD, SensorRanges, StreamError, Units
+    from ..streams.io import StreamError
     from ..streams.live import LiveSession
 
     if source != "-":
@@ -133,21 +133,14 @@ def live(source, tail_path, field_ut, dip_deg, declination_deg, lat, lon, date_t
         raise UserError(f"--every: {every_s!r} is not a positive number of seconds")
     if tail_path is not None and Path(tail_path).suffix.lower() != ".csv":
         raise UserError(f"{tail_path}: the tail file is written as .csv")
-    for name, v in (("--accel-range-g", accel_range_g), ("--mag-range-ut", mag_range_ut),
-                    ("--gyro-range-dps", gyro_range_dps)):
-        if v is not None:
-            check_range(name, v)
-    reference = reference_from_options(field_ut, dip_deg, declination_deg, lat, lon, date_text, alt_m, model,
-                                       gravity_ms2)
-    if dip_sigma_deg is not None:
-        reference = dataclasses.replace(reference, dip_sigma_deg=check_range("--dip-sigma-deg", dip_sigma_deg))
+    units, ranges = units_and_ranges(accel_unit, mag_unit, gyro_unit, depth_unit, accel_range_g, mag_range_ut,
+                                     gyro_range_dps)
+    reference = reference_with_dip_sigma(field_ut, dip_deg, declination_deg, lat, lon, date_text, alt_m, model,
+                                         gravity_ms2, dip_sigma_deg)
     offset = parse_pair(accel_offset_m, "--accel-offset-m")
     config = None
     if config_path:
         config = load_config(config_path)
-    units = Units(accel_unit, mag_unit, gyro_unit, depth_unit)
-    ranges = SensorRanges(None if accel_range_g is None else accel_range_g * G_STANDARD, mag_range_ut,
-                          None if gyro_range_dps is None else np.radians(gyro_range_dps))
 
     stdin = sys.stdin.buffer
     header = _read_header_line(stdin.fileno())

@@ -120,6 +120,18 @@ def reference_from_options(field_ut, dip_deg, declination_deg, lat, lon, date_te
     return None
 
 
+def reference_with_dip_sigma(field_ut, dip_deg, declination_deg, lat, lon, date_text, alt_m, model, gravity_ms2,
+                             dip_sigma_deg):
+    """:func:`reference_from_options` with --dip-sigma-deg (how well the dip is known) applied."""
+    import dataclasses
+
+    reference = reference_from_options(field_ut, dip_deg, declination_deg, lat, lon, date_text, alt_m, model,
+                                       gravity_ms2)
+    if dip_sigma_deg is not None:
+        reference = dataclasses.replace(reference, dip_sigma_deg=check_range("--dip-sigma-deg", dip_sigma_deg))
+    return reference
+
+
 def parse_pair(text, name):
     """Two finite numbers ``"X,Y"`` (each within RANGES[name] when it has one), else a UserError."""
     try:

@@ -74,12 +74,9 @@ def run(rate_hz: float, seconds: float, folder: Path):
     keys = []
     for k, line in enumerate(body[warm:]):
         target = t0 + k * period
-        while True:
-            now = time.perf_counter()
-            if now >= target:
-                break
-            if target - now > 0.002:
-                time.sleep(target - now - 0.001)
+        now = time.perf_counter()
+        if target > now:
+            time.sleep(target - now)  # no spinning: the reader thread and the child need the CPUs
         p.stdin.write(line + b"\n")
         key = line.split(b",", 1)[0]
         sent[key] = time.perf_counter()

@@ -210,3 +210,29 @@ def test_live_refuses_the_memory_method_and_bad_every(lab_run):
     assert r.returncode == 2 and "nearbit-offline" in r.stderr
     r = run_cli("live", "-", *opts, "--every", "-1")
     assert r.returncode == 2 and "--every" in r.stderr
+
+
+def test_row_text_is_pyarrows_for_any_double():
+    """format_double writes what pyarrow's CSV writer writes (the result file's text), on
+    values over the whole double range, the thresholds of the two notations and the ends."""
+    import io
+
+    import pyarrow as pa
+    import pyarrow.csv as pacsv
+
+    from nearbit.streams.live import format_double
+
+    rng = np.random.default_rng(7)
+    vals = rng.normal(size=60000) * 10.0 ** rng.integers(-320, 308, 60000).astype(float)
+    vals = np.concatenate([vals, rng.normal(size=40000) * 10.0 ** rng.integers(-9, 12, 40000).astype(float),
+                           [0.0, -0.0, 1.0, -1.0, 1e-6, 9.999999999999999e-7, 1e10, 9999999999.999998, 5e-324,
+                            1.7976931348623157e308, 2.0 ** 53, 0.1, 100.0, 123456789.0, np.inf, -np.inf]])
+    vals = vals[np.isfinite(vals) | np.isinf(vals)]
+    buf = io.BytesIO()
+    pacsv.write_csv(pa.table({"x": pa.array(vals)}), buf,
+                    write_options=pacsv.WriteOptions(include_header=False, quoting_style="none"))
+    want = buf.getvalue().decode().split("\n")[:-1]
+    got = [format_double(v) for v in vals.tolist()]
+    bad = [(v, w, g) for v, w, g in zip(vals, want, got) if w != g]
+    assert not bad, bad[:5]
+    assert format_double(float("nan")) == ""

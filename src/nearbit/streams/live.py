@@ -155,16 +155,79 @@ class LiveSession:
                 f"{self.malformed} malformed line(s) skipped")
 
 
+#: up to this many rows are formatted here (:func:`format_double`), more by pyarrow's writer
+#: (the same text: tested); one row through pyarrow costs about 0.3 ms
+FAST_ROWS = 256
+
+
+def format_double(x: float) -> str:
+    """A double as pyarrow's CSV writer writes it (so a live row is the bytes of the
+    ``process`` file): the shortest digits that read back the same value (Python's repr has
+    the same), in plain decimals for 1e-6 <= |x| < 1e10 and otherwise as d.ddde±N, with no
+    trailing '.0'; '' for NaN (the result file's empty field)."""
+    if x != x:
+        return ""
+    if x in (np.inf, -np.inf):
+        return "inf" if x > 0 else "-inf"
+    sign = "-" if np.copysign(1.0, x) < 0 else ""
+    if x == 0.0:
+        return sign + "0"
+    r = repr(abs(float(x)))
+    mant, _, ex = r.partition("e")
+    whole, _, frac = mant.partition(".")
+    digits = whole + frac
+    point = len(whole) + (int(ex) if ex else 0)
+    stripped = digits.lstrip("0")
+    point -= len(digits) - len(stripped)
+    digits = stripped.rstrip("0")
+    e = point - 1
+    if -6 <= e <= 9:
+        if point <= 0:
+            text = "0." + "0" * (-point) + digits
+        elif point >= len(digits):
+            text = digits + "0" * (point - len(digits))
+        else:
+            text = digits[:point] + "." + digits[point:]
+    else:
+        text = digits[0] + ("." + digits[1:] if len(digits) > 1 else "") + ("e+" if e >= 0 else "e-") + str(abs(e))
+    return sign + text
+
+
+def _format_small(cols: dict, n: int) -> bytes:
+    out = []
+    columns = []
+    for values in cols.values():
+        values = np.asarray(values)
+        if values.dtype == object or values.dtype.kind in "US":
+            columns.append([str(v) for v in values.tolist()])
+        elif values.dtype.kind == "f":
+            columns.append([format_double(v) for v in values.tolist()])
+        elif values.dtype.kind == "b":
+            columns.append(["true" if v else "false" for v in values.tolist()])
+        else:
+            columns.append([str(int(v)) for v in values.tolist()])
+    for i in range(n):
+        out.append(",".join(c[i] for c in columns))
+    return ("\n".join(out) + "\n").encode() if n else b""
+
+
 def format_rows(result: SurveyResult, rows=None, header: bool = False) -> bytes:
     """The CSV text of these rows of ``result`` (all, or the indices ``rows``), exactly as the
     ``process`` result file writes them (the same writer and options), with the header line
     first if asked."""
-    import pyarrow as pa
-    import pyarrow.csv as pacsv
-
     cols = result.columns()
     if rows is not None:
         cols = {k: np.asarray(v)[rows] for k, v in cols.items()}
+    n = len(next(iter(cols.values())))
+    if not header and n <= FAST_ROWS:
+        return _format_small(cols, n)
+    return _format_arrow(cols, header)
+
+
+def _format_arrow(cols: dict, header: bool) -> bytes:
+    import pyarrow as pa
+    import pyarrow.csv as pacsv
+
     arrays = {}
     for name, values in cols.items():
         values = np.asarray(values)

@@ -236,3 +236,173 @@ def test_row_text_is_pyarrows_for_any_double():
     bad = [(v, w, g) for v, w, g in zip(vals, want, got) if w != g]
     assert not bad, bad[:5]
     assert format_double(float("nan")) == ""
+
+
+# ---------------------------------------------------------------- TCP (real loopback sockets)
+import os  # noqa: E402
+import re  # noqa: E402
+import socket  # noqa: E402
+
+
+class _LiveServer:
+    """`nearbit live --listen 127.0.0.1:0 --serve 127.0.0.1:0 ...` with its ports read from
+    its stderr."""
+
+    def __init__(self, opts, *extra, env=None):
+        self.p = subprocess.Popen([sys.executable, "-m", "nearbit.cli.main", "live", "--listen", "127.0.0.1:0",
+                                   "--serve", "127.0.0.1:0", *opts, *map(str, extra)],
+                                  stdin=subprocess.DEVNULL, stdout=subprocess.PIPE, stderr=subprocess.PIPE,
+                                  env={**os.environ, **(env or {})})
+        self.err = b""
+        self.src_port = self.srv_port = None
+        deadline = time.time() + 60
+        while time.time() < deadline and (self.src_port is None or self.srv_port is None):
+            line = self.p.stderr.readline()
+            self.err += line
+            m = re.search(rb"tcp 127\.0\.0\.1:(\d+): waiting for the source", line)
+            if m:
+                self.src_port = int(m.group(1))
+            m = re.search(rb"serving rows on tcp 127\.0\.0\.1:(\d+)", line)
+            if m:
+                self.srv_port = int(m.group(1))
+        assert self.src_port and self.srv_port, self.err
+        self._rest = []
+        threading.Thread(target=lambda: self._rest.append(self.p.stderr.read()), daemon=True).start()
+
+    def client(self, rcvbuf=None):
+        c = socket.socket()
+        if rcvbuf:
+            c.setsockopt(socket.SOL_SOCKET, socket.SO_RCVBUF, rcvbuf)
+        c.connect(("127.0.0.1", self.srv_port))
+        return c
+
+    def source(self):
+        return socket.create_connection(("127.0.0.1", self.src_port))
+
+    def stop(self):
+        self.p.send_signal(signal.SIGTERM)
+        self.p.wait(timeout=60)
+        time.sleep(0.2)
+        return (self.err + b"".join(self._rest)).decode()
+
+
+def _read_all(sock, into):
+    def run():
+        chunks = []
+        while True:
+            b = sock.recv(1 << 16)
+            if not b:
+                break
+            chunks.append(b)
+        into.append(b"".join(chunks))
+    t = threading.Thread(target=run, daemon=True)
+    t.start()
+    return t
+
+
+def _wait_rows(path, n, timeout=60):
+    deadline = time.time() + timeout
+    while time.time() < deadline:
+        if path.exists() and path.read_bytes().count(b"\n") >= n + 1:
+            return
+        time.sleep(0.05)
+    raise AssertionError(f"{path}: fewer than {n} rows after {timeout} s")
+
+
+def test_tcp_source_reconnects_and_clients_get_rows_from_when_they_join(lab_run, tmp_path):
+    """The source sends the first half, disconnects, reconnects (header again) and sends the
+    rest: the stream goes on as one; a client there from the start gets the bytes of
+    process, a client that joins midway gets the header and every row from then on, and the
+    tail file is process's."""
+    d, opts = lab_run
+    tail = tmp_path / "tail.csv"
+    srv = _LiveServer(opts, "-o", tail)
+    want = (d / "proc.csv").read_bytes()
+    lines = (d / "sensors.csv").read_bytes().split(b"\n")
+    body = [l for l in lines[1:] if l]
+    early, got_early = srv.client(), []
+    t_early = _read_all(early, got_early)
+    time.sleep(0.3)
+    src = srv.source()
+    src.sendall(lines[0] + b"\n" + b"\n".join(body[:1500]) + b"\n")
+    _wait_rows(tail, 1500)
+    src.close()
+    time.sleep(0.3)
+    late, got_late = srv.client(), []
+    t_late = _read_all(late, got_late)
+    time.sleep(0.3)
+    src = srv.source()
+    src.sendall(lines[0] + b"\n" + b"\n".join(body[1500:]) + b"\n")
+    src.close()
+    _wait_rows(tail, len(body))
+    err = srv.stop()
+    t_early.join(10)
+    t_late.join(10)
+    assert srv.p.returncode == 0, err
+    assert tail.read_bytes() == want
+    assert got_early[0] == want
+    rows = want.split(b"\n")
+    late_rows = got_late[0].split(b"\n")
+    assert late_rows[0] == rows[0]  # the header first
+    k = rows.index(late_rows[1])
+    assert k >= 1500 and late_rows[1:] == rows[k:]
+    assert "disconnected; waiting for it to reconnect" in err and "2 connection(s)" in err
+    assert f"{len(body)} line(s) in, {len(body)} row(s) computed" in err
+
+
+def test_a_client_that_does_not_read_never_holds_the_chain(lab_run, tmp_path):
+    """A client connects and never reads: its rows beyond a small buffer are dropped and
+    counted; the other client and the tail get every row."""
+    d, opts = lab_run
+    tail = tmp_path / "tail.csv"
+    srv = _LiveServer(opts, "-o", tail, env={"NEARBIT_LIVE_CLIENT_BUFFER_BYTES": "20000"})
+    want = (d / "proc.csv").read_bytes()
+    stuck = srv.client(rcvbuf=4096)
+    good, got = srv.client(), []
+    t = _read_all(good, got)
+    time.sleep(0.3)
+    src = srv.source()
+    src.sendall((d / "sensors.csv").read_bytes())
+    src.close()
+    _wait_rows(tail, want.count(b"\n") - 1)
+    err = srv.stop()
+    t.join(10)
+    assert srv.p.returncode == 0, err
+    assert got[0] == want and tail.read_bytes() == want
+    drops = [int(x) for x in re.findall(r"client 127\.0\.0\.1:\d+: \d+ row\(s\) queued, (\d+) dropped", err)]
+    assert len(drops) == 2 and max(drops) > 0 and min(drops) == 0, err
+    stuck.close()
+
+
+def test_wits0_records_carry_the_rows(lab_run, tmp_path):
+    """--format wits0: one record per row ('&&', items, '!!', CR LF), inclination (0713),
+    azimuth (0715), toolfaces (0716/0717) as the rows have them, an angle without an
+    estimate left out, the status in 0712; --every thins them."""
+    from nearbit.streams.results import read_result
+
+    d, opts = lab_run
+    srv = _LiveServer(opts, "--format", "wits0", "--every", "0.1")
+    c, got = srv.client(), []
+    t = _read_all(c, got)
+    time.sleep(0.3)
+    src = srv.source()
+    src.sendall((d / "sensors.csv").read_bytes())
+    src.close()
+    time.sleep(3.0)
+    srv.stop()
+    t.join(10)
+    text = got[0].decode("ascii")
+    records = text.split("&&\r\n")[1:]
+    assert all(r.endswith("!!\r\n") for r in records)
+    res = read_result(d / "proc.csv")
+    assert len(records) == 160  # 16 s, one every 0.1 s
+    idx = np.searchsorted(res.time, np.arange(160) * 0.1 - 1e-9)
+    for rec, i in zip(records, idx):
+        items = {ln[:4]: ln[4:] for ln in rec[:-4].split("\r\n") if ln}
+        assert items["0712"] == str(res.status[i])[:8]
+        for item, col, tol in (("0713", res.inc, 0.0051), ("0715", res.azi, 0.0051), ("0717", res.gtf, 0.051)):
+            if np.isfinite(col[i]):
+                assert abs(float(items[item]) - col[i]) <= tol  # 2 and 1 decimals
+            else:
+                assert item not in items
+    assert any("0713" in r for r in records) and any("0713" not in r for r in records)

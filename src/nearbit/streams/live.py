@@ -247,3 +247,58 @@ def header_line(result: SurveyResult) -> bytes:
     """The result CSV's header line."""
     text = format_rows(result, rows=np.zeros(0, dtype=int), header=True)
     return text if text.endswith(b"\n") else text + b"\n"
+
+
+class Thinner:
+    """At most one row per ``every_s`` seconds of stream time, for a display: the first row
+    of each interval [k·S, (k+1)·S) (a grid, so the rows shown do not drift with the sample
+    period's rounding)."""
+
+    def __init__(self, every_s: float):
+        self.every_s = float(every_s)
+        self.last = None
+
+    def keep(self, times) -> np.ndarray:
+        """Indices of the rows of ``times`` to show (updates the state)."""
+        k = np.floor(np.asarray(times, float) / self.every_s + 1e-9)
+        out = []
+        for i, b in enumerate(k.tolist()):
+            if self.last is None or b > self.last:
+                out.append(i)
+                self.last = b
+        return np.asarray(out, dtype=int)
+
+
+#: WITS level 0 items written for each row (record 7, "Survey / Directional", of the
+#: Wellsite Information Transfer Specification; item numbers, names and units as the WITS
+#: record definitions give them): (item, result column, decimals)
+WITS_ITEMS = (
+    ("0708", "md_m", 2),     # DEPTSVYM, Depth Svy/reading (meas), m
+    ("0713", "inc_deg", 2),  # SVYINC, Svy Inclination, deg
+    ("0715", "azi_deg", 2),  # SVYAZC, Svy Azimuth (corrected: to true north by the declination), deg
+    ("0716", "mtf_deg", 1),  # SVYMTF, Svy Magnetic Toolface, deg
+    ("0717", "gtf_deg", 1),  # SVYGTF, Svy Gravity Toolface, deg
+)
+#: 0712, SVYTYPE ("Svy Type", 8 characters): the row's status, so a display shows a
+#: disturbed field or a rejected sample with the angles (WITS has no item for it)
+WITS_STATUS_ITEM = "0712"
+
+
+def format_wits0(result: SurveyResult, rows=None) -> bytes:
+    """Rows as WITS level 0 records: '&&', one line per item (the four-digit record and item
+    number, then the value), '!!', each line ended by CR LF. An angle without an estimate (or
+    a depth not known) is left out of its record rather than sent as a number; the status
+    always goes (item 0712, its first 8 characters)."""
+    cols = result.columns()
+    idx = range(len(result)) if rows is None else rows
+    out = []
+    for i in idx:
+        lines = ["&&"]
+        for item, col, dec in WITS_ITEMS:
+            v = float(cols[col][i])
+            if np.isfinite(v):
+                lines.append(f"{item}{v:.{dec}f}")
+        lines.append(f"{WITS_STATUS_ITEM}{str(cols['status'][i])[:8]}")
+        lines.append("!!")
+        out.append("\r\n".join(lines) + "\r\n")
+    return "".join(out).encode("ascii", errors="replace")

@@ -117,7 +117,6 @@ def test_a_pause_is_a_gap_then_the_chain_goes_on(lab_run):
     """Samples stop for 2 s (stream time) and come back: the first row after the pause is
     flagged time_gap, and the chain re-acquires (rows with angles again)."""
     import nearbit
-    from nearbit.streams.results import read_result
 
     d, _ = lab_run
     ref = nearbit.ReferenceField(**json.loads((d / "run.json").read_text())["reference"])

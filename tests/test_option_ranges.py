@@ -118,11 +118,11 @@ def test_result_and_json_are_both_or_neither(tmp_path, monkeypatch):
     import json as _json
     import os
 
-    from nearbit.cli import commands as climain
+    from nearbit import runs as climain
     from nearbit.cli.errors import UserError
 
     out = tmp_path / "r.csv"
-    rows, no_estimate = climain._write_pieces(iter(_pieces()), out, {"a": 1}, _NoBar())
+    rows, no_estimate = climain.write_pieces(iter(_pieces()), out, {"a": 1}, _NoBar())
     assert (rows, no_estimate) == (6, 0)
     assert _json.loads((tmp_path / "r.json").read_text()) == {"a": 1, "rows": 6, "status_counts": {"ok": 6}}
     lines = out.read_text().splitlines()
@@ -141,7 +141,7 @@ def test_result_and_json_are_both_or_neither(tmp_path, monkeypatch):
     from nearbit.streams.io import StreamError
 
     with pytest.raises((UserError, StreamError), match="s.json: cannot write"):
-        climain._write_pieces(iter(_pieces()), out2, {"a": 1}, _NoBar())
+        climain.write_pieces(iter(_pieces()), out2, {"a": 1}, _NoBar())
     left = sorted(x.name for x in tmp_path.iterdir())
     assert left == ["r.csv", "r.json"], left  # no s.csv without its JSON, no hidden temporary
 
@@ -151,17 +151,17 @@ def test_result_and_json_are_both_or_neither(tmp_path, monkeypatch):
         raise StreamError("x.csv: line 99: non-numeric value")
 
     with pytest.raises(StreamError, match="line 99"):
-        climain._write_pieces(failing(), tmp_path / "u.csv", {"a": 1}, _NoBar())
+        climain.write_pieces(failing(), tmp_path / "u.csv", {"a": 1}, _NoBar())
     assert sorted(x.name for x in tmp_path.iterdir()) == ["r.csv", "r.json"]
 
 
 def test_a_stale_temporary_or_a_folder_in_its_place_is_not_in_the_way(tmp_path):
     # before: a folder named like the old fixed temporary (.RESULT.json.partial) ended in a
     # traceback; the temporaries' names are now unique
-    from nearbit.cli import commands as climain
+    from nearbit import runs as climain
 
     (tmp_path / ".r.json.partial").mkdir()
     (tmp_path / ".r.csv.partial").write_text("stale")
-    climain._write_pieces(iter(_pieces()), tmp_path / "r.csv", {"a": 1}, _NoBar())
+    climain.write_pieces(iter(_pieces()), tmp_path / "r.csv", {"a": 1}, _NoBar())
     assert (tmp_path / "r.csv").is_file() and (tmp_path / "r.json").is_file()
     assert sorted(x.name for x in tmp_path.iterdir()) == [".r.csv.partial", ".r.json.partial", "r.csv", "r.json"]

@@ -1,5 +1,6 @@
 """The method's commands, ``nearbit simulate | process | settings | evaluate | demo``, and
-:func:`_write_pieces`, the writer of ``process``'s result and its RESULT.json (both or neither).
+``process`` runs :func:`nearbit.runs.process_file` (the writer of the result and its
+RESULT.json, both or neither), as ``nearbit batch`` does on each file of a fleet.
 
 Thin click wrappers over the Python API; :mod:`nearbit.cli.main` adds them to the group. A
 user's mistake is one line ``nearbit: ...`` and exit 2 (``report_user_errors``).
@@ -10,12 +11,11 @@ import json
 from pathlib import Path
 
 import click
-import numpy as np
 
 from ..config import ConfigError
 from ..streams.io import StreamError
-from .errors import UserError, report_user_errors
-from .inputs import load_stream_blocks, progress_of
+from .errors import UserError, report_user_errors, warn
+from .inputs import progress_of, units_and_ranges
 from .options import (check_not_input, check_range, in_range, parse_pair, reference_options,
                       reference_with_dip_sigma, with_unit_options)
 
@@ -101,55 +101,19 @@ def process(sensors, output, field_ut, dip_deg, declination_deg, lat, lon, date_
         from ..config import load_config
 
         config = load_config(config_path)
-    meta = {
-        "method": method, "input": str(sensors), "rows": 0,
-        "reference": reference.as_dict(), "accel_offset_m": list(offset),
-        "site": None if lat is None else {"lat": lat, "lon": lon, "date": date_text, "alt_m": alt_m, "model": model},
-        "status_counts": {},
-        "settings_changed": config or {},  # the --config tables; everything else is the method's default
-    }
+    from ..runs import process_file
+
+    units_, ranges = units_and_ranges(**units)
+    site = None if lat is None else {"lat": lat, "lon": lon, "date": date_text, "alt_m": alt_m, "model": model}
     try:
-        # block by block whatever the method: the memory method makes its passes over the
-        # blocks, with its per-row state spilled to a temporary folder
-        blocks = load_stream_blocks(sensors, reference=reference, **units)
-        pieces = api.process_blocks(blocks, method=method, reference=reference, accel_offset_m=offset,
-                                    config=config)
-        n_rows, n_no = _write_pieces(pieces, output, meta, progress_of(sensors))
+        meta, warnings, n_no = process_file(sensors, output, method, reference, offset, config, units_, ranges,
+                                            site, progress_of(sensors))
     except ConfigError as exc:
         raise UserError(f"{config_path}: {exc}") from None
+    for line in warnings:
+        warn(line)
+    n_rows = meta["rows"]
     click.echo(f"{method}: {n_rows} rows -> {output}" + (f" ({n_no} without an estimate, see status)" if n_no else ""))
-
-
-def _write_pieces(pieces, output, meta, progress) -> tuple:
-    """Write a result handed in pieces (blocks of a long file) to ``output`` as it comes, and
-    RESULT.json beside it once all rows are in: both or neither (each goes to a hidden
-    temporary renamed into place; if the second fails, or a signal stops the run, the first
-    is removed again). Returns (rows, rows without an estimate)."""
-    from ..streams.io import TableWriter, atomic_path
-
-    json_path = Path(output).with_suffix(".json")
-    counts = {}
-    n_rows = n_no = 0
-    done = False
-    try:
-        with TableWriter(output) as out:
-            for piece in pieces:
-                piece.write_to(out)
-                n_rows += len(piece)
-                n_no += int(np.sum(~np.isfinite(piece.inc)))
-                for k, v in zip(*np.unique(piece.status.astype(str), return_counts=True)):
-                    counts[str(k)] = counts.get(str(k), 0) + int(v)
-                progress.update(piece)
-        meta["rows"] = n_rows
-        meta["status_counts"] = dict(sorted(counts.items()))
-        with atomic_path(json_path) as tmp:
-            tmp.write_text(json.dumps(meta, indent=2) + "\n")
-        done = True
-    finally:
-        progress.close()
-        if not done and Path(output).is_file():
-            Path(output).unlink()
-    return n_rows, n_no
 
 
 @click.command()

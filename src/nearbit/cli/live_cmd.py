@@ -59,7 +59,6 @@ class _Output:
     def send(self, result, text, header, formatter=None):
         """result's rows; text: all of them formatted (shared by the outputs that take all);
         formatter(result, rows): the text of some of them (for --every)."""
-        import numpy as np
 
         n = len(result)
         if self.every_s:

@@ -50,13 +50,14 @@ def result_is_current(output, digest: str) -> bool:
 
 def process_file(sensors, output, method: str, reference, accel_offset_m=(0.0, 0.0), config=None,
                  units=None, ranges=None, site=None, progress=None,
-                 on_block: Optional[Callable] = None) -> tuple:
+                 on_block: Optional[Callable] = None, input_label: Optional[str] = None) -> tuple:
     """Run ``method`` over the sensor file and write RESULT and RESULT.json.
 
     units, ranges: the reader's Units and SensorRanges; site: the lat/lon/date the reference
     came from (for RESULT.json), or None; progress: an object with update(piece) and close()
     (a bar), or None; on_block(block): called with each input block as it is read (a tee, for
-    a per-block summary). Returns (meta, warnings, rows without an estimate): RESULT.json's
+    a per-block summary); input_label: the input as RESULT.json names it (default the path
+    as given; a fleet resolves paths for its workers and keeps the user's). Returns (meta, warnings, rows without an estimate): RESULT.json's
     content, the reader's warning lines and the count of rows with no angles. StreamError / ConfigError for a bad input or settings (nothing written)."""
     from . import api
     from .streams.io import SensorRanges, Units, iter_stream
@@ -64,7 +65,7 @@ def process_file(sensors, output, method: str, reference, accel_offset_m=(0.0, 0
     units = units or Units()
     ranges = ranges or SensorRanges()
     meta = {
-        "method": method, "input": str(sensors), "rows": 0,
+        "method": method, "input": str(sensors) if input_label is None else input_label, "rows": 0,
         "reference": reference.as_dict(), "accel_offset_m": list(accel_offset_m),
         "site": site,
         "status_counts": {},

@@ -61,7 +61,7 @@ def test_local_cluster_results_equal_process_and_a_rerun_skips(fleet_files, tmp_
     d, defaults = fleet_files
     out = tmp_path / "out"
     r = _batch(d, "--manifest", "manifest.csv", "--out", out, "--workers", 2, "--no-progress", *defaults)
-    assert r.returncode == 1, r.stderr  # one file of three is broken
+    assert r.returncode == 2, r.stderr  # one file of three is broken
     s = _summary(out / "fleet_summary.csv")
     assert s["lab"]["state"] == "done" and s["interference"]["state"] == "done"
     assert s["broken"]["state"] == "failed" and "semicolon-separated" in s["broken"]["error"]
@@ -164,4 +164,4 @@ def test_bad_manifests_and_options_are_one_line_exit_2(fleet_files, tmp_path):
     # a row whose reference cannot be made fails alone
     (tmp_path / "m4.csv").write_text(f"file,field_ut\n{d / 'lab.csv'},500\n")
     r = _batch(tmp_path, "--manifest", "m4.csv", "--out", tmp_path / "o4", "--workers", 1, "--no-progress", *defaults)
-    assert r.returncode == 1 and "m4.csv: line 2" in r.stderr and "give both --field-ut and --dip-deg" in r.stderr
+    assert r.returncode == 2 and "m4.csv: line 2" in r.stderr and "give both --field-ut and --dip-deg" in r.stderr

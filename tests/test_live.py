@@ -405,3 +405,59 @@ def test_wits0_records_carry_the_rows(lab_run, tmp_path):
             else:
                 assert item not in items
     assert any("0713" in r for r in records) and any("0713" not in r for r in records)
+
+
+def test_tcp_malformed_lines_a_pause_a_client_that_leaves_and_sigint(lab_run, tmp_path):
+    """Over loopback sockets: malformed lines are named and skipped, the stream goes on; the
+    source pauses (2 s of wall clock, 2 s of stream time missing) and the row after it is a
+    time_gap, then angles again; a client that disconnects midway is counted gone and the
+    other gets every row; SIGINT ends the run with the tail file whole."""
+    from nearbit.streams.results import read_result
+
+    d, opts = lab_run
+    tail = tmp_path / "tail.csv"
+    srv = _LiveServer(opts, "-o", tail)
+    lines = (d / "sensors.csv").read_bytes().split(b"\n")
+    header, body = lines[0], [l for l in lines[1:] if l]
+    shifted = []
+    for k, l in enumerate(body):
+        if k >= 1800:
+            t, rest = l.split(b",", 1)
+            l = repr(float(t) + 2.0).encode() + b"," + rest
+        shifted.append(l)
+    stay, got = srv.client(), []
+    t_stay = _read_all(stay, got)
+    leave = srv.client()
+    time.sleep(0.3)
+    src = srv.source()
+    src.sendall(header + b"\n" + b"\n".join(shifted[:900]) + b"\nnot,a,sample\n" + b"\n".join(shifted[900:1800]) + b"\n")
+    _wait_rows(tail, 1800)
+    leave.close()
+    time.sleep(2.0)  # the pause
+    src.sendall(b"\n".join(shifted[1800:]) + b"\n")
+    src.close()
+    _wait_rows(tail, len(body))
+    srv.p.send_signal(signal.SIGINT)
+    srv.p.wait(timeout=60)
+    time.sleep(0.2)
+    err = (srv.err + b"".join(srv._rest)).decode()
+    t_stay.join(10)
+    assert srv.p.returncode == 0, err
+    assert "line 902: 3 fields, the header has 10; line skipped" in err
+    assert f"{len(body) + 1} line(s) in, {len(body)} row(s) computed, 1 malformed" in err
+    assert "stopped by SIGINT" in err and "(gone)" in err
+    res = read_result(tail)
+    assert len(res.time) == len(body)
+    assert "time_gap" in str(res.status[1800])
+    assert np.isfinite(res.inc[1750:1800]).all() and np.isfinite(res.inc[-50:]).all()
+    assert got[0] == tail.read_bytes()
+
+
+def test_bad_addresses_are_one_line_exit_2(lab_run):
+    _, opts = lab_run
+    for args, what in ((["--listen", "127.0.0.1:notaport"], "is not HOST:PORT"),
+                       (["--listen", "127.0.0.1:70000"], "port 70000"),
+                       (["-", "--serve", "192.0.2.1:5000"], "cannot listen on 192.0.2.1:5000"),
+                       (["-", "--listen", ":5000"], "give one")):
+        r = run_cli("live", *args, *opts)
+        assert r.returncode == 2 and what in r.stderr and len(r.stderr.strip().splitlines()) == 1, (args, r.stderr)

@@ -7,7 +7,8 @@ a manifest CSV (``--manifest``: one row per run, its cells overriding those defa
 fleet runs on a local cluster of this machine's cores, or on an existing Dask scheduler
 (``--scheduler ADDRESS``). A summary (``DIR/fleet_summary.csv`` and a table on stdout)
 gives each run's rows, status counts, QC pass rate, time and error; a failing file is
-reported there and does not stop the others (exit 1 when any failed). A rerun skips the runs
+reported there, and in one line on stderr, and does not stop the others (exit 2 when any
+failed, as process exits on a bad input). A rerun skips the runs
 whose result is complete for the same input and settings.
 """
 from __future__ import annotations
@@ -135,7 +136,7 @@ def batch(inputs, out_dir, manifest, scheduler, workers, field_ut, dip_deg, decl
         if r["state"] == "failed":
             click.echo(f"nearbit: {r['name']}: {r['error']}", err=True)
     if n_fail:
-        sys.exit(1)
+        sys.exit(2)
 
 
 def _number(row, key):

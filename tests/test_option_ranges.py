@@ -165,3 +165,17 @@ def test_a_stale_temporary_or_a_folder_in_its_place_is_not_in_the_way(tmp_path):
     climain.write_pieces(iter(_pieces()), tmp_path / "r.csv", {"a": 1}, _NoBar())
     assert (tmp_path / "r.csv").is_file() and (tmp_path / "r.json").is_file()
     assert sorted(x.name for x in tmp_path.iterdir()) == [".r.csv.partial", ".r.json.partial", "r.csv", "r.json"]
+
+
+def test_results_get_the_mode_of_a_new_file(tmp_path):
+    """An atomically written output is not left private (mkstemp's 0600): it gets 0666 less
+    the umask, as any new file."""
+    import os
+
+    from nearbit.streams.io import atomic_path
+
+    mask = os.umask(0o022)
+    os.umask(mask)
+    with atomic_path(tmp_path / "r.csv") as tmp:
+        tmp.write_text("x\n")
+    assert (tmp_path / "r.csv").stat().st_mode & 0o777 == 0o666 & ~mask

@@ -824,6 +824,16 @@ class _Abort(Exception):
     """Unwinds an atomic write without renaming its temporary."""
 
 
+def _read_umask() -> int:
+    mask = os.umask(0)
+    os.umask(mask)
+    return mask
+
+
+#: the process's umask, read once (reading it means setting it)
+_UMASK = _read_umask()
+
+
 @contextlib.contextmanager
 def atomic_path(path):
     """Write ``path`` atomically: the block writes the hidden temporary it is given, which is
@@ -842,6 +852,9 @@ def atomic_path(path):
     tmp = Path(name)
     try:
         yield tmp
+        # mkstemp makes the temporary private (0600); the result gets the mode any new
+        # file of the user gets (0666 less the umask), as a plain open() would give it
+        os.chmod(tmp, 0o666 & ~_UMASK)
         os.replace(tmp, path)
     except OSError as exc:
         raise StreamError(f"{path}: cannot write: {exc.strerror or exc}") from None

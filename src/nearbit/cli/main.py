@@ -1,7 +1,7 @@
 """The ``nearbit`` command line (docs/io-contract.md): a thin layer over the Python API.
 
 This module builds the click group, adds the commands (:mod:`.commands`: simulate, process,
-settings, evaluate, demo; :mod:`.live_cmd`: live; :mod:`.batch_cmd`: batch; :mod:`.survey_cmds`: field, survey, qc, axial) and is the entry
+settings, evaluate, demo; :mod:`.live_cmd`: live; :mod:`.batch_cmd`: batch; :mod:`.survey_cmds`: field, survey, qc, axial, report) and is the entry
 point, :func:`main`. The shared helpers are in :mod:`.errors`, :mod:`.options` and
 :mod:`.inputs`; imports go one way, nothing imports this module back.
 
@@ -19,7 +19,7 @@ from .commands import demo, evaluate, process, settings, simulate
 from .errors import EXIT_USAGE, one_line
 from .batch_cmd import batch
 from .live_cmd import live
-from .survey_cmds import axial_cmd, field_cmd, qc_cmd, survey_cmd
+from .survey_cmds import axial_cmd, field_cmd, qc_cmd, report_cmd, survey_cmd
 
 
 @click.group(context_settings={"help_option_names": ["-h", "--help"]})
@@ -32,7 +32,7 @@ def cli():
     """
 
 
-for _command in (simulate, process, live, batch, settings, evaluate, demo, field_cmd, survey_cmd, qc_cmd, axial_cmd):
+for _command in (simulate, process, live, batch, settings, evaluate, demo, field_cmd, survey_cmd, qc_cmd, axial_cmd, report_cmd):
     cli.add_command(_command)
 del _command
 

@@ -395,3 +395,28 @@ def axial_cmd(sensors, output, field_ut, dip_deg, declination_deg, lat, lon, dat
     res.write(output)
     med = float(np.nanmedian(res.extra["axial_ut"]))
     click.echo(f"short_collar: {len(res)} rows -> {output} (median axial field {med:+.3f} µT)")
+
+
+@click.command("report")
+@click.argument("result", type=click.Path(dir_okay=False))
+@click.option("-o", "--output", required=True, type=click.Path(dir_okay=False), help="report.html")
+@click.option("--sensors", type=click.Path(dir_okay=False), default=None,
+              help="the run's sensor stream, for the QC table (Gtotal, Btotal, dip against the reference)")
+@click.option("--title", default=None, help="the report's title (default: from RESULT's name)")
+@report_user_errors
+def report_cmd(result, output, sensors, title):
+    """One self-contained HTML report of RESULT (a client opens it with no network): the
+    angles against time and depth with 1σ bands, the status timeline, the QC table (with
+    --sensors), plan and section views, the reference, method and settings (RESULT.json)."""
+    if Path(output).suffix.lower() not in (".html", ".htm"):
+        raise UserError(f"{output}: the report is written as .html")
+    check_not_input(output, result, sensors)
+    try:
+        import plotly  # noqa: F401
+    except ImportError:
+        raise UserError("report needs plotly: pip install 'nearbit[report]'") from None
+    from ..survey.report import write_report
+
+    info = write_report(result, output, sensors, title)
+    click.echo(f"report: {info['rows']} rows, {len(info['figures'])} figures, {info['stations']} stations"
+               f"{', QC' if info['qc'] else ''} -> {output} ({info['bytes'] / 1e6:.1f} MB, opens offline)")

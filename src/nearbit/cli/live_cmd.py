@@ -163,6 +163,9 @@ class _Input:
 @click.option("--serve", "serve", default=None, metavar="HOST:PORT",
               help="send the rows to every TCP client of this address (loopback when HOST is empty) instead of "
                    "standard output; each client gets every row from when it joins")
+@click.option("--web", "web", default=None, metavar="HOST:PORT",
+              help="serve the rig-floor page on this address (loopback when HOST is empty): toolface dial with "
+                   "its trail, inclination and azimuth with σ, rpm, status; any number of browsers")
 @click.option("--format", "fmt", type=click.Choice(["csv", "wits0"]), default="csv", show_default=True,
               help="rows as CSV (the RESULT columns) or WITS level 0 records (record 7; README)")
 @click.option("-o", "--output", "tail_path", type=click.Path(dir_okay=False), default=None,
@@ -181,7 +184,7 @@ class _Input:
                    "the tail file keeps all)")
 @with_unit_options
 @report_user_errors
-def live(source, listen, serve, fmt, tail_path, field_ut, dip_deg, declination_deg, lat, lon, date_text, alt_m,
+def live(source, listen, serve, web, fmt, tail_path, field_ut, dip_deg, declination_deg, lat, lon, date_text, alt_m,
          model, gravity_ms2, accel_offset_m, method, config_path, dip_sigma_deg, every_s, accel_unit, mag_unit,
          gyro_unit, depth_unit, accel_range_g, mag_range_ut, gyro_range_dps):
     """The real-time chain on a stream as it arrives: SOURCE '-' is standard input, or
@@ -195,6 +198,7 @@ def live(source, listen, serve, fmt, tail_path, field_ut, dip_deg, declination_d
     from ..streams.io import StreamError
     from ..streams.live import LiveSession, format_rows, format_wits0, header_line
     from ..streams.live_net import RowServer, TcpSource, listening_socket, parse_address
+    from ..streams.live_web import DisplayFeed, WebServer
 
     if (source is None) == (listen is None):
         raise UserError("live reads standard input ('nearbit live -') or a TCP source (--listen HOST:PORT): "
@@ -220,6 +224,7 @@ def live(source, listen, serve, fmt, tail_path, field_ut, dip_deg, declination_d
     try:
         tcp = TcpSource(listening_socket(*parse_address(listen, "--listen"), "--listen")) if listen else None
         server = RowServer(listening_socket(*parse_address(serve, "--serve"), "--serve")) if serve else None
+        webs = WebServer(listening_socket(*parse_address(web, "--web"), "--web")) if web else None
     except ValueError as exc:
         raise UserError(str(exc)) from None
     if tcp is not None:
@@ -227,6 +232,10 @@ def live(source, listen, serve, fmt, tail_path, field_ut, dip_deg, declination_d
     if server is not None:
         host, port = server.listener.getsockname()[:2]
         _say(f"serving rows on tcp {host}:{port}")
+    feed = DisplayFeed() if webs is not None else None
+    if webs is not None:
+        host, port = webs.listener.getsockname()[:2]
+        _say(f"rig-floor page on http://{host}:{port}/")
 
     inp = _Input(lambda header, name: LiveSession(header, method, reference, offset, config, units, ranges,
                                                   source=name), "<stdin>" if tcp is None else tcp.name)
@@ -246,6 +255,8 @@ def live(source, listen, serve, fmt, tail_path, field_ut, dip_deg, declination_d
             parts.append(f"{tcp.name}: {tcp.connections} connection(s)")
         if server is not None:
             parts += server.counts()
+        if webs is not None:
+            parts.append(webs.counts())
         return "; ".join(parts)
 
     def on_usr1(signum, frame):
@@ -271,6 +282,11 @@ def live(source, listen, serve, fmt, tail_path, field_ut, dip_deg, declination_d
             tail_out.send(result, csv_text, csv_header[0])
         if server is not None:
             server.send(shown, shown_header, len(result), every_s, result, display)
+        if webs is not None:
+            block = inp.session.last_block
+            update = feed.update(result, None if block is None else block.gyr[:, 2])
+            if update is not None:
+                webs.publish(update)
 
     def step(chunk, final=False):
         try:
@@ -300,7 +316,17 @@ def live(source, listen, serve, fmt, tail_path, field_ut, dip_deg, declination_d
                 watch = [tcp.fileno_to_watch()] if tcp is not None else [sys.stdin.buffer.fileno()]
                 if server is not None:
                     watch += [server.listener] + [c.sock for c in server.clients]
-                ready, writable, _ = select.select(watch, server.wants_write() if server else [], [], 1.0)
+                if webs is not None:
+                    watch += [webs.listener] + webs.sockets()
+                wants = (server.wants_write() if server else []) + (webs.wants_write() if webs else [])
+                ready, writable, _ = select.select(watch, wants, [], 0.25 if webs is not None else 1.0)
+                if webs is not None:
+                    if webs.listener in ready:
+                        webs.accept()
+                    webs.on_readable(ready)
+                    webs.flush()
+                    if feed.state is not None and feed.state is not webs.last:
+                        webs.publish(feed.state)  # the latest rows while the input is quiet
                 if server is not None:
                     if server.listener in ready:
                         server.accept()
@@ -346,6 +372,8 @@ def live(source, listen, serve, fmt, tail_path, field_ut, dip_deg, declination_d
             tail.close()
         if server is not None:
             server.close()
+        if webs is not None:
+            webs.close()
         if tcp is not None:
             tcp.close()
         if inp.named > MAX_NAMED:

@@ -71,6 +71,7 @@ class LiveSession:
         self.rows_out = 0
         self.malformed = 0
         self.last_problem: Optional[str] = None
+        self.last_block = None
 
     # ------------------------------------------------------------------ input
     def _parse(self, line: str):
@@ -148,6 +149,7 @@ class LiveSession:
             self._line_of_row.pop(off + i, None)
         result = self._processor.process(block)
         self.rows_out += len(result)
+        self.last_block = block  # its readings (the display's rpm)
         return result
 
     def counts(self) -> str:

@@ -63,8 +63,10 @@ def _angle_figure(res, x, xlabel, title):
             fig.add_trace(go.Scatter(x=xs, y=y - s, mode="lines", line=dict(width=0), fill="tonexty",
                                      fillcolor="rgba(31,119,180,0.25)", showlegend=row == 1, name="±1σ",
                                      hoverinfo="skip"), row=row, col=1)
-        fig.add_trace(go.Scatter(x=xs, y=y, mode="lines", line=dict(width=1.2, color="#1f77b4"),
-                                 name=col, showlegend=False), row=row, col=1)
+        # toolfaces as dots: a line would jump across the dial at every pass through 0°/360°
+        tf = col in ("gtf", "mtf")
+        fig.add_trace(go.Scatter(x=xs, y=y, mode="markers" if tf else "lines", marker=dict(size=2, color="#1f77b4"),
+                                 line=dict(width=1.2, color="#1f77b4"), name=col, showlegend=False), row=row, col=1)
     fig.update_xaxes(title_text=xlabel, row=4, col=1)
     fig.update_layout(height=900, title=title + (f" (every {k}th row)" if k > 1 else ""), margin=dict(t=60, b=40))
     return fig

@@ -111,7 +111,12 @@ def main() -> None:
     ap.add_argument("--method", default="nearbit")
     ap.add_argument("--keep", type=Path, default=None, help="keep the files in this folder")
     ap.add_argument("--no-vqf", action="store_true")
+    ap.add_argument("--write-only", type=Path, default=None, help=argparse.SUPPRESS)
     args = ap.parse_args()
+    if args.write_only is not None:
+        opts = write_long_stream(args.write_only, args.rows[0], args.format)
+        args.write_only.with_name(f"{args.write_only.name}.json").write_text(json.dumps(opts))
+        return
     tmp = tempfile.TemporaryDirectory(prefix="nearbit-bench-") if args.keep is None else None
     folder = args.keep or Path(tmp.name)
     folder.mkdir(parents=True, exist_ok=True)
@@ -122,8 +127,10 @@ def main() -> None:
     for rows in args.rows:
         src = folder / f"sensors-{rows}.{args.format}"
         if not src.exists():
-            opts = write_long_stream(src, rows, args.format)
-            (folder / f"{src.name}.json").write_text(json.dumps(opts))
+            # written by a process of its own: a child forked from a parent that holds the
+            # stream's arrays starts with their pages, and ru_maxrss would count them
+            subprocess.run([sys.executable, __file__, "--write-only", str(src), "--rows", str(rows), "--format",
+                            args.format], check=True)
         opts = json.loads((folder / f"{src.name}.json").read_text())
         out = folder / f"result-{rows}.{args.format}"
         argv = [sys.executable, "-m", "nearbit.cli.main", "process", str(src), "-o", str(out),

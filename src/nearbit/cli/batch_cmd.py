@@ -77,14 +77,14 @@ def batch(inputs, out_dir, manifest, scheduler, workers, field_ut, dip_deg, decl
         except ConfigError as exc:
             raise UserError(f"{config_path}: {exc}") from None
     default_offset = parse_pair(accel_offset_m, "--accel-offset-m")
-    default_ref = None
+    default_ref, default_ref_error = None, None
     try:
         default_ref = reference_with_dip_sigma(field_ut, dip_deg, declination_deg, lat, lon, date_text, alt_m, model,
                                                gravity_ms2, dip_sigma_deg)
-    except UserError:
-        if not manifest:
+    except UserError as exc:
+        if not manifest or inputs:
             raise
-        default_ref = None  # every manifest row must then give its own
+        default_ref_error = str(exc)  # every manifest row must then give its own
     default_site = None if lat is None else {"lat": lat, "lon": lon, "date": date_text, "alt_m": alt_m, "model": model}
 
     rows = [{"file": str(f)} for f in inputs]
@@ -114,7 +114,7 @@ def batch(inputs, out_dir, manifest, scheduler, workers, field_ut, dip_deg, decl
                                                         "alt_m": num["alt_m"] or 0.0, "model": r.get("model", "igrf")}
             if ref is None:
                 raise UserError("the reference field is needed: columns field_ut and dip_deg, or lat, lon and "
-                                "date, or the options")
+                                f"date, or the options (which say: {default_ref_error})")
             offset = parse_pair(r["accel_offset_m"], "column 'accel_offset_m'") if "accel_offset_m" in r \
                 else default_offset
         except UserError as exc:

@@ -1,5 +1,5 @@
-"""Reading a command's sensor stream: whole (:func:`load_stream`) or block by block
-(:func:`load_stream_blocks`), with the unit and full-scale options of
+"""Reading a command's sensor stream whole (:func:`load_stream`; ``process`` reads block by
+block through :func:`nearbit.runs.process_file`), with the unit and full-scale options of
 :func:`nearbit.cli.options.with_unit_options` and the reader's warnings passed to the running
 command; and the progress bar of a long input (:func:`progress_of`)."""
 from __future__ import annotations
@@ -40,27 +40,6 @@ def load_stream(path, accel_unit, mag_unit, gyro_unit, depth_unit, accel_range_g
     for line in report.warnings:
         warn(line)
     return stream
-
-
-def load_stream_blocks(path, accel_unit, mag_unit, gyro_unit, depth_unit, accel_range_g, mag_range_ut,
-                       gyro_range_dps, reference=None):
-    """The stream of ``path`` block by block (memory stays flat whatever its length); the
-    reader's warnings are passed on once the last block is read. A file whose header or first
-    block is wrong fails here, before anything is written."""
-    from ..streams.io import iter_stream
-
-    blocks, report = iter_stream(
-        path, *units_and_ranges(accel_unit, mag_unit, gyro_unit, depth_unit, accel_range_g, mag_range_ut,
-                                gyro_range_dps),
-        reference=reference,
-    )
-
-    def gen():
-        yield from blocks
-        for line in report.warnings:
-            warn(line)
-
-    return gen()
 
 
 class _Progress:

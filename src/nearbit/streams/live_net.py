@@ -22,6 +22,20 @@ CLIENT_BUFFER_BYTES = int(os.environ.get("NEARBIT_LIVE_CLIENT_BUFFER_BYTES", 1 <
 CLIENT_SOCKET_BUFFER_BYTES = 1 << 16
 
 
+def send_pending(sock: socket.socket, buf: bytearray) -> bool:
+    """Send what the non-blocking socket takes of ``buf`` now (removing it from ``buf``);
+    False when the peer has gone."""
+    while buf:
+        try:
+            k = sock.send(buf)
+        except (BlockingIOError, InterruptedError):
+            return True
+        except OSError:
+            return False
+        del buf[:k]
+    return True
+
+
 def parse_address(text: str, option: str) -> tuple:
     """HOST:PORT (HOST may be empty: loopback) -> (host, port); ValueError with one line."""
     host, sep, port = str(text).rpartition(":")
@@ -164,15 +178,8 @@ class RowServer:
 
     def flush(self):
         for c in list(self.clients):
-            while c.buf:
-                try:
-                    k = c.sock.send(c.buf)
-                except (BlockingIOError, InterruptedError):
-                    break
-                except OSError:
-                    self._drop(c)
-                    break
-                del c.buf[:k]
+            if not send_pending(c.sock, c.buf):
+                self._drop(c)
 
     def _drop(self, c):
         # rows queued but never delivered count as dropped

@@ -182,17 +182,10 @@ class WebServer:
         self.flush()
 
     def flush(self):
+        from .live_net import send_pending
+
         for b in list(self.browsers):
-            while b.buf:
-                try:
-                    k = b.sock.send(b.buf)
-                except (BlockingIOError, InterruptedError):
-                    break
-                except OSError:
-                    self._close(b)
-                    break
-                del b.buf[:k]
-            if b.close_after and not b.buf and b in self.browsers:
+            if not send_pending(b.sock, b.buf) or (b.close_after and not b.buf):
                 self._close(b)
 
     def _close(self, b):

@@ -286,6 +286,65 @@ def _parquet_batches(path: Path):
     return list(schema.names), batches()
 
 
+_ARROW_TYPES = {"f8": "float64", "f4": "float32", "i8": "int64", "i4": "int32", "i2": "int16", "i1": "int8",
+                "u8": "uint64", "u4": "uint32", "u2": "uint16", "u1": "uint8"}
+
+
+def _arrow_array(values: np.ndarray, mask=None):
+    """A numeric numpy column as an Arrow array (``mask``: True where the cell is empty),
+    built from its buffers: ``pa.array`` of a numpy array imports pandas to check for its
+    types, 0.2 s of every command's start. The same array as ``pa.array(values, mask=mask)``;
+    other dtypes (bool) go that way."""
+    import pyarrow as pa
+
+    key = f"{values.dtype.kind}{values.dtype.itemsize}"
+    if key not in _ARROW_TYPES or values.dtype.byteorder not in ("=", "|", "<"):
+        return pa.array(values) if mask is None else pa.array(values, mask=mask)
+    data = np.ascontiguousarray(values)
+    n = len(data)
+    validity, nulls = None, 0
+    if mask is not None:
+        mask = np.asarray(mask, bool)
+        nulls = int(mask.sum())
+        if nulls:
+            validity = pa.py_buffer(np.packbits(~mask, bitorder="little"))
+    return pa.Array.from_buffers(getattr(pa, _ARROW_TYPES[key])(), n, [validity, pa.py_buffer(data)], nulls)
+
+
+def _arrow_strings(items):
+    """A list of str as an Arrow string array, from its buffers (see :func:`_arrow_array`)."""
+    import pyarrow as pa
+
+    enc = [str(x).encode("utf-8") for x in items]
+    offsets = np.zeros(len(enc) + 1, dtype=np.int32)
+    if enc:
+        np.cumsum([len(e) for e in enc], out=offsets[1:])
+    return pa.Array.from_buffers(pa.string(), len(enc), [None, pa.py_buffer(offsets), pa.py_buffer(b"".join(enc))])
+
+
+def _float_column(arr) -> np.ndarray:
+    """A numeric Arrow array as float64 numpy, empty cells NaN. Integers and floats go
+    through Arrow's own cast and fill (a plain buffer then, no copy through pandas: pyarrow's
+    to_numpy of an array with nulls imports pandas, 0.2 s of every command's start); anything
+    else the general way."""
+    import pyarrow as pa
+    import pyarrow.compute as pc
+
+    t = arr.type
+    if pa.types.is_floating(t) or pa.types.is_integer(t):
+        try:
+            a = arr if pa.types.is_float64(t) else arr.cast(pa.float64())  # safe: exact or an error
+        except pa.ArrowInvalid:
+            return arr.to_numpy(zero_copy_only=False).astype(float)
+        if a.null_count:
+            a = pc.fill_null(a, np.nan)
+        if isinstance(a, pa.ChunkedArray):
+            a = a.combine_chunks()
+        # the values buffer itself (Arrow's to_numpy would import pandas even for this), copied
+        return np.frombuffer(a.buffers()[1], dtype=np.float64, count=len(a), offset=a.offset * 8).copy()
+    return arr.to_numpy(zero_copy_only=False).astype(float)
+
+
 def _blocks_of(batches, rows: int):
     """Re-cut record batches into column dicts (float64 numpy) of exactly ``rows`` rows (the
     last one shorter), whatever sizes the reader chose; each batch becomes numpy at once, so
@@ -298,7 +357,7 @@ def _blocks_of(batches, rows: int):
         cols = {}
         for c, arr in zip(batch.schema.names, batch.columns):
             try:
-                cols[c] = arr.to_numpy(zero_copy_only=False).astype(float)
+                cols[c] = _float_column(arr)
             except (TypeError, ValueError, pa.ArrowException):
                 raise StreamError(f"column '{c}' is not numeric") from None
         return cols
@@ -739,11 +798,9 @@ class TableWriter:
         for name, values in columns.items():
             values = np.asarray(values)
             if values.dtype == object:
-                arrays[name] = pa.array(values.tolist(), type=pa.string())
-            elif null_masks and name in null_masks:
-                arrays[name] = pa.array(values, mask=null_masks[name])
+                arrays[name] = _arrow_strings(values.tolist())
             else:
-                arrays[name] = pa.array(values)
+                arrays[name] = _arrow_array(values, null_masks.get(name) if null_masks else None)
         table = pa.table(arrays)
         if self.path.suffix.lower() in (".parquet", ".pq"):
             # whole row groups of PARQUET_ROW_GROUP rows: a row group per small piece would grow

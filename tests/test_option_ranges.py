@@ -179,3 +179,29 @@ def test_results_get_the_mode_of_a_new_file(tmp_path):
     with atomic_path(tmp_path / "r.csv") as tmp:
         tmp.write_text("x\n")
     assert (tmp_path / "r.csv").stat().st_mode & 0o777 == 0o666 & ~mask
+
+
+def test_arrow_columns_from_buffers_equal_pyarrows_own():
+    """The buffer-built Arrow columns of the writers and readers are pyarrow's own arrays
+    (values, nulls, types), for every dtype the results carry, sliced and chunked inputs."""
+    import numpy as np
+    import pyarrow as pa
+
+    from nearbit.streams.io import _arrow_array, _arrow_strings, _float_column
+
+    rng = np.random.default_rng(2)
+    for dtype in (np.float64, np.float32, np.int64, np.int8, np.uint16):
+        v = (rng.normal(size=1000) * 100).astype(dtype)
+        mask = rng.random(1000) < 0.2
+        assert _arrow_array(v).equals(pa.array(v))
+        assert _arrow_array(v, mask).equals(pa.array(v, mask=mask))
+        assert _arrow_array(v, np.zeros(1000, bool)).equals(pa.array(v))
+    b = rng.random(50) < 0.5
+    assert _arrow_array(b).equals(pa.array(b))
+    words = ["ok", "mag_disturbed+outlier", "", "µ-unicode", "warm_up"] * 7
+    assert _arrow_strings(words).equals(pa.array(words, type=pa.string()))
+    assert _arrow_strings([]).equals(pa.array([], type=pa.string()))
+    for arr in (pa.array([1.5, None, -2.0]), pa.array([1, None, 3]), pa.array([0.5, 1.5, 2.5]).slice(1),
+                pa.chunked_array([[1.0, None], [2.0]]), pa.array([1, 2], type=pa.int8())):
+        want = np.array([np.nan if x is None else float(x) for x in arr.to_pylist()])
+        np.testing.assert_array_equal(_float_column(arr), want)

@@ -22,6 +22,29 @@ CLIENT_BUFFER_BYTES = int(os.environ.get("NEARBIT_LIVE_CLIENT_BUFFER_BYTES", 1 <
 CLIENT_SOCKET_BUFFER_BYTES = 1 << 16
 
 
+def accept_ready(listener: socket.socket):
+    """The connections waiting on a non-blocking listening socket, each made non-blocking:
+    yields (socket, peer) until there are none."""
+    while True:
+        try:
+            conn, peer = listener.accept()
+        except (BlockingIOError, InterruptedError):
+            return
+        conn.setblocking(False)
+        yield conn, peer
+
+
+def recv_now(sock: socket.socket, size: int = 1 << 16):
+    """What a non-blocking socket has to read now: the bytes, None when nothing has come,
+    b"" when the peer has gone (closed or failed)."""
+    try:
+        return sock.recv(size)
+    except (BlockingIOError, InterruptedError):
+        return None
+    except OSError:
+        return b""
+
+
 def send_pending(sock: socket.socket, buf: bytearray) -> bool:
     """Send what the non-blocking socket takes of ``buf`` now (removing it from ``buf``);
     False when the peer has gone."""
@@ -84,20 +107,14 @@ class TcpSource:
     def on_readable(self):
         """('open', peer) for a new connection, ('data', bytes), ('closed', peer) or None."""
         if self.conn is None:
-            try:
-                conn, peer = self.listener.accept()
-            except (BlockingIOError, InterruptedError):
-                return None
-            conn.setblocking(False)
-            self.conn, self.peer = conn, peer
-            self.connections += 1
-            return ("open", peer)
-        try:
-            data = self.conn.recv(1 << 16)
-        except (BlockingIOError, InterruptedError):
+            for conn, peer in accept_ready(self.listener):
+                self.conn, self.peer = conn, peer
+                self.connections += 1
+                return ("open", peer)
             return None
-        except OSError:
-            data = b""
+        data = recv_now(self.conn)
+        if data is None:
+            return None
         if data:
             return ("data", data)
         peer, self.peer = self.peer, None
@@ -136,12 +153,7 @@ class RowServer:
         self.buffer_bytes = buffer_bytes
 
     def accept(self):
-        while True:
-            try:
-                conn, peer = self.listener.accept()
-            except (BlockingIOError, InterruptedError):
-                return
-            conn.setblocking(False)
+        for conn, peer in accept_ready(self.listener):
             # a modest kernel buffer: the backlog of a client that does not read shows here,
             # in its own buffer, and is counted, instead of hiding in megabytes of socket buffer
             conn.setsockopt(socket.SOL_SOCKET, socket.SO_SNDBUF, CLIENT_SOCKET_BUFFER_BYTES)
@@ -194,15 +206,8 @@ class RowServer:
     def poll_closed(self, readable):
         """A readable client socket has closed (or sent something, which is ignored)."""
         for c in list(self.clients):
-            if c.sock in readable:
-                try:
-                    data = c.sock.recv(4096)
-                except (BlockingIOError, InterruptedError):
-                    continue
-                except OSError:
-                    data = b""
-                if not data:
-                    self._drop(c)
+            if c.sock in readable and recv_now(c.sock, 4096) == b"":
+                self._drop(c)
 
     def counts(self):
         parts = []

@@ -108,12 +108,9 @@ class WebServer:
         self.served_pages = 0
 
     def accept(self):
-        while True:
-            try:
-                conn, peer = self.listener.accept()
-            except (BlockingIOError, InterruptedError):
-                return
-            conn.setblocking(False)
+        from .live_net import accept_ready
+
+        for conn, peer in accept_ready(self.listener):
             self.browsers.append(_Browser(conn, peer))
 
     def sockets(self):
@@ -123,15 +120,14 @@ class WebServer:
         return [b.sock for b in self.browsers if b.buf]
 
     def on_readable(self, ready):
+        from .live_net import recv_now
+
         for b in list(self.browsers):
             if b.sock not in ready:
                 continue
-            try:
-                data = b.sock.recv(4096)
-            except (BlockingIOError, InterruptedError):
+            data = recv_now(b.sock, 4096)
+            if data is None:
                 continue
-            except OSError:
-                data = b""
             if not data:
                 self._close(b)
                 continue

@@ -118,6 +118,7 @@ def run_one(spec: dict) -> dict:
         units, ranges = Units(*spec["units"]), SensorRanges(*spec["ranges"])
         out = Path(spec["output"])
         _remove_partials(out.parent)  # a run a lost worker left half done
+        digest = None
         if Path(spec["path"]).is_file():
             digest = content_hash(spec["path"], spec["method"], reference, spec["accel_offset_m"], spec["config"],
                                   units, ranges)
@@ -145,7 +146,7 @@ def run_one(spec: dict) -> dict:
                 pass
 
         meta, _, _ = process_file(spec["path"], out, spec["method"], reference, spec["accel_offset_m"],
-                                  spec["config"], units, ranges, spec["site"], None, on_block, spec["file"])
+                                  spec["config"], units, ranges, spec["site"], None, on_block, spec["file"], digest)
         row.update(state="done", rows=int(meta["rows"]), status_counts=_counts_text(meta["status_counts"]),
                    qc_windows=qc["windows"],
                    qc_pass_pct=100.0 * qc["passed"] / qc["windows"] if qc["windows"] else float("nan"))

@@ -50,14 +50,16 @@ def result_is_current(output, digest: str) -> bool:
 
 def process_file(sensors, output, method: str, reference, accel_offset_m=(0.0, 0.0), config=None,
                  units=None, ranges=None, site=None, progress=None,
-                 on_block: Optional[Callable] = None, input_label: Optional[str] = None) -> tuple:
+                 on_block: Optional[Callable] = None, input_label: Optional[str] = None,
+                 digest: Optional[str] = None) -> tuple:
     """Run ``method`` over the sensor file and write RESULT and RESULT.json.
 
     units, ranges: the reader's Units and SensorRanges; site: the lat/lon/date the reference
     came from (for RESULT.json), or None; progress: an object with update(piece) and close()
     (a bar), or None; on_block(block): called with each input block as it is read (a tee, for
     a per-block summary); input_label: the input as RESULT.json names it (default the path
-    as given; a fleet resolves paths for its workers and keeps the user's). Returns (meta, warnings, rows without an estimate): RESULT.json's
+    as given; a fleet resolves paths for its workers and keeps the user's); digest: the
+    input's :func:`content_hash` if the caller has it already (not read twice). Returns (meta, warnings, rows without an estimate): RESULT.json's
     content, the reader's warning lines and the count of rows with no angles. StreamError / ConfigError for a bad input or settings (nothing written)."""
     from . import api
     from .streams.io import SensorRanges, Units, iter_stream
@@ -73,7 +75,7 @@ def process_file(sensors, output, method: str, reference, accel_offset_m=(0.0, 0
     }
     # the reader first: a missing or bad file is its one-line error, before anything else
     blocks, report = iter_stream(sensors, units, ranges, reference=reference)
-    meta["content_hash"] = content_hash(sensors, method, reference, accel_offset_m, config, units, ranges)
+    meta["content_hash"] = digest or content_hash(sensors, method, reference, accel_offset_m, config, units, ranges)
     if on_block is not None:
         blocks = _tee(blocks, on_block)
     # block by block whatever the method: the memory method makes its passes over the

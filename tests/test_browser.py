@@ -128,7 +128,8 @@ def test_live_page_shows_the_rows_sent_to_two_browsers(lab, tmp_path):
             assert shown["kind"] == ("MTF" if res.inc[i] < 5.0 else "GTF")
             assert abs(float(shown["tf"]) - tf) <= 0.051
             assert shown["status"] == str(res.status[i])
-            assert shown["cls"] == ("alarm" if "mag_disturbed" in str(res.status[i]) else "ok")
+            st = str(res.status[i])
+            assert shown["cls"] == ("alarm" if "mag_disturbed" in st else "ok" if st == "ok" else "caution")
             assert shown["trail"] >= 10
     finally:
         for b in browsers:

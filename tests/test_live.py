@@ -461,3 +461,17 @@ def test_bad_addresses_are_one_line_exit_2(lab_run):
                        (["-", "--listen", ":5000"], "give one")):
         r = run_cli("live", *args, *opts)
         assert r.returncode == 2 and what in r.stderr and len(r.stderr.strip().splitlines()) == 1, (args, r.stderr)
+
+
+def test_display_feed_is_green_only_for_ok_rows():
+    """The page's state: 'ok' only for an ok row, 'alarm' for a disturbed field or a rejected
+    sample; any other status is neither (the page shows it amber)."""
+    from nearbit.streams.live_web import DisplayFeed
+    from nearbit.streams.results import SurveyResult
+
+    for status, ok, alarm in (("ok", True, False), ("mag_disturbed", False, True), ("outlier", False, True),
+                              ("no_heading", False, False), ("near_vertical", False, False)):
+        r = SurveyResult(time=np.array([1.0]), inc=np.array([10.0]), azi=np.array([20.0]), gtf=np.array([30.0]),
+                         mtf=np.array([40.0]), status=np.array([status], dtype=object))
+        s = DisplayFeed().update(r)
+        assert (s["ok"], s["alarm"]) == (ok, alarm), status

@@ -10,8 +10,9 @@ loses updates past its buffer (the next one carries the whole state), never the 
 
 The dial shows gravity toolface, or magnetic toolface where the tool is within
 :data:`MTF_BELOW_INC_DEG` of vertical (gravity toolface is undefined there), as a directional
-driller expects; the status banner turns red when the fluxgates are disturbed or a sample
-was rejected, and grey while there is no estimate: a bad reading is never shown as a good
+driller expects; the status banner is green only for an 'ok' row, red when the fluxgates are
+disturbed or a sample was rejected, amber for any other qualified row (no heading, near
+vertical, ...), and grey while there is no estimate: a bad reading is never shown as a good
 one.
 """
 from __future__ import annotations
@@ -79,6 +80,7 @@ class DisplayFeed:
             "azi_sigma": _num(ex["azi_sigma_deg"][i], 3) if "azi_sigma_deg" in ex else None,
             "tf_kind": "MTF" if mtf_now else "GTF", "rpm": rpm, "status": status,
             "alarm": any(w in status.split("+") for w in ALARM_WORDS),
+            "ok": status == "ok",
             "trail": [[round(a, 3), round(b, 1), c] for a, b, c in self.trail],
         }
         now = time.monotonic()
@@ -209,6 +211,7 @@ PAGE = """<!DOCTYPE html>
 body { background: #111; color: #eee; font-family: sans-serif; margin: 0; }
 #banner { font-size: 2.2em; font-weight: bold; text-align: center; padding: 0.3em; background: #555; }
 #banner.ok { background: #1d6b2a; } #banner.alarm { background: #b00020; } #banner.none { background: #555; }
+#banner.caution { background: #b36b00; }
 main { display: flex; flex-wrap: wrap; justify-content: center; align-items: center; gap: 2em; padding: 1em; }
 .big { font-size: 3em; font-weight: bold; } .label { color: #aaa; font-size: 1.1em; }
 .sigma { color: #bbb; font-size: 1.3em; } td { padding: 0.2em 0.8em; }
@@ -256,7 +259,7 @@ main { display: flex; flex-wrap: wrap; justify-content: center; align-items: cen
   function show(s) {
     var banner = document.getElementById("banner");
     banner.textContent = s.status;
-    banner.className = s.inc === null ? "none" : (s.alarm ? "alarm" : "ok");
+    banner.className = s.inc === null ? "none" : (s.alarm ? "alarm" : (s.ok ? "ok" : "caution"));
     set("inc", s.inc, 2); set("azi", s.azi, 2); set("inc_sigma", s.inc_sigma, 2); set("azi_sigma", s.azi_sigma, 2);
     set("rpm", s.rpm, 1); set("t", s.t, 3); set("status", s.status);
     var tf = s.tf_kind === "MTF" ? s.mtf : s.gtf;

@@ -90,6 +90,38 @@ def test_report_is_self_contained_and_shows_the_run(field_run, tmp_path):
     assert re.search(r"QC: the dynamic stream, \d+ windows of 10 s: \d+ of \d+ pass", text)
     assert "plan view" in text and "section view" in text
     assert "report:" in r.stdout and "5 figures" in r.stdout and " 0 stations" not in r.stdout
+    # the plan view's 2σ ellipses: the NE block of the stations' covariance (iscwsa-mwd+dynamic)
+    from nearbit.streams.stream import ReferenceField
+    from nearbit.survey.formats import read_stations
+    from nearbit.survey.report import ellipse_points
+    from nearbit.survey.trajectory import minimum_curvature
+    from nearbit.survey.uncertainty import survey_uncertainty
+
+    st = read_stations(d / "RESULT.csv", md_step=10.0).sorted_checked()
+    tr = minimum_curvature(st.md, st.inc, st.azi)
+    u = survey_uncertainty("iscwsa-mwd+dynamic", tr.md, tr.inc, tr.azi, tr.tvd, ReferenceField(**meta["reference"]),
+                           extra=st.extra)
+    _, plan, layout = figs[3]
+    assert "2σ ellipses" in layout["title"]["text"]
+    ell = next(t for t in plan if "ellipses" in t.get("name", ""))
+    xs = [v for v in _plotly_values(ell["x"])]
+    ys = [v for v in _plotly_values(ell["y"])]
+    last = slice(len(xs) - 1 - 49, len(xs) - 1)  # the last station's ring (49 points, then a gap)
+    want = ellipse_points((tr.east[-1], tr.north[-1]), u.cov[-1][np.ix_([1, 0], [1, 0])], 2.0)
+    np.testing.assert_allclose(np.array(xs[last], float), want[:, 0], atol=1e-9)
+    np.testing.assert_allclose(np.array(ys[last], float), want[:, 1], atol=1e-9)
+    hs, lat, _ = u.borehole_sigmas()
+    assert f"lateral {2 * lat[-1]:.2f} m" in text and "relative to the first station" in text
+
+
+def test_ellipse_points_are_the_covariance_contour():
+    from nearbit.survey.report import ellipse_points
+
+    c = np.array([[4.0, 1.5], [1.5, 2.0]])
+    p = ellipse_points((10.0, -5.0), c, 2.0) - (10.0, -5.0)
+    # every point on the 2σ contour: pᵀ C⁻¹ p = 4
+    np.testing.assert_allclose(np.einsum("ni,ij,nj->n", p, np.linalg.inv(c), p), 4.0, rtol=1e-12)
+    assert np.allclose(p[0], p[-1])
 
 
 def test_status_timeline_covers_every_flagged_row():

@@ -2,7 +2,7 @@
 by the lab scenario over a loopback socket, taken with headless Chromium
 (tests/cdp.py).
 
-    python tools/screenshots.py            # writes docs/report.png and docs/live.png
+    python tools/screenshots.py   # writes docs/report.png, docs/report-trajectory.png, docs/live.png
 """
 from __future__ import annotations
 
@@ -44,6 +44,10 @@ def main() -> int:
         b.wait_for("document.querySelectorAll('.main-svg').length >= 5", timeout=60)
         time.sleep(1.0)
         b.screenshot(docs / "report.png", full_page=False)
+        # the trajectory views with their uncertainty ellipses, further down the page
+        b.eval("document.getElementById('uncertainty').scrollIntoView()")
+        time.sleep(0.5)
+        b.screenshot(docs / "report-trajectory.png", full_page=False)
         b.close()
 
         nearbit("simulate", "lab", "--out", tmp / "lab", "--duration-s", "30")
@@ -73,7 +77,7 @@ def main() -> int:
         s.close()
         p.terminate()
         p.wait()
-    print(f"wrote {docs / 'report.png'} and {docs / 'live.png'}")
+    print(f"wrote {docs / 'report.png'}, {docs / 'report-trajectory.png'} and {docs / 'live.png'}")
     return 0
 
 

@@ -36,6 +36,7 @@ RANGES = {
     "--field-tol-nt": (0.0, 100000.0, False, True),
     "--dip-tol-deg": (0.0, 90.0, False, True),
     "--md-step": (0.0, 100000.0, False, True),
+    "--sigma": (0.0, 10.0, False, True),  # confidence of the reported uncertainty, in σ
     "--duration-s": (0.0, float("inf"), False, False),  # the first S s (longer: the whole run)
 }
 

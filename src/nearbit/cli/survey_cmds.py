@@ -12,6 +12,7 @@ from pathlib import Path
 import click
 import numpy as np
 
+from ..survey.uncertainty import MODELS as ERROR_MODELS
 from .errors import UserError, report_user_errors, warn
 from .inputs import load_stream
 from .options import (check_not_input, check_range, in_range, parse_numbers, reference_from_options, reference_options,
@@ -96,10 +97,21 @@ def field_cmd(lat, lon, date_text, alt_m, model, central_meridian_deg, as_json):
 @click.option("--well", default="well", show_default=True, help="well name for LAS/WITSML headers")
 @click.option("--log-las", type=click.Path(dir_okay=False), default=None,
               help="also write the per-sample RESULT as a LAS 2.0 dynamic log (index TIME)")
+@click.option("--error-model", type=click.Choice(sorted(ERROR_MODELS)), default=None,
+              help="position uncertainty per station: iscwsa-mwd (ISCWSA MWD Rev 5), iscwsa-mwd+dynamic (plus "
+                   "nearbit's own per-station σ), dynamic (that σ alone); needs the reference field")
+@click.option("--sigma", type=float, default=2.0, show_default=True,
+              help=f"confidence of the high-side, lateral, along-hole and vertical uncertainty, in σ, "
+                   f"{in_range('--sigma')}")
+@click.option("--dynamic-corr-s", type=float, default=float("inf"), show_default=True,
+              help="how the dynamic term's station errors are related: inf, one error of the run scaled by each "
+                   "station's σ; 0, independent; S, correlated by exp(-Δt/S)")
+@reference_options
 @click.option("--quiet", is_flag=True, help="do not print the table")
 @report_user_errors
 def survey_cmd(input_path, output, md_step, at_stops, min_stop_s, tie_in, section_azimuth_deg,
-               convergence_deg, well, log_las, quiet):
+               convergence_deg, well, log_las, error_model, sigma, dynamic_corr_s, field_ut, dip_deg, declination_deg, lat, lon,
+               date_text, alt_m, model, gravity_ms2, quiet):
     """Survey stations and minimum-curvature trajectory from INPUT.
 
     INPUT is a RESULT.csv of `nearbit process` (then give --md-step M or --at-stops), a
@@ -117,8 +129,16 @@ def survey_cmd(input_path, output, md_step, at_stops, min_stop_s, tie_in, sectio
     --md-step on a RESULT: where md_m is known only at some rows it is interpolated
     linearly in time between them; each station averages the rows within ±step/2.
     On a stations file: stations are resampled along the minimum-curvature arcs.
+
+    --error-model adds the position uncertainty of each station: the 1σ NEV covariance, the
+    ellipsoid's semi-axes, the plan-view ellipse and the high-side, lateral, along-hole and
+    vertical uncertainty at --sigma. The reference field comes from --field-ut/--dip-deg
+    (--declination-deg) or --lat/--lon/--date, else from the RESULT.json beside INPUT.
     """
     check_range("--min-stop-s", min_stop_s)
+    check_range("--sigma", sigma)
+    if not dynamic_corr_s >= 0:  # inf is allowed: the default
+        raise UserError(f"--dynamic-corr-s {dynamic_corr_s:g}: must be >= 0 (inf: one error of the run)")
     if md_step is not None:
         check_range("--md-step", md_step)
     if section_azimuth_deg is not None:
@@ -137,7 +157,6 @@ def survey_cmd(input_path, output, md_step, at_stops, min_stop_s, tie_in, sectio
             log_result = read_result(input_path)
         except _StreamError:
             raise UserError(f"--log-las: {input_path} is not a per-sample RESULT file") from None
-    from ..streams.io import StreamError
     from ..survey.formats import read_stations
     from ..survey.stations import Stations
     from ..survey.trajectory import TieIn, minimum_curvature
@@ -190,24 +209,34 @@ def survey_cmd(input_path, output, md_step, at_stops, min_stop_s, tie_in, sectio
         traj = minimum_curvature(st.md, st.inc, azi, tie or TieIn(), np.radians(vsa))
     except ValueError as exc:
         raise UserError(f"{input_path}: {exc}") from None
+    unc = None
+    if error_model is not None:
+        ref = reference_from_options(field_ut, dip_deg, declination_deg, lat, lon, date_text, alt_m, model,
+                                     gravity_ms2, required=False) or _reference_beside(input_path)
+        unc = _uncertainty(error_model, st, traj, ref, input_path, dynamic_corr_s)
+    elif field_ut is not None or dip_deg is not None or lat is not None:
+        warn("the reference field is used only with --error-model; ignored")
     if ext == ".las":
         from ..survey.las import write_las_stations
 
         write_las_stations(traj, st, output, well=well,
-                           meta={"tie_md": traj.md[0] if tie is None or tie.md is None else tie.md})
+                           meta={"tie_md": traj.md[0] if tie is None or tie.md is None else tie.md},
+                           uncertainty=unc, sigma=sigma)
     elif ext == ".xml":
         from ..survey.witsml import write_trajectory
 
         write_trajectory(output, traj, st, well=well, wellbore=well, grid_convergence_deg=convergence_deg,
-                         tie_in_md=None if tie is None else tie.md)
+                         tie_in_md=None if tie is None else tie.md, uncertainty=unc)
     else:
         from ..streams.io import write_table
 
         cols = traj.columns()
         for k, v in st.extra.items():
             v = np.asarray(v)
-            if v.dtype != object and k not in cols and k != "line":
+            if v.dtype != object and k not in cols and k != "line" and not k.startswith("cov_"):
                 cols[k] = v.astype(float)
+        if unc is not None:
+            cols.update(unc.columns(sigma))
         write_table(cols, output, empty_where_nan=[k for k in cols if k != "md_m"])
     if log_las:
         from ..survey.las import write_las_dynamic
@@ -218,8 +247,52 @@ def survey_cmd(input_path, output, md_step, at_stops, min_stop_s, tie_in, sectio
         keys = ["md_m", "inc_deg", "azi_deg", "tvd_m", "north_m", "east_m", "dls_deg_30m", "vsect_m"]
         if "dls_deg_30m" not in cols:
             keys[6] = [k for k in cols if k.startswith("dls_")][0]
-        _echo_table(cols, keys, ["10.2f", "8.3f", "8.3f", "10.3f", "10.3f", "10.3f", "7.3f", "10.3f"])
+        formats = ["10.2f", "8.3f", "8.3f", "10.3f", "10.3f", "10.3f", "7.3f", "10.3f"]
+        if unc is not None:
+            cols.update(unc.columns(sigma))
+            keys += ["unc_highside_m", "unc_lateral_m"]
+            formats += ["14.3f", "13.3f"]
+        _echo_table(cols, keys, formats)
+    if unc is not None:
+        hs, lat_, _ = unc.borehole_sigmas()
+        click.echo(f"{unc.model}: at {traj.md[-1]:g} m, high side {sigma * hs[-1]:.2f} m, lateral "
+                   f"{sigma * lat_[-1]:.2f} m at {sigma:g} sigma")
     click.echo(f"{len(traj.md)} stations -> {output}" + (f", dynamic log -> {log_las}" if log_las else ""))
+
+
+def _reference_beside(input_path):
+    """The reference field of the RESULT.json beside a RESULT, or a UserError."""
+    from ..streams.stream import ReferenceField
+
+    js = Path(input_path).with_suffix(".json")
+    if js.is_file():
+        try:
+            return ReferenceField(**json.loads(js.read_text())["reference"])
+        except (ValueError, KeyError, TypeError) as exc:
+            raise UserError(f"{js}: no readable 'reference' for --error-model ({exc})") from None
+    raise UserError("--error-model needs the reference field: give --field-ut and --dip-deg (and "
+                    "--declination-deg), or --lat, --lon and --date; or keep the RESULT.json beside the RESULT")
+
+
+def _uncertainty(error_model, st, traj, ref, input_path, dynamic_corr_s):
+    """The stations' position uncertainty under ``error_model``, on true azimuths."""
+    from ..survey.uncertainty import survey_uncertainty
+
+    azi_ref = str(st.azimuth_reference or "true north").lower()
+    azi_true = st.azi
+    if "magnetic" in azi_ref:
+        azi_true = np.mod(st.azi + np.radians(ref.declination_deg or 0.0), 2 * np.pi)
+    elif "grid" in azi_ref:
+        conv = st.meta.get("gridCorUsed")
+        if conv is None:
+            raise UserError(f"{input_path}: azimuths are referenced to grid north and the file gives no grid "
+                            f"convergence; --error-model needs true azimuths")
+        azi_true = np.mod(st.azi + np.radians(conv), 2 * np.pi)
+    try:
+        return survey_uncertainty(error_model, traj.md, traj.inc, azi_true, traj.tvd, ref, extra=st.extra,
+                                  dynamic_corr_s=dynamic_corr_s)
+    except ValueError as exc:
+        raise UserError(f"{input_path}: {exc}") from None
 
 # ------------------------------------------------------------------ qc
 @click.command("qc")
@@ -403,11 +476,17 @@ def axial_cmd(sensors, output, field_ut, dip_deg, declination_deg, lat, lon, dat
 @click.option("--sensors", type=click.Path(dir_okay=False), default=None,
               help="the run's sensor stream, for the QC table (Gtotal, Btotal, dip against the reference)")
 @click.option("--title", default=None, help="the report's title (default: from RESULT's name)")
+@click.option("--error-model", type=click.Choice(sorted(ERROR_MODELS)), default="iscwsa-mwd+dynamic",
+              show_default=True, help="the position uncertainty of the plan and section views' ellipses")
+@click.option("--sigma", type=float, default=2.0, show_default=True,
+              help=f"confidence of the ellipses, in σ, {in_range('--sigma')}")
 @report_user_errors
-def report_cmd(result, output, sensors, title):
+def report_cmd(result, output, sensors, title, error_model, sigma):
     """One self-contained HTML report of RESULT (a client opens it with no network): the
     angles against time and depth with 1σ bands, the status timeline, the QC table (with
-    --sensors), plan and section views, the reference, method and settings (RESULT.json)."""
+    --sensors), plan and section views with the uncertainty ellipses (stations every 10 m),
+    the reference, method and settings (RESULT.json)."""
+    check_range("--sigma", sigma)
     if Path(output).suffix.lower() not in (".html", ".htm"):
         raise UserError(f"{output}: the report is written as .html")
     check_not_input(output, result, sensors)
@@ -417,6 +496,6 @@ def report_cmd(result, output, sensors, title):
         raise UserError("report needs plotly: pip install 'nearbit[report]'") from None
     from ..survey.report import write_report
 
-    info = write_report(result, output, sensors, title)
+    info = write_report(result, output, sensors, title, error_model=error_model, sigma=sigma)
     click.echo(f"report: {info['rows']} rows, {len(info['figures'])} figures, {info['stations']} stations"
                f"{', QC' if info['qc'] else ''} -> {output} ({info['bytes'] / 1e6:.1f} MB, opens offline)")

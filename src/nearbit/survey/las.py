@@ -68,8 +68,33 @@ def _param(mn, unit, value, descr):
     return lasio.HeaderItem(mnemonic=mn, unit=unit, value=value, descr=descr)
 
 
-def write_las_stations(traj: Trajectory, stations: Stations, path, well: str = "", meta: dict | None = None) -> None:
-    """The station log: trajectory positions and rates (index DEPT)."""
+#: LAS curves of the position uncertainty: (mnemonic, column of Uncertainty.columns, unit, meaning)
+UNCERTAINTY_CURVES = (
+    ("CNN", "cov_nn_m2", "m2", "covariance north-north, 1 sigma"),
+    ("CEE", "cov_ee_m2", "m2", "covariance east-east, 1 sigma"),
+    ("CVV", "cov_vv_m2", "m2", "covariance vertical-vertical, 1 sigma"),
+    ("CNE", "cov_ne_m2", "m2", "covariance north-east, 1 sigma"),
+    ("CNV", "cov_nv_m2", "m2", "covariance north-vertical, 1 sigma"),
+    ("CEV", "cov_ev_m2", "m2", "covariance east-vertical, 1 sigma"),
+    ("EMAJ", "ellipsoid_major_m", "m", "ellipsoid semi-axis 1 (largest), 1 sigma"),
+    ("EMID", "ellipsoid_mid_m", "m", "ellipsoid semi-axis 2, 1 sigma"),
+    ("EMIN", "ellipsoid_minor_m", "m", "ellipsoid semi-axis 3 (smallest), 1 sigma"),
+    ("HMAJ", "horiz_major_m", "m", "horizontal ellipse semi-major, 1 sigma"),
+    ("HMIN", "horiz_minor_m", "m", "horizontal ellipse semi-minor, 1 sigma"),
+    ("HAZ", "horiz_major_azi_deg", "deg", "horizontal ellipse semi-major azimuth"),
+    ("UHS", "unc_highside_m", "m", "high-side uncertainty at ESIG sigma"),
+    ("ULAT", "unc_lateral_m", "m", "lateral uncertainty at ESIG sigma"),
+    ("UAH", "unc_alonghole_m", "m", "along-hole uncertainty at ESIG sigma"),
+    ("UVER", "unc_vertical_m", "m", "vertical uncertainty at ESIG sigma"),
+)
+
+
+def write_las_stations(traj: Trajectory, stations: Stations, path, well: str = "", meta: dict | None = None,
+                       uncertainty=None, sigma: float = 2.0) -> None:
+    """The station log: trajectory positions and rates (index DEPT); with ``uncertainty`` (an
+    :class:`nearbit.survey.uncertainty.Uncertainty`) also its curves (UNCERTAINTY_CURVES) and
+    the parameters EMOD (the error model) and ESIG (the confidence of the U* curves). LAS 2.0
+    has no place of its own for a covariance; curves are where a log carries per-depth values."""
     las = _new_las(well, "DEPT")
     k = np.degrees(1.0)
     cl = traj.course_length
@@ -88,6 +113,12 @@ def write_las_stations(traj: Trajectory, stations: Stations, path, well: str = "
         if v is not None and len(v) == len(traj.md) and np.isfinite(v.astype(float)).any():
             las.append_curve(mn, v.astype(float), unit="deg", descr=name)
     las.params.append(_param("VSAZ", "deg", float(np.degrees(traj.section_azimuth)), "vertical section azimuth"))
+    if uncertainty is not None:
+        cols = uncertainty.columns(sigma)
+        for mn, col, unit, descr in UNCERTAINTY_CURVES:
+            las.append_curve(mn, cols[col], unit=unit, descr=descr)
+        las.params.append(_param("EMOD", "", uncertainty.model, "position error model"))
+        las.params.append(_param("ESIG", "", float(sigma), "confidence of UHS, ULAT, UAH, UVER (sigma)"))
     for key, value in (meta or {}).items():
         if isinstance(value, (int, float)) and np.isfinite(value):
             las.params.append(_param(key.upper()[:8], "", float(value), key))

@@ -1,7 +1,9 @@
 """``nearbit report RESULT.csv -o report.html``: one self-contained HTML file a client can
 open with no network: the angles against time and depth with their 1σ bands, the status
-timeline, the QC table (with the sensor stream), plan and section views of the trajectory,
-and the run's reference field, method and settings (RESULT.json).
+timeline, the QC table (with the sensor stream), plan and section views of the trajectory
+with the position uncertainty's ellipses (:mod:`nearbit.survey.uncertainty`, stations every
+10 m, relative to the first), and the run's reference field, method and settings
+(RESULT.json).
 
 The plots are plotly's (interactive: zoom, hover; its script is embedded once, about 4.6 MB,
 so the file opens offline). Long runs are thinned for the angle plots to at most
@@ -92,34 +94,91 @@ def _status_figure(res):
     return fig
 
 
-def _trajectory_figures(result_path):
-    """Plan and section views from stations along the result's depth, or (None, reason)."""
+#: at most this many uncertainty ellipses a view (every k-th station beyond, and the last)
+MAX_ELLIPSES = 40
+
+
+def ellipse_points(center, cov2, k: float, n: int = 48):
+    """Points (n+1, 2) of the k-σ ellipse of the 2×2 covariance ``cov2`` about ``center``."""
+    w, v = np.linalg.eigh(np.asarray(cov2, float))
+    a = np.linspace(0.0, 2.0 * np.pi, n + 1)
+    unit = np.stack([np.cos(a), np.sin(a)], axis=-1)
+    return np.asarray(center, float) + k * (unit * np.sqrt(np.clip(w, 0.0, None))) @ v.T
+
+
+def _ellipse_trace(go, centers, covs, k, name):
+    step = max(1, int(np.ceil(len(centers) / MAX_ELLIPSES)))
+    idx = sorted(set(range(0, len(centers), step)) | {len(centers) - 1})
+    xs, ys = [], []
+    for i in idx:
+        p = ellipse_points(centers[i], covs[i], k)
+        xs += list(p[:, 0]) + [None]
+        ys += list(p[:, 1]) + [None]
+    return go.Scatter(x=xs, y=ys, mode="lines", line=dict(width=1, color="rgba(214,39,40,0.7)"), name=name,
+                      hoverinfo="skip")
+
+
+def _trajectory_figures(result_path, meta=None, error_model="iscwsa-mwd+dynamic", sigma=2.0):
+    """Plan and section views from stations along the result's depth, with the ``sigma``
+    uncertainty ellipses of ``error_model`` where the reference field is known (RESULT.json);
+    returns ((plan, section, stations, uncertainty summary or reason), None) or (None, reason)."""
     import plotly.graph_objects as go
 
     from ..streams.io import StreamError
+    from ..streams.stream import ReferenceField
     from .formats import read_stations
-    from .trajectory import minimum_curvature
+    from .trajectory import TieIn, minimum_curvature
+    from .uncertainty import survey_uncertainty
 
     try:
         st = read_stations(result_path, md_step=10.0).sorted_checked()
         if len(st) < 2:
             return None, "fewer than two survey stations (10 m apart) with inclination and azimuth"
         traj = minimum_curvature(st.md, st.inc, st.azi)
+        # the section along the closure at the last station, as a report's section view is drawn
+        traj = minimum_curvature(st.md, st.inc, st.azi, TieIn(), float(traj.closure_azimuth[-1]))
     except (StreamError, ValueError) as exc:
         return None, f"no trajectory: {exc}"
+    unc, why = None, "no RESULT.json beside the result: the reference field is unknown, so no uncertainty"
+    if meta is not None and "reference" in meta:
+        model = error_model
+        if "dynamic" in model and st.get("inc_sigma_deg") is None:
+            model, why = "iscwsa-mwd", "the result has no per-row σ: the static model alone"
+        try:
+            unc = survey_uncertainty(model, traj.md, traj.inc, traj.azi, traj.tvd, ReferenceField(**meta["reference"]),
+                                     extra=st.extra)
+            why = None
+        except (ValueError, TypeError) as exc:
+            unc, why = None, f"no uncertainty: {exc}"
+    label = f"{sigma:g}σ ellipses, {unc.model}" if unc is not None else ""
     plan = go.Figure(go.Scatter(x=traj.east, y=traj.north, mode="lines+markers", marker=dict(size=4),
                                 text=[f"MD {m:.1f} m" for m in traj.md], hovertemplate="%{text}<br>E %{x:.2f} m, "
                                 "N %{y:.2f} m<extra></extra>", name="plan"))
-    plan.update_layout(title="plan view", xaxis_title="east (m)", yaxis_title="north (m)", height=520,
-                       yaxis=dict(scaleanchor="x", scaleratio=1))
+    phi = traj.section_azimuth
     section = go.Figure(go.Scatter(x=traj.vertical_section, y=traj.tvd, mode="lines+markers", marker=dict(size=4),
                                    text=[f"MD {m:.1f} m" for m in traj.md],
                                    hovertemplate="%{text}<br>VS %{x:.2f} m, TVD %{y:.2f} m<extra></extra>",
                                    name="section"))
-    section.update_layout(title=f"section view (azimuth {np.degrees(traj.section_azimuth):.1f}°)",
+    summary = why
+    if unc is not None:
+        c = unc.cov
+        plan.add_trace(_ellipse_trace(go, np.stack([traj.east, traj.north], -1), c[:, [1, 0]][:, :, [1, 0]],
+                                      sigma, label))
+        u = np.array([np.cos(phi), np.sin(phi), 0.0])
+        uu = np.einsum("i,nij,j->n", u, c, u)
+        uv = np.einsum("i,ni->n", u, c[:, :, 2])
+        sec = np.stack([np.stack([uu, uv], -1), np.stack([uv, c[:, 2, 2]], -1)], -2)
+        section.add_trace(_ellipse_trace(go, np.stack([traj.vertical_section, traj.tvd], -1), sec, sigma, label))
+        hs, lat, _ = unc.borehole_sigmas()
+        summary = (f"{unc.model}, at {traj.md[-1]:.1f} m: high side {sigma * hs[-1]:.2f} m, lateral "
+                   f"{sigma * lat[-1]:.2f} m, vertical {sigma * np.sqrt(c[-1, 2, 2]):.2f} m at {sigma:g}σ "
+                   f"(relative to the first station, the tie-on)")
+    plan.update_layout(title="plan view" + (f" ({label})" if label else ""), xaxis_title="east (m)",
+                       yaxis_title="north (m)", height=520, yaxis=dict(scaleanchor="x", scaleratio=1))
+    section.update_layout(title=f"section view (azimuth {np.degrees(phi):.1f}°)" + (f" ({label})" if label else ""),
                           xaxis_title="vertical section (m)", yaxis_title="TVD (m)", height=520,
                           yaxis=dict(autorange="reversed"))
-    return (plan, section, len(st)), None
+    return (plan, section, len(st), summary, unc), None
 
 
 def _qc_html(sensors, reference) -> str:
@@ -170,9 +229,11 @@ def _meta_html(meta: dict | None, result_path) -> str:
                                             for k, v in rows) + "</table>"
 
 
-def write_report(result_path, output, sensors=None, title=None) -> dict:
+def write_report(result_path, output, sensors=None, title=None, error_model="iscwsa-mwd+dynamic",
+                 sigma=2.0) -> dict:
     """Write the HTML report of ``result_path`` (with the QC of ``sensors`` if given) to
-    ``output``; returns what it holds (for the caller's line and the tests)."""
+    ``output``; the trajectory views carry the ``sigma`` ellipses of ``error_model``. Returns
+    what it holds (for the caller's line and the tests)."""
     from ..streams.io import atomic_path
     from ..streams.results import read_result
     from ..streams.stream import ReferenceField
@@ -185,7 +246,7 @@ def write_report(result_path, output, sensors=None, title=None) -> dict:
     if md is not None and np.isfinite(md).sum() > 1:
         figs.append(("angles against depth", _angle_figure(res, md, "measured depth (m)", "angles against depth")))
     figs.append(("status", _status_figure(res)))
-    traj, why = _trajectory_figures(result_path)
+    traj, why = _trajectory_figures(result_path, meta, error_model, sigma)
     if traj is not None:
         figs += [("plan", traj[0]), ("section", traj[1])]
     qc = "<p>No sensor stream given (<code>--sensors</code>): no QC table.</p>"
@@ -205,7 +266,10 @@ def write_report(result_path, output, sensors=None, title=None) -> dict:
         if name in by_name:
             body += [f"<h2>{name.capitalize()}</h2>", by_name[name]]
     body += ["<h2>Status</h2>", by_name["status"], "<h2>QC against the reference</h2>", qc, "<h2>Trajectory</h2>"]
-    body += [by_name["plan"], by_name["section"]] if traj is not None else [f"<p class='note'>{html.escape(why)}</p>"]
+    if traj is not None:
+        body += [f"<p id='uncertainty'>{html.escape(traj[3])}</p>", by_name["plan"], by_name["section"]]
+    else:
+        body += [f"<p class='note'>{html.escape(why)}</p>"]
     body = "\n".join(body)
     title = title or f"nearbit survey report: {Path(result_path).name}"
     counts = "" if meta is None else ", ".join(f"{k} {v}" for k, v in meta.get("status_counts", {}).items())
@@ -222,7 +286,6 @@ tr.fail td {{ background: #fde0e0; }} tr.pass td {{ background: #e8f5e8; }}
 <h1>{html.escape(title)}</h1>
 <p>{len(res)} rows, {float(res.time[0]):.2f}-{float(res.time[-1]):.2f} s. {html.escape(counts)}</p>
 {body}
-<p class="note">Position uncertainty (the ISCWSA MWD error model and its ellipses) is not in this report yet.</p>
 <p class="note">Written by nearbit. Plots: plotly (interactive; its script is embedded, the file needs no
 network).</p>
 </body></html>
@@ -230,4 +293,5 @@ network).</p>
     with atomic_path(Path(output)) as tmp:
         tmp.write_text(doc, encoding="utf-8")
     return {"rows": len(res), "figures": [n for n, _ in figs], "stations": traj[2] if traj else 0,
-            "qc": sensors is not None and meta is not None, "bytes": len(doc.encode())}
+            "qc": sensors is not None and meta is not None, "bytes": len(doc.encode()),
+            "uncertainty": None if traj is None or traj[4] is None else traj[4].model}

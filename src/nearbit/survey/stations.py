@@ -104,6 +104,17 @@ def _circ_deg(x):
     return float(np.degrees(circular_mean(np.radians(x))))
 
 
+#: the per-row 1σ columns a station carries (the RMS over its rows: the rows of one station
+#: share most of their error, so their mean is not √n better)
+SIGMA_COLUMNS = ("inc_sigma_deg", "azi_sigma_deg")
+
+
+def _rms(x):
+    x = np.asarray(x, float)
+    x = x[np.isfinite(x)]
+    return float(np.sqrt(np.mean(x * x))) if x.size else np.nan
+
+
 def stop_mask(cols, min_duration_s: float = STOP_MIN_DURATION, max_speed: float = STOP_MAX_SPEED):
     """Rows of a RESULT-like table that belong to a static stop, and the rule that was used.
 
@@ -164,6 +175,7 @@ def stations_at_stops(cols, source="<memory>", min_duration_s: float = STOP_MIN_
     if not runs:
         raise StreamError(f"{source}: no static stop found (rule: {rule}, at least {min_duration_s:g} s)")
     md, inc, azi, gtf, mtf, t0, t1, nrow = [], [], [], [], [], [], [], []
+    sig = {c: [] for c in SIGMA_COLUMNS if c in cols}
     for a, z in runs:
         sl = slice(a, z)
         m = cols["md_m"][sl] if "md_m" in cols else np.full(z - a, np.nan)
@@ -176,12 +188,15 @@ def stations_at_stops(cols, source="<memory>", min_duration_s: float = STOP_MIN_
         t0.append(float(cols["time_s"][a]))
         t1.append(float(cols["time_s"][z - 1]))
         nrow.append(z - a)
+        for c in sig:
+            sig[c].append(_rms(cols[c][sl]))
     md = np.array(md)
     if not np.isfinite(md).any():
         raise StreamError(f"{source}: stops found but md_m is unknown at all of them")
     st = Stations(md, np.radians(inc), np.radians(azi),
                   {"gtf_deg": np.array(gtf), "mtf_deg": np.array(mtf), "time_s": np.array(t0),
-                   "time_end_s": np.array(t1), "samples": np.array(nrow, float)}, None, str(source))
+                   "time_end_s": np.array(t1), "samples": np.array(nrow, float),
+                   **{c: np.array(v) for c, v in sig.items()}}, None, str(source))
     st.meta["stop_rule"] = rule
     return st
 
@@ -216,8 +231,9 @@ def stations_at_md_step(cols, md_step: float, source="<memory>", window_m: float
     targets = np.arange(np.ceil(lo / md_step - 1e-9) * md_step, hi + 1e-9, md_step)
     order = np.argsort(md[ok], kind="stable")
     mds = md[ok][order]
-    sub = {c: np.asarray(cols[c])[ok][order] for c in ("inc_deg", "azi_deg", "gtf_deg", "mtf_deg", "time_s") if c in cols}
-    out = {k: [] for k in ("md", "inc", "azi", "gtf", "mtf", "time", "n")}
+    sub = {c: np.asarray(cols[c])[ok][order] for c in ("inc_deg", "azi_deg", "gtf_deg", "mtf_deg", "time_s")
+           + SIGMA_COLUMNS if c in cols}
+    out = {k: [] for k in ("md", "inc", "azi", "gtf", "mtf", "time", "n") + SIGMA_COLUMNS}
     for m in targets:
         a = np.searchsorted(mds, m - 0.5 * window, side="left")
         z = np.searchsorted(mds, m + 0.5 * window, side="right")
@@ -230,11 +246,15 @@ def stations_at_md_step(cols, md_step: float, source="<memory>", window_m: float
         out["mtf"].append(_circ_deg(sub["mtf_deg"][a:z]) if "mtf_deg" in sub else np.nan)
         out["time"].append(float(np.median(sub["time_s"][a:z])))
         out["n"].append(z - a)
+        for c in SIGMA_COLUMNS:
+            if c in sub:
+                out[c].append(_rms(sub[c][a:z]))
     if not out["md"]:
         raise StreamError(f"{source}: no station could be placed at a {md_step:g} m spacing")
     st = Stations(np.array(out["md"]), np.radians(out["inc"]), np.radians(out["azi"]),
                   {"gtf_deg": np.array(out["gtf"]), "mtf_deg": np.array(out["mtf"]),
-                   "time_s": np.array(out["time"]), "samples": np.array(out["n"], float)}, None, str(source))
+                   "time_s": np.array(out["time"]), "samples": np.array(out["n"], float),
+                   **{c: np.array(out[c]) for c in SIGMA_COLUMNS if c in sub}}, None, str(source))
     st.meta["md_interpolated"] = interpolated
     return st
 

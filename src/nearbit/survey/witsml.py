@@ -5,17 +5,20 @@ Written (namespace ``http://www.witsml.org/schemas/1series``, ``version="1.4.1.1
 ``trajectorys/trajectory`` with nameWell, nameWellbore, name, mdMn, mdMx, magDeclUsed,
 gridCorUsed, aziVertSect, dispNsVertSectOrig, dispEwVertSectOrig, aziRef and one
 ``trajectoryStation`` per station, children in the schema's sequence order: typeTrajStation,
-md, tvd, incl, azi, mtf, gtf, dispNs, dispEw, vertSect, dls, rateTurn, rateBuild, the
-reference field (gravTotalFieldReference, magTotalFieldReference, magDipAngleReference),
-rawData (gravAxialRaw, gravTran1Raw, gravTran2Raw, magAxialRaw, magTran1Raw, magTran2Raw)
-and valid (magTotalFieldCalc, magDipAngleCalc, gravTotalFieldCalc) where known. Units as the
-standard spells them: ``m``, ``dega``, ``dega/30m``, ``m/s2``, ``nT``.
+md, tvd, incl, azi, mtf, gtf, dispNs, dispEw, vertSect, dls, rateTurn, rateBuild,
+modelToolError (with an error model), the reference field (gravTotalFieldReference,
+magTotalFieldReference, magDipAngleReference), rawData (gravAxialRaw, gravTran1Raw,
+gravTran2Raw, magAxialRaw, magTran1Raw, magTran2Raw), valid (magTotalFieldCalc,
+magDipAngleCalc, gravTotalFieldCalc) where known, and matrixCov (the position covariance, with
+an error model). Units as the standard spells them: ``m``, ``dega``, ``dega/30m``, ``m/s2``,
+``nT``, ``m2``.
 
 Mapping of the tool axes (docs/conventions.md) to rawData: Axial = z, Tran1 = x, Tran2 = y.
 
 Read: any 1.4.1.1 (or 1.3.1.1-like) trajectory, namespace or not; vendors' extra elements
 (``priv_*``, extensions) are ignored; lengths in ``m`` or ``ft``; angles in ``dega`` or
-``rad``; the null values 999.25 and -999.25 are read as unknown. Errors name the file and the
+``rad``; the null values 999.25 and -999.25 are read as unknown; a station's matrixCov into
+``cov_*_m2``. Errors name the file and the
 line of the offending element.
 """
 from __future__ import annotations
@@ -66,9 +69,13 @@ def _num(x, digits=9):
 
 def write_trajectory(path, traj: Trajectory, stations: Stations, well: str = "well", wellbore: str = "wellbore",
                      name: str = "nearbit survey", uid: str = "nearbit-trajectory", reference=None,
-                     declination_deg=None, grid_convergence_deg=None, tie_in_md=None) -> None:
+                     declination_deg=None, grid_convergence_deg=None, tie_in_md=None, uncertainty=None) -> None:
     """Write a 1.4.1.1 trajectory of the trajectory ``traj`` and its ``stations`` (for
-    toolfaces, raw readings and QC values found in ``stations.extra``)."""
+    toolfaces, raw readings and QC values found in ``stations.extra``). With ``uncertainty``
+    (:class:`nearbit.survey.uncertainty.Uncertainty`) each station also carries the schema's
+    own places for it: ``modelToolError`` (the model's name) and ``matrixCov`` (varianceNN,
+    varianceNE, varianceNVert, varianceEE, varianceEVert, varianceVertVert in m², 1σ; the
+    bias elements 0: the models here are unbiased)."""
     ET.register_namespace("", NS)
     root = ET.Element(_q("trajectorys"), {"version": VERSION})
     tr = ET.SubElement(root, _q("trajectory"), {"uidWell": _uid(well), "uidWellbore": _uid(wellbore), "uid": uid})
@@ -111,6 +118,8 @@ def write_trajectory(path, traj: Trajectory, stations: Stations, well: str = "we
         _sub(st, "dls", _num(traj.dls[i] * k * scale, 12), dls_uom)
         _sub(st, "rateTurn", _num(traj.turn[i] * k * scale, 12), dls_uom)
         _sub(st, "rateBuild", _num(traj.build[i] * k * scale, 12), dls_uom)
+        if uncertainty is not None:
+            _sub(st, "modelToolError", uncertainty.model)
         if reference is not None:
             _sub(st, "gravTotalFieldReference", _num(reference.gravity), "m/s2")
             _sub(st, "magTotalFieldReference", _num(reference.total_ut * 1000.0), "nT")
@@ -132,11 +141,28 @@ def write_trajectory(path, traj: Trajectory, stations: Stations, well: str = "we
                         _sub(vd, tag, _num(v), "dega")
                     else:
                         _sub(vd, tag, _num(v), "m/s2")
+        if uncertainty is not None:
+            c = uncertainty.cov[i]
+            mc = _sub(st, "matrixCov")
+            for tag, (r, q) in MATRIX_COV:
+                _sub(mc, tag, _num(c[r, q], 12), "m2")
+            for tag in ("biasN", "biasE", "biasVert"):
+                _sub(mc, tag, "0", "m")
     ET.indent(root, space="  ")
     from ..streams.io import atomic_path
 
     with atomic_path(path) as tmp:
         ET.ElementTree(root).write(tmp, encoding="utf-8", xml_declaration=True)
+
+
+#: the 1.4.1.1 matrixCov elements, in schema order, and their place in the NEV covariance
+MATRIX_COV = (("varianceNN", (0, 0)), ("varianceNE", (0, 1)), ("varianceNVert", (0, 2)),
+              ("varianceEE", (1, 1)), ("varianceEVert", (1, 2)), ("varianceVertVert", (2, 2)))
+
+
+#: the extra columns a read matrixCov fills (m², as nearbit survey writes them)
+COV_KEYS = ("cov_nn_m2", "cov_ne_m2", "cov_nv_m2", "cov_ee_m2", "cov_ev_m2", "cov_vv_m2")
+AREA_UNITS = {"m2": 1.0, "ft2": 0.09290304, "cm2": 1e-4}
 
 
 def _uid(text):
@@ -252,6 +278,8 @@ def read_trajectory(path) -> Stations:
     cols = {k: [] for k in ("md", "inc", "azi", "tvd_m", "north_m", "east_m", "gtf_deg", "mtf_deg", "line")}
     for _, key, _ in RAW + VALID:
         cols[key] = []
+    for key in COV_KEYS:
+        cols[key] = []
     types = []
     deg = np.degrees(1.0)
     for st in stations:
@@ -278,6 +306,9 @@ def read_trajectory(path) -> Stations:
                 cols[key].append(rd.value(val, tag, ANGLE_UNITS, "an angle") * deg)
             else:
                 cols[key].append(rd.value(val, tag, ACCEL_UNITS if kind == "acc" else MAGNETIC_UNITS, "a field"))
+        mc = _child(st, "matrixCov")
+        for (tag, _), key in zip(MATRIX_COV, COV_KEYS):
+            cols[key].append(np.nan if mc is None else rd.value(mc, tag, AREA_UNITS, "an area"))
     arr = {k: np.array(v, float) for k, v in cols.items()}
     for key, hi, what in (("inc", np.pi, "inclination"), ("azi", 2.0 * np.pi, "azimuth")):
         x = arr[key]

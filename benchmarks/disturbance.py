@@ -11,6 +11,9 @@ each clean stretch.
 
 Part 2 (``--coverage``): the share of rows whose |error| is within the reported 1σ and 2σ
 (68 % and 95 % if σ is honest), per angle, on the shipped scenarios, rows steady ≥ 10 s.
+``--ensemble N``: the same over N runs of each scenario, each with its own noise and its own
+sensor biases drawn from the filter's priors: a shipped run's biases are one draw that all
+its rows share, so its coverage says how that draw fell, not whether σ is honest.
 A script, not a test: it asserts nothing.
 """
 from __future__ import annotations
@@ -82,34 +85,73 @@ def disturbance_table(methods):
             print(line)
 
 
-def coverage_table(methods, names=("lab", "interference", "field", "disturbance")):
+def _coverage_cells(res, truth):
+    """|error|/σ of the steady rows (≥ 10 s; azimuth where inc ≥ 5°, GTF ≥ 3°) per angle."""
+    errs = _errors(res, truth)
+    tr = truth_angles_deg(truth)
+    steady = np.asarray(truth.steady_s) >= 10.0
+    out = []
+    for e, key, need_inc in zip(errs, ("inc_sigma_deg", "azi_sigma_deg", "gtf_sigma_deg"), (0.0, 5.0, 3.0)):
+        s = res.extra.get(key)
+        k = steady & np.isfinite(e) & np.isfinite(s) & (tr["inc_deg"] >= need_inc)
+        out.append(np.abs(e[k]) / s[k])
+    return out
+
+
+def _cells(zs):
+    cells = ""
+    for z in zs:
+        cells += (f"{np.mean(z <= 1) * 100:>7.0f}/{np.mean(z <= 2) * 100:<4.0f}" if len(z) else f"{'-':>7s}/{'-':<4s}")
+    return cells
+
+
+def coverage_table(methods, names=("lab", "interference", "field", "disturbance"), ensemble=0,
+                   draw=("accel", "gyro")):
     print("\nσ coverage: share of rows (steady >= 10 s; azimuth where inc >= 5°) with |error| <= 1σ / 2σ "
           "(honest: 68 / 95 %)")
+    if ensemble:
+        drawn = [x for x, on in (("accelerometer N(0, 0.003 m/s²)", "accel" in draw),
+                                  ("gyro N(0, 0.2 °/s)", "gyro" in draw)) if on]
+        print(f"  over {ensemble} runs a scenario: each its own noise (seeds 500-{499 + ensemble})"
+              + (f" and its own sensor biases drawn from the filter's priors ({', '.join(drawn)} per axis; the others "
+                 f"as shipped)" if drawn else "") + "; the shipped run's biases are one draw, shared by all its rows")
     print(f"  {'scenario':<14}{'method':<17}{'inc':>12}{'azi':>12}{'gtf':>12}")
     for name in names:
-        sc = load_scenario(name)
+        base = load_scenario(name)
         for m in methods:
-            res, truth, _ = _run(sc, m)
-            errs = _errors(res, truth)
-            tr = truth_angles_deg(truth)
-            steady = np.asarray(truth.steady_s) >= 10.0
-            cells = ""
-            for e, key, need_inc in zip(errs, ("inc_sigma_deg", "azi_sigma_deg", "gtf_sigma_deg"), (0.0, 5.0, 3.0)):
-                s = res.extra.get(key)
-                k = steady & np.isfinite(e) & np.isfinite(s) & (tr["inc_deg"] >= need_inc)
-                r = np.abs(e[k]) / s[k]
-                cells += f"{np.mean(r <= 1) * 100:>7.0f}/{np.mean(r <= 2) * 100:<4.0f}"
-            print(f"  {name:<14}{m:<17}{cells}")
+            if not ensemble:
+                res, truth, _ = _run(base, m)
+                print(f"  {name:<14}{m:<17}{_cells(_coverage_cells(res, truth))}")
+                continue
+            acc = [[], [], []]
+            for i in range(ensemble):
+                rng = np.random.default_rng(1000 + i)
+                sc = copy.deepcopy(base)
+                sc.seed = 500 + i
+                acc_b, gyr_b = rng.normal(0.0, 0.003, 3), rng.normal(0.0, 0.2, 3)
+                if "accel" in draw:
+                    sc.accel.bias_ms2 = tuple(acc_b)
+                if "gyro" in draw:
+                    sc.gyro.bias_dps = tuple(gyr_b)
+                res, truth, _ = _run(sc, m)
+                for j, z in enumerate(_coverage_cells(res, truth)):
+                    acc[j].append(z)
+            print(f"  {name:<14}{m:<17}{_cells([np.concatenate(a) for a in acc])}")
 
 
 def main(argv=None) -> int:
     ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     ap.add_argument("--methods", nargs="+", default=["nearbit", "nearbit-offline", "paper"])
     ap.add_argument("--coverage", action="store_true", help="also the σ coverage on the shipped scenarios")
+    ap.add_argument("--ensemble", type=int, default=0, metavar="N",
+                    help="the coverage over N runs of each scenario, noise and sensor biases drawn anew each run")
+    ap.add_argument("--draw", default="accel,gyro",
+                    help="with --ensemble: which biases are drawn from the filter's priors (accel, gyro; 'none')")
     args = ap.parse_args(argv)
     disturbance_table(args.methods)
-    if args.coverage:
-        coverage_table([m for m in args.methods if m != "paper"] or args.methods)
+    if args.coverage or args.ensemble:
+        coverage_table([m for m in args.methods if m != "paper"] or args.methods, ensemble=args.ensemble,
+                       draw=tuple(x for x in args.draw.split(",") if x in ("accel", "gyro")))
     print(f"\npeak RSS {peak_rss_mb():.0f} MiB")
     return 0
 

@@ -137,3 +137,43 @@ def test_time_going_back_across_a_block_boundary_names_its_line(run_files, tmp_p
     with pytest.raises(StreamError, match=r"line 702, column 'time_s': time not strictly increasing \(0.5 after "):
         list(blocks)
 
+
+
+def test_a_write_that_fails_in_the_writer_thread_stops_the_run_and_leaves_nothing(tmp_path):
+    """Pieces are written by a thread of their own: a failure there reaches the caller as
+    the one-line error, the producer stops (it is not left blocked on a full queue), and
+    neither RESULT nor RESULT.json is left behind."""
+    from nearbit.runs import WRITE_QUEUE, write_pieces
+
+    class Piece:
+        def __init__(self, i):
+            self.i = i
+            self.inc = np.zeros(10)
+            self.status = np.array(["ok"] * 10, dtype=object)
+
+        def __len__(self):
+            return 10
+
+        def write_to(self, out):
+            if self.i == 2:
+                raise StreamError(f"{out.path}: cannot write: No space left on device")
+            out.write({"time_s": np.arange(10.0) + 10 * self.i})
+
+    made = []
+
+    def pieces():
+        for i in range(50):
+            made.append(i)
+            yield Piece(i)
+
+    out = tmp_path / "R.csv"
+    with pytest.raises(StreamError, match="R.csv: cannot write: No space left"):
+        write_pieces(pieces(), out, {})
+    assert not out.exists() and not out.with_suffix(".json").exists()
+    assert list(tmp_path.iterdir()) == []  # no temporary left either
+    assert len(made) <= 3 + WRITE_QUEUE + 2  # stopped soon after the failure, not run to the end
+    # and when nothing fails, every piece is in the file in order
+    write_pieces((p for p in [Piece(0), Piece(1), Piece(3)]), out, {})
+    from nearbit.streams.io import read_table
+
+    assert np.array_equal(read_table(out)["time_s"], np.r_[np.arange(10.0), np.arange(10.0) + 10, np.arange(10.0) + 30])

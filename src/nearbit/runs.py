@@ -13,10 +13,16 @@ from __future__ import annotations
 
 import hashlib
 import json
+import queue
+import threading
+from collections import Counter
 from pathlib import Path
 from typing import Callable, Optional
 
 import numpy as np
+
+#: result pieces waiting for the writer thread at most (each a block of rows)
+WRITE_QUEUE = 2
 
 
 def content_hash(sensors, method: str, reference, accel_offset_m, config, units, ranges) -> str:
@@ -114,13 +120,40 @@ def write_pieces(pieces, output, meta, progress=None) -> tuple:
     done = False
     try:
         with TableWriter(output) as out:
-            for piece in pieces:
-                piece.write_to(out)
-                n_rows += len(piece)
-                n_no += int(np.sum(~np.isfinite(piece.inc)))
-                for k, v in zip(*np.unique(piece.status.astype(str), return_counts=True)):
-                    counts[str(k)] = counts.get(str(k), 0) + int(v)
-                progress.update(piece)
+            # a piece is written by a thread of its own while the next is read and computed
+            # (the compiled chain and pyarrow's CSV writer both let go of the GIL); at most
+            # WRITE_QUEUE pieces wait, so memory stays bounded, and the file is written in order
+            q = queue.Queue(maxsize=WRITE_QUEUE)
+            failed = []
+
+            def writer():
+                while True:
+                    piece = q.get()
+                    if piece is None:
+                        return
+                    if not failed:  # after a failure keep draining, so the producer never blocks
+                        try:
+                            piece.write_to(out)
+                        except BaseException as exc:  # handed to the main thread below
+                            failed.append(exc)
+
+            thread = threading.Thread(target=writer, name="nearbit-writer", daemon=True)
+            thread.start()
+            try:
+                for piece in pieces:
+                    if failed:
+                        break
+                    q.put(piece)
+                    n_rows += len(piece)
+                    n_no += int(np.sum(~np.isfinite(piece.inc)))
+                    for k, v in Counter(piece.status.tolist()).items():
+                        counts[str(k)] = counts.get(str(k), 0) + int(v)
+                    progress.update(piece)
+            finally:
+                q.put(None)
+                thread.join()
+            if failed:
+                raise failed[0]
         meta["rows"] = n_rows
         meta["status_counts"] = dict(sorted(counts.items()))
         with atomic_path(json_path) as tmp:

@@ -323,25 +323,29 @@ def _arrow_strings(items):
 
 
 def _float_column(arr) -> np.ndarray:
-    """A numeric Arrow array as float64 numpy, empty cells NaN. Integers and floats go
-    through Arrow's own cast and fill (a plain buffer then, no copy through pandas: pyarrow's
-    to_numpy of an array with nulls imports pandas, 0.2 s of every command's start); anything
+    """A numeric Arrow array as float64 numpy, empty cells NaN, read from its buffers: the
+    values buffer (integers converted by numpy, exact below 2^53) and the validity bitmap.
+    Not through Arrow's to_numpy (which imports pandas for an array with nulls, 0.2 s of every
+    command's start) nor its compute module (cast and fill_null: 0.1 s to import). Anything
     else the general way."""
     import pyarrow as pa
-    import pyarrow.compute as pc
 
+    if isinstance(arr, pa.ChunkedArray):
+        arr = arr.combine_chunks()
     t = arr.type
+    n, off = len(arr), arr.offset
     if pa.types.is_floating(t) or pa.types.is_integer(t):
-        try:
-            a = arr if pa.types.is_float64(t) else arr.cast(pa.float64())  # safe: exact or an error
-        except pa.ArrowInvalid:
+        dtype = np.dtype(t.to_pandas_dtype())
+        if dtype.kind not in "fiu":
             return arr.to_numpy(zero_copy_only=False).astype(float)
-        if a.null_count:
-            a = pc.fill_null(a, np.nan)
-        if isinstance(a, pa.ChunkedArray):
-            a = a.combine_chunks()
-        # the values buffer itself (Arrow's to_numpy would import pandas even for this), copied
-        return np.frombuffer(a.buffers()[1], dtype=np.float64, count=len(a), offset=a.offset * 8).copy()
+        bufs = arr.buffers()
+        vals = np.frombuffer(bufs[1], dtype=dtype, count=n, offset=off * dtype.itemsize).astype(np.float64)
+        if dtype.kind in "iu" and n and np.abs(vals).max(initial=0.0) >= 2.0 ** 53:
+            raise ValueError("integers beyond 2^53 are not exact as floats")
+        if arr.null_count:
+            bits = np.unpackbits(np.frombuffer(bufs[0], dtype=np.uint8), bitorder="little")[off:off + n]
+            vals[bits == 0] = np.nan
+        return vals
     return arr.to_numpy(zero_copy_only=False).astype(float)
 
 

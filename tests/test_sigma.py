@@ -214,3 +214,37 @@ def test_unscented_sigma_are_continuous_in_a_degenerate_covariance():
         a = angle_sigmas(q, p, m_n, tilt_floor_rad=floor)
         b = angle_sigmas(q, p2, m_n, tilt_floor_rad=floor)
         assert np.max(np.abs(a - b) / a) < 1e-11
+
+
+def _rest_after_drilling(bias_dps):
+    """60 s rotating at 60 rpm under 0.5 g, then 60 s at rest, 20 Hz, inc 40°: the rest's
+    toolface and azimuth errors (mean |error| over its last 30 s, and their σ), with a gyro
+    bias the filter estimates."""
+    from nearbit.sim.scenario import scenario_from_dict
+
+    sc = scenario_from_dict({
+        "name": "gyro-bias", "sample_rate_hz": 20.0, "seed": 9, "md_channel": "none",
+        "field": {"total_ut": 53.7, "dip_deg": 55.8, "latitude_deg": 39.0},
+        "initial": {"inclination_deg": 40.0, "azimuth_deg": 118.0},
+        "sensors": {"accel": {"noise_ms2": 0.005}, "gyro": {"noise_dps": 0.05, "bias_dps": list(bias_dps)},
+                    "mag": {"noise_ut": 0.05}},
+        "segment": [{"duration_s": 60.0, "inclination_deg": 40.0, "azimuth_deg": 118.0, "rpm": 60.0,
+                     "vibration_g": [0.5, 0.5, 0.3]},
+                    {"duration_s": 60.0, "static": True}]})
+    stream, truth = simulate(sc)
+    res = nearbit.process(stream, method="nearbit")
+    tr = truth_angles_deg(truth)
+    k = stream.time >= 90.0
+    return ({key: float(np.mean(np.abs(_wrap(getattr(res, key)[k] - tr[key + "_deg"][k])))) for key in ("gtf", "azi")},
+            {key: float(np.median(res.extra[key + "_sigma_deg"][k])) for key in ("gtf", "azi")})
+
+
+def test_a_gyro_bias_the_filter_has_learnt_does_not_turn_the_assisted_gravity():
+    """M2 carries its gravity estimate by the rate less KF1's bias: with the raw rate a
+    −0.5 °/s axial bias held the toolface b·t_s·(1 − κ)/κ = 0.1° off at rest at 20 Hz, outside
+    its σ, while KF1 knew the bias."""
+    clean, sig = _rest_after_drilling((0.0, 0.0, 0.0))
+    biased, _ = _rest_after_drilling((0.02, -0.02, -0.5))
+    assert biased["gtf"] - clean["gtf"] < 0.3 * sig["gtf"], (biased, clean, sig)
+    assert biased["azi"] - clean["azi"] < 0.3 * sig["azi"], (biased, clean, sig)
+    assert biased["gtf"] < 2.0 * sig["gtf"]

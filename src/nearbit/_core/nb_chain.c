@@ -170,7 +170,12 @@ void nb_chain_step(nb_chain_state *st, const nb_chain_sample *in, nb_chain_row *
     else
         for (i = 0; i < 3; ++i) acc_c[i] = acc[i];
     NB_STAGE_MARK(2);
-    nb_m2_step(&st->m2, acc_c, mag_k1, gyr, (nb_real)dt, acc_a);
+    /* M2 carries its estimate by the rate less KF1's gyro bias so far (assist_and_attitude) */
+    {
+        nb_real w_m2[3];
+        nb_kf1_unbiased_rate(&st->kf1, gyr, w_m2);
+        nb_m2_step(&st->m2, acc_c, mag_k1, w_m2, (nb_real)dt, acc_a);
+    }
     NB_STAGE_MARK(3);
 
     /* PaperPipeline._mag_state */

@@ -1234,6 +1234,11 @@ int nb_kf1_update(nb_kf1_state *st, nb_time t, const nb_real gyr[3], const nb_re
 }
 
 /* ------------------------------------------------------------------ readers */
+void nb_kf1_unbiased_rate(const nb_kf1_state *st, const nb_real gyr[3], nb_real out[3]) {
+    int i;
+    for (i = 0; i < 3; ++i) out[i] = gyr[i] - st->bias[i];
+}
+
 int nb_kf1_aligned(const nb_kf1_state *st) { return st->aligned != 0; }
 int nb_kf1_status(const nb_kf1_state *st) { return st->status; }
 void nb_kf1_get_q(const nb_kf1_state *st, nb_real q[4]) {

@@ -166,6 +166,8 @@ int nb_kf1_status(const nb_kf1_state *st);
 void nb_kf1_get_q(const nb_kf1_state *st, nb_real q[4]);
 void nb_kf1_get_P(const nb_kf1_state *st, nb_real P[NB_KF1_NX * NB_KF1_NX]); /* row-major */
 void nb_kf1_get_vib(const nb_kf1_state *st, nb_real vib[3]);
+/* gyr less the gyro bias estimated so far (rad/s): the rate M2 carries its estimate by */
+void nb_kf1_unbiased_rate(const nb_kf1_state *st, const nb_real gyr[3], nb_real out[3]);
 
 #ifdef __cplusplus
 }

@@ -22,12 +22,14 @@ void nb_smoother_pass_init(nb_smoother_pass *st, const nb_m2_settings *m2, const
 
 int nb_smoother_pass_step(nb_smoother_pass *st, nb_time t, const nb_real acc_c[3], const nb_real mag_c[3],
                           const nb_real gyr[3], int gap, int reopen, nb_real q[4], nb_real P[9]) {
-    nb_real acc_a[3], p8[NB_KF1_NX * NB_KF1_NX];
+    nb_real acc_a[3], w_m2[3], p8[NB_KF1_NX * NB_KF1_NX];
     int i, j, have;
-    /* FluxgateAssistedAccel.batch: dt = t - t_prev (0 while there is none), t_prev carried */
+    /* assist_and_attitude: dt = t - t_prev (0 while there is none), t_prev carried; M2 by the
+     * rate less KF1's gyro bias so far */
     const nb_real dt = nb_isfinite(st->m2.t_last) ? (nb_real)(t - st->m2.t_last) : NB_R(0.0);
     st->m2.t_last = t;
-    nb_m2_step(&st->m2, acc_c, mag_c, gyr, dt, acc_a);
+    nb_kf1_unbiased_rate(&st->kf1, gyr, w_m2);
+    nb_m2_step(&st->m2, acc_c, mag_c, w_m2, dt, acc_a);
     /* AttitudeEKF.batch: reopen before the row's update; mag_trusted not given (trusted) */
     if (reopen) nb_kf1_reopen(&st->kf1);
     have = nb_kf1_update(&st->kf1, t, gyr, acc_a, mag_c, acc_c, gap, 1);

@@ -17,6 +17,11 @@ whole rotation the gyros measure over the step, not by the fluxgate phase alone:
 
     Ĝ⁻(k+1) = Exp(−[ω̄ t_s ×]) Ĝ(k),     ω̄ the mean of the two gyro samples bounding the step
 
+In the chain the rates M2 is given are the gyros' less KF1's gyro-bias estimate of the previous
+sample (:func:`nearbit.fusion.pipeline.assist_and_attitude`): with the raw rate a bias b turns
+the carried estimate, and the average holds it b·t_s·(1 − κ)/κ behind (0.1° of toolface for
+0.5 °/s at 20 Hz), which no σ counts.
+
 Gravity is fixed in the navigation frame, so this is exact for any motion. The fluxgate phase
 sees only the turn about the tool axis: while the axis itself turns (a build or a turn, a
 wobble, a hand-held sensor) the carried estimate falls behind by (1 − κ)/κ samples (4 at

@@ -450,7 +450,7 @@ class PaperPipeline:
         acc_c = self.rotation.update(acc, gyr, dt if dt > 0 else 1e-3, t=t) if self.rotation.active else acc
         dead = bool(self.magnetic.dead_axes)
         mag_k1 = np.full(3, np.nan) if dead else mag_c
-        acc_a = self.assist.update(acc_c, mag_k1, gyr, dt, t=t)
+        acc_a = self.assist.update(acc_c, mag_k1, gyr - self.kf1.bias, dt, t=t)  # see assist_and_attitude
         c = self.magnetic.correction
         corr = np.array([c.offset_x, c.offset_y, c.scale_x, c.scale_y])
         trusted, reopen = self._mag_state(corr[None], np.array([c.valid]), gyr[None, 2])
@@ -478,11 +478,10 @@ class PaperPipeline:
         # a dead radial fluxgate axis: no fluxgate measurement for M2 and KF1 (reported per row)
         mag_k1 = np.where(dead[:, None], np.nan, mag_c) if dead.any() else mag_c
         acc_c = self.rotation.batch(acc, gyr, t)
-        acc_a = self.assist.batch(acc_c, mag_k1, gyr, t)
         gap = (stream.flags & FLAG_GAP) != 0
         trusted, reopen = self._mag_state(corr, corr_valid, gyr[:, 2])
-        q, p, kf1_status, vib = self.kf1.batch(t, gyr, acc_a, mag_k1, acc_raw=acc_c, gap=gap,
-                                               mag_trusted=trusted, reopen=reopen)
+        _, q, p, kf1_status, vib = assist_and_attitude(self.assist, self.kf1, t, acc_c, mag_k1, gyr, acc_raw=acc_c,
+                                                       gap=gap, mag_trusted=trusted, reopen=reopen)
         md = stream.md if stream.md is not None else np.full(len(t), np.nan)
         rows = _Rows(t, md, acc_c, gyr, q, p, vib, kf1_status, stream.flags, corr, corr_valid, dead)
         out = self._finish(rows, step=False)
@@ -575,6 +574,40 @@ class PaperPipeline:
         rows.out = dict(inc=inc3, azi=azi, gtf=gtf, mtf=mtf, md=md_out, rop=rop, sig=sig,
                         inc1=inc1, azi1=azi1, gtf1=gtf1, vertical=vertical, along=along, lag=lag)
         return rows
+
+
+def assist_and_attitude(assist, kf1, time, acc, mag, gyr, acc_raw=None, gap=None, mag_trusted=None, reopen=None):
+    """M2 and KF1 over arrays, sample by sample: M2 carries its estimate by the gyro rate less
+    the gyro bias KF1 has estimated up to the previous sample, then KF1 takes M2's output.
+    Returns M2's output (n, 3) and what ``AttitudeEKF.batch`` returns (q, P_att, status,
+    vibration).
+
+    Deviation (from the stages run one after the other over the whole array, as before): with
+    the raw rate, a gyro bias b turns M2's carried gravity at b, and its constant-gain average
+    (≈ (1 − κ)/κ samples) holds it b·t_s·(1 − κ)/κ behind: 0.06° of toolface for 0.3 °/s at
+    20 Hz, a bias KF1 had estimated to 0.001 °/s but could not see past M2. On the field
+    scenario with a −0.3 °/s axial gyro bias, the surveys at rest were 0.107° off in azimuth
+    and 0.060° in GTF (σ 0.056 and 0.038); with the bias taken out, 0.066° and 0.025°, the
+    error of the bias-free run. The rates KF1 itself reads are unchanged."""
+    n = len(time)
+    acc_a = np.empty((n, 3))
+    qs = np.full((n, 4), np.nan)
+    ps = np.full((n, 3, 3), np.nan)
+    vib = np.full((n, 3), np.nan)
+    status = np.empty(n, dtype=object)
+    for k in range(n):
+        w = gyr[k] - kf1.bias
+        acc_a[k] = assist.batch(acc[k:k + 1], mag[k:k + 1], w[None], time[k:k + 1])[0]
+        if reopen is not None and reopen[k]:
+            kf1.reopen()
+        have = kf1.update(time[k], gyr[k], acc_a[k], mag[k], None if acc_raw is None else acc_raw[k],
+                          False if gap is None else bool(gap[k]), True if mag_trusted is None else bool(mag_trusted[k]))
+        status[k] = kf1.status
+        if have:
+            qs[k] = kf1.q
+            ps[k] = kf1.P[:3, :3]
+            vib[k] = kf1.vibration
+    return acc_a, qs, ps, status, vib
 
 
 def usable_readings(acc, mag, gyr, flags):

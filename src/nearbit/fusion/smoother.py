@@ -40,7 +40,7 @@ from ..streams.results import SurveyResult, join_status
 from ..streams.stream import FLAG_GAP, ReferenceField, SensorStream, flag_reasons
 from .accel_assist import FluxgateAssistedAccel
 from .kf1 import AttitudeEKF, angle_sigmas
-from .pipeline import PaperPipeline, PaperSettings, usable_readings
+from .pipeline import PaperPipeline, PaperSettings, assist_and_attitude, usable_readings
 from .toolface import along_field, near_vertical
 
 TWO_PI = 2.0 * np.pi
@@ -386,9 +386,8 @@ def _offline_passes(blocks, reference, s_given, pipe, spill):
             spill.put(k, "p_b", p_b)
             spill.put(k, "st_b", st_b)
             continue
-        acc_b = m2_b.batch(b["acc_c"][r], b["mag_c"][r], -gyr[r], -t[r])
-        q_b, p_b, st_b, _ = bwd.batch(-t[r], -gyr[r], acc_b, b["mag_c"][r], acc_raw=b["acc_c"][r], gap=gap_b[r],
-                                      reopen=reopen_b[r])
+        _, q_b, p_b, st_b, _ = assist_and_attitude(m2_b, bwd, -t[r], b["acc_c"][r], b["mag_c"][r], -gyr[r],
+                                                   acc_raw=b["acc_c"][r], gap=gap_b[r], reopen=reopen_b[r])
         spill.put(k, "q_b", q_b[r])
         spill.put(k, "p_b", p_b[r])
         spill.put(k, "st_b", st_b[r].astype(str))
@@ -433,9 +432,8 @@ def _offline_passes(blocks, reference, s_given, pipe, spill):
     for k in range(n_blocks):
         b = block(k, starts[k])
         t, gyr = b["t"], b["gyr"]
-        acc_f = m2_f.batch(b["acc_c"], b["mag_c"], gyr, t)
-        q_f, p_f, st_f, _ = fwd.batch(t, gyr, acc_f, b["mag_c"], acc_raw=b["acc_c"], gap=b["gap"],
-                                      reopen=spill.get(k, "reopen"))
+        _, q_f, p_f, st_f, _ = assist_and_attitude(m2_f, fwd, t, b["acc_c"], b["mag_c"], gyr, acc_raw=b["acc_c"],
+                                                   gap=b["gap"], reopen=spill.get(k, "reopen"))
         q_b, p_b, st_b = spill.get(k, "q_b"), spill.get(k, "p_b"), spill.get(k, "st_b")
         md = _depth(t, b["md"], md_known, prev_known[k], next_known[k])
         yield _offline_rows(t, b, q_f, p_f, st_f, q_b, p_b, st_b, pipe, s, reference, md)

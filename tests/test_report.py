@@ -151,3 +151,19 @@ def test_report_errors_are_one_line(field_run, tmp_path):
     assert r.returncode == 2 and "no such file" in r.stderr and len(r.stderr.strip().splitlines()) == 1
     r = run_cli("report", d / "sensors.csv", "-o", tmp_path / "r.html")
     assert r.returncode == 2 and "inc_deg" in r.stderr
+
+
+def test_report_without_the_runs_reference_draws_no_ellipse_and_says_why(field_run, tmp_path):
+    import shutil
+
+    d = field_run
+    shutil.copy(d / "RESULT.csv", tmp_path / "RESULT.csv")  # no RESULT.json beside it
+    out = tmp_path / "r.html"
+    r = run_cli("report", tmp_path / "RESULT.csv", "-o", out)
+    assert r.returncode == 0, r.stderr
+    text = out.read_text()
+    assert "the reference field is unknown, so no uncertainty" in text
+    _, plan, layout = _figures(text)[3]
+    assert not any("ellipses" in t.get("name", "") for t in plan) and "ellipses" not in layout["title"]["text"]
+    r = run_cli("report", d / "RESULT.csv", "-o", out, "--sigma", "0")
+    assert r.returncode == 2 and "--sigma 0" in r.stderr

@@ -301,3 +301,26 @@ def test_survey_of_a_result_takes_the_reference_and_the_sigma_from_the_run(tmp_p
     w = np.radians(out["azi_sigma_deg"]) * np.sin(tr.inc) * 20.0
     want = np.array([0.0] + [w[1:k].sum() + 0.5 * w[k] for k in range(1, len(w))])
     assert np.allclose(out["unc_lateral_m"], 2 * want, rtol=1e-9)
+
+
+def test_grid_output_turns_the_covariance_with_the_trajectory(tmp_path):
+    """--convergence-deg writes grid azimuths and positions: the covariance is computed on the
+    true azimuths and turned with them, so the along-hole, high-side and lateral uncertainty
+    are the true-north run's, and the NE block is that run's turned by the convergence."""
+    from nearbit.streams.io import read_table
+
+    src, _ = _stations_csv(tmp_path)
+    outs = {}
+    for name, extra in (("true", []), ("grid", ["--convergence-deg", "2.5"])):
+        r = CliRunner().invoke(cli, ["survey", str(src), "-o", str(tmp_path / f"{name}.csv"), "--error-model",
+                                     "iscwsa-mwd", *REF, "--quiet", *extra])
+        assert r.exit_code == 0, r.output
+        outs[name] = read_table(tmp_path / f"{name}.csv")
+    t, g = outs["true"], outs["grid"]
+    for k in ("unc_highside_m", "unc_lateral_m", "unc_alonghole_m", "unc_vertical_m", "ellipsoid_major_m",
+              "horiz_major_m", "horiz_minor_m"):
+        assert np.allclose(g[k], t[k], rtol=1e-9, atol=1e-12), k
+    d = t["horiz_major_azi_deg"][1:] - g["horiz_major_azi_deg"][1:] - 2.5  # the tie-on has no ellipse
+    assert np.allclose(np.mod(d + 90, 180) - 90, 0, atol=1e-7)
+    assert np.allclose(g["cov_nn_m2"] + g["cov_ee_m2"], t["cov_nn_m2"] + t["cov_ee_m2"], rtol=1e-12)
+    assert not np.allclose(g["cov_ne_m2"], t["cov_ne_m2"])

@@ -194,6 +194,7 @@ def survey_cmd(input_path, output, md_step, at_stops, min_stop_s, tie_in, sectio
                               st.azimuth_reference, st.meta)
         tie = TieIn(vals[0], vals[1], vals[2], vals[3])
     azi = st.azi
+    input_azimuth_reference = st.azimuth_reference
     if convergence_deg is not None:
         ref = str(st.azimuth_reference or "").lower()
         if "grid" in ref:
@@ -213,7 +214,8 @@ def survey_cmd(input_path, output, md_step, at_stops, min_stop_s, tie_in, sectio
     if error_model is not None:
         ref = reference_from_options(field_ut, dip_deg, declination_deg, lat, lon, date_text, alt_m, model,
                                      gravity_ms2, required=False) or _reference_beside(input_path)
-        unc = _uncertainty(error_model, st, traj, ref, input_path, dynamic_corr_s)
+        unc = _uncertainty(error_model, st, traj, ref, input_path, dynamic_corr_s, input_azimuth_reference,
+                           convergence_deg)
     elif field_ut is not None or dip_deg is not None or lat is not None:
         warn("the reference field is used only with --error-model; ignored")
     if ext == ".las":
@@ -274,11 +276,13 @@ def _reference_beside(input_path):
                     "--declination-deg), or --lat, --lon and --date; or keep the RESULT.json beside the RESULT")
 
 
-def _uncertainty(error_model, st, traj, ref, input_path, dynamic_corr_s):
-    """The stations' position uncertainty under ``error_model``, on true azimuths."""
+def _uncertainty(error_model, st, traj, ref, input_path, dynamic_corr_s, azimuth_reference, convergence_deg):
+    """The stations' position uncertainty under ``error_model``, computed on true azimuths
+    (``azimuth_reference``: the input's), in the frame of the trajectory written: turned to
+    grid north when --convergence-deg made the output grid."""
     from ..survey.uncertainty import survey_uncertainty
 
-    azi_ref = str(st.azimuth_reference or "true north").lower()
+    azi_ref = str(azimuth_reference or "true north").lower()
     azi_true = st.azi
     if "magnetic" in azi_ref:
         azi_true = np.mod(st.azi + np.radians(ref.declination_deg or 0.0), 2 * np.pi)
@@ -289,10 +293,11 @@ def _uncertainty(error_model, st, traj, ref, input_path, dynamic_corr_s):
                             f"convergence; --error-model needs true azimuths")
         azi_true = np.mod(st.azi + np.radians(conv), 2 * np.pi)
     try:
-        return survey_uncertainty(error_model, traj.md, traj.inc, azi_true, traj.tvd, ref, extra=st.extra,
-                                  dynamic_corr_s=dynamic_corr_s)
+        unc = survey_uncertainty(error_model, traj.md, traj.inc, azi_true, traj.tvd, ref, extra=st.extra,
+                                 dynamic_corr_s=dynamic_corr_s)
     except ValueError as exc:
         raise UserError(f"{input_path}: {exc}") from None
+    return unc if convergence_deg is None else unc.to_grid(np.radians(convergence_deg))
 
 # ------------------------------------------------------------------ qc
 @click.command("qc")

@@ -472,6 +472,15 @@ class Uncertainty:
     inc: np.ndarray
     azi: np.ndarray
 
+    def to_grid(self, convergence_rad: float) -> "Uncertainty":
+        """The same uncertainty in a frame whose north is grid north (grid azimuth = true −
+        convergence): the covariance's N and E turned by the convergence, the directions too."""
+        c, s = np.cos(convergence_rad), np.sin(convergence_rad)
+        r = np.array([[c, s, 0.0], [-s, c, 0.0], [0.0, 0.0, 1.0]])  # true (N, E, V) -> grid
+        turn = lambda m: r @ m @ r.T  # noqa: E731
+        return Uncertainty(self.model, turn(self.cov), {k: turn(v) for k, v in self.by_term.items()}, self.inc,
+                           np.mod(self.azi - convergence_rad, 2 * np.pi))
+
     def semi_axes(self):
         """1σ semi-axes of the ellipsoid (m), N×3, largest first."""
         w = np.linalg.eigvalsh(self.cov)

@@ -57,7 +57,7 @@ from typing import Callable
 
 import numpy as np
 
-#: the default tortuosity of the XCL terms, rad/m (1°/100 ft... as published: 0.000572615 rad/m)
+#: the XCL terms' default tortuosity as published, rad/m (1° per 100 ft)
 XCL_TORTUOSITY_RAD_PER_M = 0.000572615
 
 _D = np.pi / 180.0
@@ -87,8 +87,10 @@ class Geometry:
 @dataclass(frozen=True)
 class ErrorTerm:
     """One error source: ``weights(geometry) -> (w_D, w_I, w_A·sin I)`` per station, its 1σ
-    ``magnitude`` (SI: m, 1, 1/m, m/s², nT, rad, rad·nT), ``propagation`` ('random',
-    'systematic', 'well' or 'global') and ``position_direct`` for the XCL terms."""
+    ``magnitude`` (SI: m, 1, 1/m, m/s², nT, rad, rad·nT) and ``propagation``: 'random',
+    'systematic', 'well' or 'global' (one draw for the survey: the same for one well), or
+    'markov' (stations correlated by exp(−|Δt|/``corr_time_s``), the dynamic term).
+    ``position_direct``: the XCL terms; ``slot_doubled``: XYM3E/4E's rule at the slot."""
 
     name: str
     magnitude: float

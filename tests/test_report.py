@@ -167,3 +167,13 @@ def test_report_without_the_runs_reference_draws_no_ellipse_and_says_why(field_r
     assert not any("ellipses" in t.get("name", "") for t in plan) and "ellipses" not in layout["title"]["text"]
     r = run_cli("report", d / "RESULT.csv", "-o", out, "--sigma", "0")
     assert r.returncode == 2 and "--sigma 0" in r.stderr
+    # a result without per-row σ (the direct method's, say): the static model, and the page says so
+    import pandas as pd
+
+    df = pd.read_csv(d / "RESULT.csv").drop(columns=["inc_sigma_deg", "azi_sigma_deg"])
+    df.to_csv(tmp_path / "RESULT.csv", index=False)
+    shutil.copy(d / "RESULT.json", tmp_path / "RESULT.json")
+    r = run_cli("report", tmp_path / "RESULT.csv", "-o", out)
+    assert r.returncode == 0, r.stderr
+    text = out.read_text()
+    assert "ISCWSA MWD Rev5, at" in text and "the result has no per-row σ, so the static model alone" in text

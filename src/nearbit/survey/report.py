@@ -139,11 +139,11 @@ def _trajectory_figures(result_path, meta=None, error_model="iscwsa-mwd+dynamic"
         traj = minimum_curvature(st.md, st.inc, st.azi, TieIn(), float(traj.closure_azimuth[-1]))
     except (StreamError, ValueError) as exc:
         return None, f"no trajectory: {exc}"
-    unc, why = None, "no RESULT.json beside the result: the reference field is unknown, so no uncertainty"
+    unc, why, fallback = None, "no RESULT.json beside the result: the reference field is unknown, so no uncertainty", ""
     if meta is not None and "reference" in meta:
         model = error_model
         if "dynamic" in model and st.get("inc_sigma_deg") is None:
-            model, why = "iscwsa-mwd", "the result has no per-row σ: the static model alone"
+            model, fallback = "iscwsa-mwd", "; the result has no per-row σ, so the static model alone"
         try:
             unc = survey_uncertainty(model, traj.md, traj.inc, traj.azi, traj.tvd, ReferenceField(**meta["reference"]),
                                      extra=st.extra)
@@ -172,7 +172,7 @@ def _trajectory_figures(result_path, meta=None, error_model="iscwsa-mwd+dynamic"
         hs, lat, _ = unc.borehole_sigmas()
         summary = (f"{unc.model}, at {traj.md[-1]:.1f} m: high side {sigma * hs[-1]:.2f} m, lateral "
                    f"{sigma * lat[-1]:.2f} m, vertical {sigma * np.sqrt(c[-1, 2, 2]):.2f} m at {sigma:g}σ "
-                   f"(relative to the first station, the tie-on)")
+                   f"(relative to the first station, the tie-on{fallback})")
     plan.update_layout(title="plan view" + (f" ({label})" if label else ""), xaxis_title="east (m)",
                        yaxis_title="north (m)", height=520, yaxis=dict(scaleanchor="x", scaleratio=1))
     section.update_layout(title=f"section view (azimuth {np.degrees(phi):.1f}°)" + (f" ({label})" if label else ""),

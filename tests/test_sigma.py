@@ -248,3 +248,34 @@ def test_a_gyro_bias_the_filter_has_learnt_does_not_turn_the_assisted_gravity():
     assert biased["gtf"] - clean["gtf"] < 0.3 * sig["gtf"], (biased, clean, sig)
     assert biased["azi"] - clean["azi"] < 0.3 * sig["azi"], (biased, clean, sig)
     assert biased["gtf"] < 2.0 * sig["gtf"]
+
+
+def test_the_accelerometer_bias_floor_holds_the_heading_it_costs():
+    """A static hold with a 0.3 mg accelerometer bias on one axis at a time (noise-free, the
+    fluxgates exact): the azimuth errors it leaves, added over the three axes (a bias of 1σ
+    on each), against the floor's azimuth σ alone (P = 0). The pure-tilt floor gave 0.022°
+    against 0.051° here; the floor about the field 0.041°."""
+    from nearbit.conventions import quat_from_angles
+    from nearbit.fusion.kf1 import angle_sigmas
+    from nearbit.sim.scenario import scenario_from_dict
+
+    inc, azi, b = 38.0, 118.0, 0.003
+    errs = []
+    for axis in range(3):
+        bias = [0.0, 0.0, 0.0]
+        bias[axis] = b
+        sc = scenario_from_dict({
+            "name": "bias", "sample_rate_hz": 20.0, "seed": 1, "md_channel": "none",
+            "field": {"total_ut": 53.74, "dip_deg": 55.8, "latitude_deg": 39.0},
+            "initial": {"inclination_deg": inc, "azimuth_deg": azi, "toolface_deg": 30.0},
+            "sensors": {"accel": {"bias_ms2": bias}}, "segment": [{"duration_s": 120.0, "static": True}]})
+        stream, truth = simulate(sc)
+        res = nearbit.process(stream, method="nearbit", config={"nearbit": {"mag_misalignment_deg": 0.0}})
+        k = stream.time > 100.0
+        errs.append(np.mean(_wrap(res.azi[k] - truth_angles_deg(truth)["azi_deg"][k])))
+    observed = float(np.sqrt(np.sum(np.square(errs))))
+    q = np.asarray(quat_from_angles(np.radians(inc), np.radians(azi), np.radians(30.0)), float).reshape(1, 4)
+    dip = np.radians(55.8)
+    m_n = 53.74 * np.array([np.cos(dip), 0.0, np.sin(dip)])
+    floor = np.degrees(angle_sigmas(q, np.zeros((1, 3, 3)), m_n, tilt_floor_rad=b / 9.80665)[0, 1])
+    assert 0.7 < observed / floor < 1.35, (observed, floor, errs)

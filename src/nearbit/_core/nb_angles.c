@@ -369,11 +369,29 @@ void nb_angle_sigmas(const nb_real q[4], const nb_real P[9], const nb_real m_n[3
         for (j = 0; j < 3; ++j) pp[i][j] = P[3 * i + j];
     nb_dcm_from_quat(q, c);
     if (tilt_floor_rad > NB_R(0.0)) {
-        /* pp + tilt^2 (I - gb gb^T), gb the vertical in the tool frame (row 2 of C_bn) */
-        nb_real tf2 = tilt_floor_rad * tilt_floor_rad;
-        for (i = 0; i < 3; ++i)
-            for (j = 0; j < 3; ++j)
-                pp[i][j] = pp[i][j] + tf2 * (((i == j) ? NB_R(1.0) : NB_R(0.0)) - c[6 + i] * c[6 + j]);
+        /* kf1._tilt_floor_shape: pp + tilt^2 (e1 e1^T + r r^T), gb the vertical in the tool
+         * frame (row 2 of C_bn), h the field there, e1 = gb x h / |gb x h|, r = h / |gb x h|
+         * (a pure tilt, I - gb gb^T, without a field) */
+        nb_real tf2 = tilt_floor_rad * tilt_floor_rad, h[3], e1[3], r[3], hn, cd;
+        for (i = 0; i < 3; ++i) h[i] = (c[i] * m_n[0] + c[3 + i] * m_n[1]) + c[6 + i] * m_n[2];
+        hn = nb_sqrt((h[0] * h[0] + h[1] * h[1]) + h[2] * h[2]);
+        if (hn > NB_R(0.0)) {
+            for (i = 0; i < 3; ++i) h[i] = h[i] / hn;
+            e1[0] = c[7] * h[2] - c[8] * h[1];
+            e1[1] = c[8] * h[0] - c[6] * h[2];
+            e1[2] = c[6] * h[1] - c[7] * h[0];
+            cd = np_maximum(nb_sqrt((e1[0] * e1[0] + e1[1] * e1[1]) + e1[2] * e1[2]), NB_TILT_FLOOR_MIN_COS_DIP);
+            for (i = 0; i < 3; ++i) {
+                e1[i] = e1[i] / cd;
+                r[i] = h[i] / cd;
+            }
+            for (i = 0; i < 3; ++i)
+                for (j = 0; j < 3; ++j) pp[i][j] = pp[i][j] + tf2 * (e1[i] * e1[j] + r[i] * r[j]);
+        } else {
+            for (i = 0; i < 3; ++i)
+                for (j = 0; j < 3; ++j)
+                    pp[i][j] = pp[i][j] + tf2 * (((i == j) ? NB_R(1.0) : NB_R(0.0)) - c[6 + i] * c[6 + j]);
+        }
     }
     /* the local (Jacobian) sigma */
     angle_jacobian(c, m_n, jac);

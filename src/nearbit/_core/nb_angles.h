@@ -103,6 +103,9 @@ void nb_attitude_angles(const nb_real q[4], const nb_real m_n[3], nb_real out[4]
  * it is below float's rounding: a semidefinite P there may go to the eigen square root) */
 #define NB_CHOL_JITTER NB_R(1e-12)
 
+/* kf1.TILT_FLOOR_MIN_COS_DIP: the tilt floor holds cos(dip) at no less than this */
+#define NB_TILT_FLOOR_MIN_COS_DIP NB_R(1e-3)
+
 /* kf1.angle_sigmas for one row: sig = 1 sigma (rad) of (inc, azi, gtf, mtf) from the attitude
  * q and the covariance P (3x3 row-major, rad^2, of the body-frame error dtheta, q_true = q (x)
  * Exp(dtheta)), the reference field m_n (NED, uT) and tilt_floor_rad (1 sigma of an

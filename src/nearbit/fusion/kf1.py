@@ -898,6 +898,42 @@ class AttitudeEKF:
         return qs, ps, status, vib
 
 
+#: _tilt_floor_shape holds the sine of the angle between the field and the vertical at no less
+#: than this (89.94° of dip): at the magnetic pole the heading is undefined
+TILT_FLOOR_MIN_COS_DIP = 1e-3
+
+
+def _tilt_floor_shape(c, m_n):
+    """(n, 3, 3): the body-frame attitude error, per unit of gravity-direction error, that an
+    unmodelled tilt (an accelerometer bias, 1 rad isotropic in the plane normal to gravity)
+    leaves in a filter that holds the attitude to the reference field.
+
+    A gravity error along e1 = ĝ × m̂/|ĝ × m̂| (magnetic east) cannot be met by a turn about
+    the horizontal alone while the field pins its own direction: the attitude turns about the
+    field m̂ instead, by δ/cos(dip), i.e. δ about the horizontal (the tilt) plus δ·tan(dip)
+    about the vertical (heading). One along the magnetic meridian is a turn about e1 (the
+    fluxgates do not sharpen inclination). So the shape is e1 e1ᵀ + r r ᵀ with
+    r = m̂/cos(dip), all in the tool frame.
+
+    Deviation (from I − ĝ ĝᵀ, a pure tilt): with a 0.3 mg bias on each axis at rest, a static
+    run's azimuth errors were 0.051, 0.018 and 0.029° at inclination 38, 60 and 85°, where the
+    pure tilt gave 0.022, 0.010 and 0.0015° of σ and this gives 0.041, 0.019 and 0.027°;
+    inclination and GTF are as before. The offline method's fusion, which shrinks the
+    filters' own σ, left the azimuth short by that heading term (tests/test_sigma.py)."""
+    # the sums written out left to right, as the C core forms them (the σ agree to rounding)
+    gb = c[:, 2, :]  # the vertical in the tool frame
+    hb = (c[:, 0, :] * m_n[0] + c[:, 1, :] * m_n[1]) + c[:, 2, :] * m_n[2]  # the field in the tool frame
+    hn = np.sqrt((hb[:, 0] * hb[:, 0] + hb[:, 1] * hb[:, 1]) + hb[:, 2] * hb[:, 2])
+    if not (hn > 0.0).all():  # no field: a pure tilt
+        return np.eye(3)[None] - gb[:, :, None] * gb[:, None, :]
+    hb = hb / hn[:, None]
+    e1 = np.cross(gb, hb)
+    cd = np.maximum(np.sqrt((e1[:, 0] * e1[:, 0] + e1[:, 1] * e1[:, 1]) + e1[:, 2] * e1[:, 2]), TILT_FLOOR_MIN_COS_DIP)
+    e1 = e1 / cd[:, None]
+    r = hb / cd[:, None]
+    return e1[:, :, None] * e1[:, None, :] + r[:, :, None] * r[:, None, :]
+
+
 #: attitude covariance trace (rad²) above which angle_sigmas also takes the sigma points: 3 × (3°)²
 UT_MIN_TRACE_RAD2 = 3.0 * (3.0 * DEG) ** 2
 
@@ -1015,8 +1051,8 @@ def angle_sigmas(q, p_att, field_ned_ut, eps=1e-6, tilt_floor_rad=0.0):
 
     tilt_floor_rad: 1σ of a tilt error the filter does not model (an accelerometer bias b
     tilts the measured gravity by b/g however long it is averaged), added to the covariance
-    about the two body axes orthogonal to gravity before the angles' σ are read; it reaches
-    azimuth and toolface through the tilt."""
+    before the angles' σ are read, as the attitude error such a tilt leaves (see
+    :func:`_tilt_floor_shape`)."""
     from ..conventions.rotations import quat_from_rotvec
 
     del eps  # unused: the Jacobian is in closed form
@@ -1030,8 +1066,7 @@ def angle_sigmas(q, p_att, field_ned_ut, eps=1e-6, tilt_floor_rad=0.0):
     pp = p_att[ok]
     c = dcm_from_quat(qq)
     if tilt_floor_rad > 0.0:
-        gb = c[:, 2, :]  # the vertical in the tool frame
-        pp = pp + tilt_floor_rad**2 * (np.eye(3)[None] - gb[:, :, None] * gb[:, None, :])
+        pp = pp + tilt_floor_rad**2 * _tilt_floor_shape(c, m_n)
 
     # the local (Jacobian) σ: near vertical inclination folds at zero (|tilt|), which shrinks
     # the sigma points' spread but not the error, so it stays where it is the larger

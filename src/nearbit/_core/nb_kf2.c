@@ -126,7 +126,7 @@ void nb_kf2_step(nb_kf2_state *st, nb_time dt_s, nb_real a_axial, nb_real accel_
     if (dt > NB_R(0.0)) {
         nb_real F[3][3] = {{NB_R(1.0), NB_R(0.0), NB_R(0.0)}, {NB_R(0.0), NB_R(1.0), NB_R(0.0)},
                            {NB_R(0.0), NB_R(0.0), NB_R(1.0)}};
-        nb_real q[3][3], T[3][3], x0, x1, x2, j2, walk, dt3, decay;
+        nb_real q[3][3], T[3][3], x0, x1, x2, j2, walk, dt2, dt3, dt4, decay;
         int i;
         F[0][1] = dt;
         F[0][2] = NB_R(0.5) * dt * dt;
@@ -140,12 +140,15 @@ void nb_kf2_step(nb_kf2_state *st, nb_time dt_s, nb_real a_axial, nb_real accel_
         /* white-jerk process noise plus a random walk of the rate of penetration */
         j2 = s->jerk_sigma * s->jerk_sigma;
         walk = s->rop_walk_m_per_h_per_sqrt_s / NB_R(3600.0);
-        q[0][0] = j2 * nb_pow(dt, NB_R(5.0)) / NB_R(20.0);
-        q[0][1] = q[1][0] = j2 * nb_pow(dt, NB_R(4.0)) / NB_R(8.0);
-        dt3 = nb_pow(dt, NB_R(3.0)); /* one call for the two terms (pow is not CSE'd: errno) */
+        /* the powers as products, in the order DepthFilter.update forms them (no pow call) */
+        dt2 = dt * dt;
+        dt3 = dt2 * dt;
+        dt4 = dt3 * dt;
+        q[0][0] = j2 * (dt4 * dt) / NB_R(20.0);
+        q[0][1] = q[1][0] = j2 * dt4 / NB_R(8.0);
         q[0][2] = q[2][0] = j2 * dt3 / NB_R(6.0);
         q[1][1] = j2 * dt3 / NB_R(3.0) + (walk * walk) * dt;
-        q[1][2] = q[2][1] = j2 * (dt * dt) / NB_R(2.0);
+        q[1][2] = q[2][1] = j2 * dt2 / NB_R(2.0);
         q[2][2] = j2 * dt;
         mat3_mul(T, F, st->P);
         mat3_mul_t_add(st->P, T, F, q);

@@ -125,11 +125,15 @@ class DepthFilter:
             q[:] = 0.0
             j2 = s.jerk_sigma**2
             # white-jerk process noise plus a random walk of the rate of penetration
-            q[0, 0] = j2 * dt**5 / 20.0
-            q[0, 1] = q[1, 0] = j2 * dt**4 / 8.0
-            q[0, 2] = q[2, 0] = j2 * dt**3 / 6.0
-            q[1, 1] = j2 * dt**3 / 3.0 + (s.rop_walk_m_per_h_per_sqrt_s / 3600.0) ** 2 * dt
-            q[1, 2] = q[2, 1] = j2 * dt**2 / 2.0
+            # the powers as products (the C core's order: no pow call in its per-sample path)
+            dt2 = dt * dt
+            dt3 = dt2 * dt
+            dt4 = dt3 * dt
+            q[0, 0] = j2 * (dt4 * dt) / 20.0
+            q[0, 1] = q[1, 0] = j2 * dt4 / 8.0
+            q[0, 2] = q[2, 0] = j2 * dt3 / 6.0
+            q[1, 1] = j2 * dt3 / 3.0 + (s.rop_walk_m_per_h_per_sqrt_s / 3600.0) ** 2 * dt
+            q[1, 2] = q[2, 1] = j2 * dt2 / 2.0
             q[2, 2] = j2 * dt
             self.P = F @ self.P @ F.T + q
             # Gauss-Markov acceleration: relaxes to zero

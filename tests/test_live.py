@@ -278,6 +278,12 @@ class _LiveServer:
     def source(self):
         return socket.create_connection(("127.0.0.1", self.src_port))
 
+    def send(self, data: bytes):
+        """One source connection that sends ``data`` and closes."""
+        src = self.source()
+        src.sendall(data)
+        src.close()
+
     def stop(self):
         self.p.send_signal(signal.SIGTERM)
         self.p.wait(timeout=60)
@@ -330,9 +336,7 @@ def test_tcp_source_reconnects_and_clients_get_rows_from_when_they_join(lab_run,
     late, got_late = srv.client(), []
     t_late = _read_all(late, got_late)
     time.sleep(0.3)
-    src = srv.source()
-    src.sendall(lines[0] + b"\n" + b"\n".join(body[1500:]) + b"\n")
-    src.close()
+    srv.send(lines[0] + b"\n" + b"\n".join(body[1500:]) + b"\n")
     _wait_rows(tail, len(body))
     err = srv.stop()
     t_early.join(10)
@@ -360,9 +364,7 @@ def test_a_client_that_does_not_read_never_holds_the_chain(lab_run, tmp_path):
     good, got = srv.client(), []
     t = _read_all(good, got)
     time.sleep(0.3)
-    src = srv.source()
-    src.sendall((d / "sensors.csv").read_bytes())
-    src.close()
+    srv.send((d / "sensors.csv").read_bytes())
     _wait_rows(tail, want.count(b"\n") - 1)
     err = srv.stop()
     t.join(10)
@@ -384,9 +386,7 @@ def test_wits0_records_carry_the_rows(lab_run, tmp_path):
     c, got = srv.client(), []
     t = _read_all(c, got)
     time.sleep(0.3)
-    src = srv.source()
-    src.sendall((d / "sensors.csv").read_bytes())
-    src.close()
+    srv.send((d / "sensors.csv").read_bytes())
     time.sleep(3.0)
     srv.stop()
     t.join(10)

@@ -873,10 +873,14 @@ class AttitudeEKF:
         hm = c.T @ self.m_n
         return float(inc), float(azi), float(gtf), float(np.mod(np.arctan2(hm[0], hm[1]), 2 * np.pi))
 
-    def batch(self, time, gyr, acc, mag, acc_raw=None, gap=None, mag_trusted=None, reopen=None):
+    def batch(self, time, gyr, acc, mag, acc_raw=None, gap=None, mag_trusted=None, reopen=None, acc_of=None):
         """Run over arrays. Returns (q (n, 4) NaN before alignment, P_att (n, 3, 3),
-        status (n,) object, vibration variance per axis (n, 3) in (m/s²)²)."""
-        if _use_core():
+        status (n,) object, vibration variance per axis (n, 3) in (m/s²)²).
+
+        ``acc_of(k)``, when given, stands for ``acc[k]`` and is called just before row k's
+        update, so it may read this filter's state as of row k − 1 (the chain's M2 reads the
+        gyro bias: :func:`nearbit.fusion.pipeline.assist_and_attitude`)."""
+        if _use_core() and acc_of is None:
             return _core_batch(self, time, gyr, acc, mag, acc_raw, gap, mag_trusted, reopen)
         n = len(time)
         qs = np.full((n, 4), np.nan)
@@ -886,7 +890,7 @@ class AttitudeEKF:
         for k in range(n):
             if reopen is not None and reopen[k]:
                 self.reopen()
-            have = self.update(time[k], gyr[k], acc[k], mag[k],
+            have = self.update(time[k], gyr[k], acc[k] if acc_of is None else acc_of(k), mag[k],
                                None if acc_raw is None else acc_raw[k],
                                False if gap is None else bool(gap[k]),
                                True if mag_trusted is None else bool(mag_trusted[k]))

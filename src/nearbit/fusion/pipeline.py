@@ -480,8 +480,8 @@ class PaperPipeline:
         acc_c = self.rotation.batch(acc, gyr, t)
         gap = (stream.flags & FLAG_GAP) != 0
         trusted, reopen = self._mag_state(corr, corr_valid, gyr[:, 2])
-        _, q, p, kf1_status, vib = assist_and_attitude(self.assist, self.kf1, t, acc_c, mag_k1, gyr, acc_raw=acc_c,
-                                                       gap=gap, mag_trusted=trusted, reopen=reopen)
+        q, p, kf1_status, vib = assist_and_attitude(self.assist, self.kf1, t, acc_c, mag_k1, gyr, acc_raw=acc_c,
+                                                    gap=gap, mag_trusted=trusted, reopen=reopen)
         md = stream.md if stream.md is not None else np.full(len(t), np.nan)
         rows = _Rows(t, md, acc_c, gyr, q, p, vib, kf1_status, stream.flags, corr, corr_valid, dead)
         out = self._finish(rows, step=False)
@@ -579,8 +579,7 @@ class PaperPipeline:
 def assist_and_attitude(assist, kf1, time, acc, mag, gyr, acc_raw=None, gap=None, mag_trusted=None, reopen=None):
     """M2 and KF1 over arrays, sample by sample: M2 carries its estimate by the gyro rate less
     the gyro bias KF1 has estimated up to the previous sample, then KF1 takes M2's output.
-    Returns M2's output (n, 3) and what ``AttitudeEKF.batch`` returns (q, P_att, status,
-    vibration).
+    Returns what ``AttitudeEKF.batch`` returns (q, P_att, status, vibration).
 
     Deviation (from the stages run one after the other over the whole array, as before): with
     the raw rate, a gyro bias b turns M2's carried gravity at b, and its constant-gain average
@@ -589,25 +588,11 @@ def assist_and_attitude(assist, kf1, time, acc, mag, gyr, acc_raw=None, gap=None
     scenario with a −0.3 °/s axial gyro bias, the surveys at rest were 0.107° off in azimuth
     and 0.060° in GTF (σ 0.056 and 0.038); with the bias taken out, 0.066° and 0.025°, the
     error of the bias-free run. The rates KF1 itself reads are unchanged."""
-    n = len(time)
-    acc_a = np.empty((n, 3))
-    qs = np.full((n, 4), np.nan)
-    ps = np.full((n, 3, 3), np.nan)
-    vib = np.full((n, 3), np.nan)
-    status = np.empty(n, dtype=object)
-    for k in range(n):
-        w = gyr[k] - kf1.bias
-        acc_a[k] = assist.batch(acc[k:k + 1], mag[k:k + 1], w[None], time[k:k + 1])[0]
-        if reopen is not None and reopen[k]:
-            kf1.reopen()
-        have = kf1.update(time[k], gyr[k], acc_a[k], mag[k], None if acc_raw is None else acc_raw[k],
-                          False if gap is None else bool(gap[k]), True if mag_trusted is None else bool(mag_trusted[k]))
-        status[k] = kf1.status
-        if have:
-            qs[k] = kf1.q
-            ps[k] = kf1.P[:3, :3]
-            vib[k] = kf1.vibration
-    return acc_a, qs, ps, status, vib
+    def assisted(k):
+        return assist.batch(acc[k:k + 1], mag[k:k + 1], (gyr[k] - kf1.bias)[None], time[k:k + 1])[0]
+
+    return kf1.batch(time, gyr, None, mag, acc_raw=acc_raw, gap=gap, mag_trusted=mag_trusted, reopen=reopen,
+                     acc_of=assisted)
 
 
 def usable_readings(acc, mag, gyr, flags):

@@ -57,6 +57,8 @@ from typing import Callable
 
 import numpy as np
 
+from ..conventions.formulas import wrap_pi
+
 #: the XCL terms' default tortuosity as published, rad/m (1° per 100 ft)
 XCL_TORTUOSITY_RAD_PER_M = 0.000572615
 
@@ -237,7 +239,7 @@ def _xym4e(g):
 
 def _xcla(g):
     # max(sin|ΔA|, τ ΔMD/sin I), times sin I; from a vertical station ΔA is 0
-    da = np.where(g.inc_prev > 0, np.angle(np.exp(1j * (g.azi_true - g.azi_prev))), 0.0)
+    da = np.where(g.inc_prev > 0, wrap_pi(g.azi_true - g.azi_prev), 0.0)
     return _w(a_sin=np.maximum(np.abs(np.sin(da)) * np.sin(g.inc), g.tortuosity * g.dmd), like=g.inc)
 
 
@@ -373,25 +375,22 @@ def geometry(md, inc, azi_true, tvd, *, dip_deg, total_nt, declination_deg, grav
                     float(tortuosity), extra)
 
 
-def _directions(inc, azi):
+def borehole_axes(inc, azi):
+    """Unit vectors (N×3, NEV) along hole t = (sin I cos A, sin I sin A, cos I), high side
+    H = (cos I cos A, cos I sin A, −sin I) = ∂t/∂I and lateral L = (−sin A, cos A, 0) =
+    (∂t/∂A)/sin I (right of the high side looking down hole): the borehole frame, and the
+    derivatives the propagation moves the stations along."""
     si, ci, sa, ca = np.sin(inc), np.cos(inc), np.sin(azi), np.cos(azi)
     t = np.stack([si * ca, si * sa, ci], axis=-1)
-    dt_di = np.stack([ci * ca, ci * sa, -si], axis=-1)
-    dt_da_over_sin = np.stack([-sa, ca, np.zeros_like(sa)], axis=-1)
-    return t, dt_di, dt_da_over_sin
-
-
-def borehole_axes(inc, azi):
-    """Unit vectors (N×3, NEV) along hole t, high side H = (cos I cos A, cos I sin A, −sin I)
-    and lateral L = (−sin A, cos A, 0) (right of the high side looking down hole)."""
-    t, h, lat = _directions(inc, azi)
+    h = np.stack([ci * ca, ci * sa, -si], axis=-1)
+    lat = np.stack([-sa, ca, np.zeros_like(sa)], axis=-1)
     return t, h, lat
 
 
 def term_vectors(term: ErrorTerm, g: Geometry):
     """The per-station position-error vectors (a_k, b_k) of one term, N×3 each (m)."""
     n = len(g.md)
-    t, dti, dta = _directions(g.inc, g.azi_true)
+    t, dti, dta = borehole_axes(g.inc, g.azi_true)
     wd, wi, was = (np.broadcast_to(np.asarray(x, float), (n,)) for x in term.weights(g))
     v = wi[:, None] * dti + was[:, None] * dta
     s = term.magnitude
@@ -501,7 +500,7 @@ class Uncertainty:
     def borehole_sigmas(self):
         """1σ (m) along the high side, lateral and along-hole axes of each station:
         H = (cos I cos A, cos I sin A, −sin I), L = (−sin A, cos A, 0), A = t."""
-        t, h, lat = _directions(self.inc, self.azi)
+        t, h, lat = borehole_axes(self.inc, self.azi)
         out = []
         for u in (h, lat, t):
             out.append(np.sqrt(np.clip(np.einsum("ni,nij,nj->n", u, self.cov, u), 0.0, None)))

@@ -290,6 +290,11 @@ def run_method(method, trial, c_sb, reference, config=None):
     import nearbit
 
     stream = to_stream(trial, c_sb)
+    # a settings file holds one method's tables ([nearbit] for nearbit and nearbit-offline,
+    # [paper] for paper); the others run at their defaults
+    table = "paper" if method == "paper" else "nearbit"
+    if config is not None and table not in config:
+        config = None
     res = nearbit.process(stream, method=method, reference=reference, config=config)
     q, counts = q_es_from_result(res, c_sb)
     states, nums = np.unique(np.asarray(res.status, dtype=str), return_counts=True)
@@ -329,6 +334,8 @@ def main(argv=None) -> int:
 
         with open(args.config, "rb") as fh:
             config = tomllib.load(fh)
+        print(f"settings of {args.config} for the methods whose table it holds ({', '.join(sorted(config))}); "
+              "the others at their defaults")
 
     data = Path(args.data)
     files = trial_files(data, args.trials) if data.is_dir() else []

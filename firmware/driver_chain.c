@@ -79,6 +79,7 @@ static const fw_cfg_field settings[] = {
     C(kf1.axial_bias_min_obs, D),
     C(kf1.mag_dip_sigma_deg, D),
     C(kf1.mag_sharpens_inclination, D),
+    C(kf1.noise_of_assisted_reading, D),
     /* [paper.kf2] */
     C(kf2.accel_sigma_ms2, OR),
     C(kf2.jerk_sigma, R),

@@ -168,6 +168,39 @@ def _assert_close(py, c):
     np.testing.assert_array_equal(np.isnan(vc), np.isnan(vp))
 
 
+@pytest.mark.parametrize("pure", [True, False], ids=["python", "core"])
+def test_noise_of_assisted_reading_ignores_the_raw_reading(stream, pure, monkeypatch):
+    """noise_of_assisted_reading: the noise is learnt from the reading given, so the raw
+    reading changes nothing (the run equals one without it, exactly), where by default it
+    sets the noise (the runs differ)."""
+    if not pure and not HAVE_CORE:
+        pytest.skip("compiled core not built")
+    args, kw = _case(stream, "dirty")
+    # a raw reading 3 m/s² noisier per axis than the one given (an average's input)
+    kw["acc_raw"] = kw["acc_raw"] + np.random.default_rng(5).normal(0.0, 3.0, args[2].shape)
+    no_raw = {k: v for k, v in kw.items() if k != "acc_raw"}
+    on = AttitudeFilterSettings(noise_of_assisted_reading=True)
+    a, _ = _run(stream, on, args, kw, pure, monkeypatch)
+    b, _ = _run(stream, on, args, no_raw, pure, monkeypatch)
+    for x, y in zip(a, b):
+        if x.dtype == object:
+            assert list(x) == list(y)
+        else:
+            np.testing.assert_array_equal(x, y)
+    d, _ = _run(stream, AttitudeFilterSettings(), args, kw, pure, monkeypatch)
+    # by default the raw reading's extra 9 (m/s²)² is in the noise (the mean over the last
+    # 0.5 s, when the estimate (time constant 1 s) has settled; the shock gate clips a little)
+    extra = (d[3] - a[3])[-50:]
+    assert 7.0 < np.nanmean(extra) < 10.0
+
+
+@needs_core
+def test_c_equals_python_with_the_noise_of_the_assisted_reading(stream, monkeypatch):
+    s = AttitudeFilterSettings(noise_of_assisted_reading=True, align_wait_s=1.5)
+    args, kw = _case(stream, "dirty")
+    _assert_close(_run(stream, s, args, kw, True, monkeypatch)[0], _run(stream, s, args, kw, False, monkeypatch)[0])
+
+
 def test_have_core_is_exposed():
     assert isinstance(HAVE_CORE, bool)
     assert HAVE_CORE == nearbit._core.HAVE_KF1

@@ -347,6 +347,7 @@ void nb_kf1_set_settings(nb_kf1_state *st, const nb_kf1_settings *settings) {
     s->axial_bias_min_obs = (nb_real)d->axial_bias_min_obs;
     s->mag_dip_sigma_deg = (nb_real)d->mag_dip_sigma_deg;
     s->mag_sharpens_inclination = (nb_real)d->mag_sharpens_inclination;
+    s->noise_of_assisted_reading = (nb_real)d->noise_of_assisted_reading;
 }
 
 /* ------------------------------------------------------------------ propagation */
@@ -800,8 +801,9 @@ static void kalman(nb_kf1_state *st, nb_real Hs[NM][NX], const nb_real Rs[NM], c
 /* _accel_update: 0 when the sample is a shock (only the vibration estimate learns) */
 static int accel_update(nb_kf1_state *st, const nb_real acc[3], const nb_real acc_raw[3]) {
     nb_real c[3][3], hg[3], H[NM][NX], Rd[NM], z[NM], dx[NX];
-    /* vibration from the raw accelerometer innovation (before any pre-filter) */
-    const nb_real *araw = acc_raw ? acc_raw : acc;
+    /* vibration from the raw accelerometer innovation (before any pre-filter), or from the
+     * reading given (noise_of_assisted_reading) */
+    const nb_real *araw = acc_raw && st->s.noise_of_assisted_reading == NB_R(0.0) ? acc_raw : acc;
     /* at most a fifth per sample: after a gap dt/tc is large, and one sample must never
      * replace the estimate (its own square would then be its noise) */
     nb_real lam = py_min(NB_R(0.2), st->dt / st->s.vibration_tc_s);

@@ -26,6 +26,16 @@ Deviations from the printed equations, each for a reason given in docs/seed-devi
   measured on the fly: an exponentially weighted mean square of the accelerometer innovation
   per axis (time constant ``vibration_tc_s``), so 0.1 g and 3 g of vibration are both weighted
   right without tuning. Lateral shocks beyond ``gate_sigma`` are not used.
+* ``noise_of_assisted_reading`` (off by default; on in the hand-held IMU profile of
+  ``benchmarks/broad_imu.toml``) learns that noise from M2's gyro-carried average instead of
+  the raw reading. Counting each averaged sample as independent at the average's own spread
+  over-weights it by about the average's length, knowingly: it pairs with a gyro whose error
+  under real motion the white-noise model does not carry (on BROAD's fast translation the gyro
+  alone, from the true attitude with the rest bias removed, drifts 7.7° in 100 s, about 60
+  times its model). The honest pair, a scale-factor process noise along the rate with the
+  average's noise scaled to its length, was tried: without fluxgates it was as accurate
+  (trials 03 and 30: 0.57° and 1.62°), with them it diverged (the innovation, which then holds
+  the filter's own tilt error, fed the noise estimate: 20° on trial 30).
 * Beyond the seed, the fluxgates are used only while they read the reference field
   (:meth:`AttitudeEKF._mag_check`: total field, dip and innovation tests; a rejected reading
   leaves heading and toolface to the gyro and the row says ``mag_disturbed``), and even then
@@ -141,6 +151,12 @@ class AttitudeFilterSettings(Settings):
     mag_sharpens_inclination: bool = setting(
         True, meaning="false: the fluxgates never move inclination, not even a verified reading (the gain is "
         "projected onto heading and toolface, as VQF's magnetometer corrects heading only)")
+    noise_of_assisted_reading: bool = setting(
+        False, meaning="true: the accelerometers' noise is learnt from the reading KF1 is given (M2's "
+        "gyro-carried average), not from the reading before it. False is right for white vibration (the average "
+        "then carries the raw reading's information rate); true for a MEMS IMU moved by hand, whose "
+        "accelerations average out over seconds and whose gyro errs under motion far beyond its white-noise "
+        "model (see the module docstring)")
 
 
 def _qmul(p, q):
@@ -516,8 +532,9 @@ class AttitudeEKF:
         on the fly; False when the sample is a shock (only the vibration estimate learns)."""
         c = _dcm(self.q)
         hg = c[2] * self.g
-        # vibration from the raw accelerometer innovation (before any pre-filter)
-        e_raw = (acc_raw if acc_raw is not None else acc) - hg
+        # vibration from the raw accelerometer innovation (before any pre-filter), or from
+        # the reading given (noise_of_assisted_reading)
+        e_raw = (acc_raw if acc_raw is not None and not self.s.noise_of_assisted_reading else acc) - hg
         # at most a fifth per sample: after a gap dt/tc is large, and one sample must
         # never replace the estimate (its own square would then be its noise)
         lam = min(0.2, self._dt / self.s.vibration_tc_s)

@@ -54,6 +54,7 @@ static const fw_cfg_field settings[] = {
     C(m2.form, I),
     C(m2.gain, R),
     C(m2.paper_min_ut, R),
+    C(m2.gyro_step_weight, R),
     /* [paper.kf1] */
     C(kf1.gyro_noise_dps, D),
     C(kf1.gyro_bias_dps, D),
@@ -80,6 +81,7 @@ static const fw_cfg_field settings[] = {
     C(kf1.mag_dip_sigma_deg, D),
     C(kf1.mag_sharpens_inclination, D),
     C(kf1.noise_of_assisted_reading, D),
+    C(kf1.gyro_step_weight, D),
     /* [paper.kf2] */
     C(kf2.accel_sigma_ms2, OR),
     C(kf2.jerk_sigma, R),

@@ -161,6 +161,20 @@ def test_dirty_stream_matches_and_the_screen_is_idempotent(dirty, kind, use_kf3)
     assert np.isnan(ref["md_m"][:500]).all() and np.isfinite(ref["md_m"][-500:]).all()
 
 
+def _imu_profile():
+    """The newer KF1 and M2 settings of a hand-held MEMS IMU (benchmarks/broad_imu.toml): a
+    gyro sample is the interval's mean rate, M2 averages long, KF1's noise is M2's output's."""
+    s = PaperSettings.nearbit()
+    return s.replace(accel_assist=s.accel_assist.replace(gain=0.02, gyro_step_weight=1.0),
+                     kf1=s.kf1.replace(noise_of_assisted_reading=True, gyro_step_weight=1.0))
+
+
+@needs_core
+def test_dirty_stream_matches_with_the_imu_profile(dirty):
+    s = _imu_profile()
+    _assert_match(_reference(dirty, s), _chain_cols(dirty, s)[0], "dirty/imu profile", False)
+
+
 @needs_core
 def test_no_fluxgate_at_first(no_fluxgate):
     for kind, use_kf3 in (("paper", True), ("nearbit", False)):

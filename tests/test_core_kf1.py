@@ -195,8 +195,10 @@ def test_noise_of_assisted_reading_ignores_the_raw_reading(stream, pure, monkeyp
 
 
 @needs_core
-def test_c_equals_python_with_the_noise_of_the_assisted_reading(stream, monkeypatch):
-    s = AttitudeFilterSettings(noise_of_assisted_reading=True, align_wait_s=1.5)
+@pytest.mark.parametrize("change", [{"noise_of_assisted_reading": True}, {"gyro_step_weight": 1.0},
+                                    {"gyro_step_weight": 0.0}], ids=["assisted_noise", "step_1", "step_0"])
+def test_c_equals_python_with_the_newer_settings(stream, change, monkeypatch):
+    s = AttitudeFilterSettings(align_wait_s=1.5, **change)
     args, kw = _case(stream, "dirty")
     _assert_close(_run(stream, s, args, kw, True, monkeypatch)[0], _run(stream, s, args, kw, False, monkeypatch)[0])
 

@@ -164,6 +164,14 @@ def test_paper_settings_and_blocks(dirty):
     _match(_run(dirty, compiled=False, blocks=700), _run(dirty, blocks=700), "blocks")
 
 
+def test_imu_profile_matches_the_reference(dirty):
+    # the backward pass takes 1 − gyro_step_weight (the other sample of each step) in both paths
+    s = PaperSettings.nearbit()
+    s = s.replace(accel_assist=s.accel_assist.replace(gain=0.02, gyro_step_weight=1.0),
+                  kf1=s.kf1.replace(noise_of_assisted_reading=True, gyro_step_weight=1.0))
+    _match(_run(dirty, s, compiled=False), _run(dirty, s), "imu profile")
+
+
 def test_fully_python_reference(dirty):
     stream = dirty.slice(0, 1500)
     _match(_run(stream, compiled=False, pure=True), _run(stream), "pure python")

@@ -58,6 +58,8 @@ def _old_rule(name, value):
         return "must be at most 1000"
     if name == "gain" and not 0.0 < float(value) <= 1.0:
         return "accelerometer assist gain must be in (0, 1]"
+    if name == "gyro_step_weight" and float(value) > 1.0:  # newer than the pattern rules: [0, 1]
+        return "must be at most 1"
     return None
 
 
@@ -271,13 +273,21 @@ def test_every_printed_key_has_its_unit_rule_and_meaning(method):
     keys = [i for i, ln in enumerate(lines) if ln and not ln.startswith(("#", "["))]
     assert len(keys) == sum(len(type(getattr(base, t)).describe()) for t in base.tables()) \
         + len(PaperSettings.describe()) - len(base.tables()) - 2  # offset_m (not read), accel_sigma_ms2 (unset)
-    info = {d.name: d for cls in STAGES + (PaperSettings,) for d in cls.describe()}
+    # a key's description is its own table's (the same name may be in two tables)
+    info = {(t, d.name): d for t in base.tables() for d in type(getattr(base, t)).describe()}
+    info.update({(method, d.name): d for d in PaperSettings.describe()})
+    tables = {}
+    table = None
+    for i, ln in enumerate(lines):
+        if ln.startswith("["):
+            table = ln.strip("[]").split(".")[-1]
+        tables[i] = table
     for i in keys:
         name = lines[i].split(" = ")[0]
         j = i - 1
         while lines[j].startswith("#   "):
             j -= 1
-        d = info[name]
+        d = info[(tables[i], name)]
         assert lines[j].startswith(f"# [{d.unit}; {d.rule}] " if d.unit else f"# [{d.rule}] "), (name, lines[j])
         comment = " ".join(ln[2:].strip() for ln in lines[j:i])
         assert comment.endswith(d.meaning), name

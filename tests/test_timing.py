@@ -7,10 +7,13 @@ the sensors' white noise, 100 Hz.
 """
 from __future__ import annotations
 
+import dataclasses
+
 import numpy as np
 import pytest
 
 import nearbit
+from nearbit.config import ConfigError
 from nearbit.fusion.accel_assist import AccelAssistSettings, FluxgateAssistedAccel
 from nearbit.sim import scenario_from_dict, simulate
 from nearbit.sim.simulate import truth_angles_deg
@@ -100,3 +103,92 @@ def test_m2_gyro_form_needs_the_gyro():
     with pytest.raises(ValueError, match="needs the gyro"):
         FluxgateAssistedAccel(AccelAssistSettings(form="gyro")).batch(np.zeros((3, 3)), np.zeros((3, 3)))
 
+
+
+# ------------------------------------------------------------------ what a gyro sample is
+# A MEMS IMU's gyro sample is the mean rate over the interval before its time (its digital
+# filter and decimation), not the rate at that time: gyro_step_weight = 1 integrates a step by
+# that sample alone, as VQF does; 0.5 (the default) is the trapezoid of two rates at their times.
+
+def _interval_samples(gyr):
+    """Interval means of a rate sampled at its times, for a rate linear over each step: the
+    trapezoid of the two samples bounding the step (the first row kept)."""
+    out = gyr.copy()
+    out[1:] = 0.5 * (gyr[1:] + gyr[:-1])
+    return out
+
+
+def _stick_slip_run():
+    sc = scenario_from_dict({"name": "timing", "sample_rate_hz": RATE, "seed": 5, "field": FIELD,
+                             "initial": {"inclination_deg": 30.0, "azimuth_deg": 70.0, "toolface_deg": 0.0},
+                             "sensors": {**SENSORS, "mag": {"noise_ut": 0.3}},
+                             "segment": [{"duration_s": 30.0, "rpm": 60.0, "stick_slip": 0.9, "wobble_deg": 0.0}]})
+    stream, truth = simulate(sc)
+    return stream, truth_angles_deg(truth), truth.time
+
+
+def _weighted(w):
+    return {"nearbit": {"kf1": {"gyro_step_weight": w}, "accel_assist": {"gyro_step_weight": w}}}
+
+
+@pytest.mark.parametrize("method", ["nearbit", "nearbit-offline"])
+def test_interval_gyro_samples_integrate_as_the_trapezoid_of_the_rates(method):
+    # the same steps two ways: interval samples with weight 1, the rates at their times with
+    # the trapezoid, so the results are equal (the offline method's backward pass, in
+    # reversed time, must take the other sample of each step: 1 − w); and with the trapezoid
+    # on interval samples (half a sample late in stick-slip's rate changes) the toolface is worse
+    stream, truth, t = _stick_slip_run()
+    interval = dataclasses.replace(stream, gyr=_interval_samples(stream.gyr))
+    a = nearbit.process(stream, method=method, reference=stream.reference)
+    b = nearbit.process(interval, method=method, reference=stream.reference, config=_weighted(1.0))
+    # equal but for M3, which reads the gyro's z sample itself (its spin-acceleration
+    # tracker) and so sees the interval samples half a sample late: at most 2e-4° here; the
+    # backward pass without its 1 − w was 0.1° off
+    for col in ("inc", "azi", "gtf", "mtf"):
+        np.testing.assert_allclose(getattr(b, col), getattr(a, col), rtol=0, atol=1e-3, err_msg=col)
+    wrong = nearbit.process(interval, method=method, reference=stream.reference)
+    k = t > 10.0
+
+    def rms(res):
+        return float(np.sqrt(np.nanmean(_wrap(res.gtf - truth["gtf_deg"])[k] ** 2)))
+
+    assert rms(wrong) > 4.0 * rms(b), (rms(wrong), rms(b))
+
+
+def test_a_step_weight_the_two_stages_disagree_on_is_refused():
+    stream, _, _ = _stick_slip_run()
+    with pytest.raises(ConfigError, match="accel_assist.gyro_step_weight .1. differs from kf1.gyro_step_weight .0.5."):
+        nearbit.process(stream, method="nearbit", reference=stream.reference,
+                        config={"nearbit": {"accel_assist": {"gyro_step_weight": 1.0}}})
+
+
+@pytest.mark.parametrize("weight", [0.0, 1.0])
+def test_m2_gyro_form_with_interval_samples_is_exact(weight):
+    # gravity carried by Exp(−w_k dt) each step, w_k the interval's rate: exact with weight 1;
+    # in reversed time (negated rate, rows reversed) the step's rate is the previous row's: 0
+    t, w, _ = _tumbling_gravity()
+    dt = t[1] - t[0]
+    g = np.empty((len(t), 3))
+    g[0] = (0.0, 0.0, 9.81)
+    for i in range(1, len(t)):
+        v = -w[i] * dt
+        a = np.linalg.norm(v)
+        kx = v / a
+        x = g[i - 1]
+        g[i] = x * np.cos(a) + np.cross(kx, x) * np.sin(a) + kx * (kx @ x) * (1.0 - np.cos(a))
+    mag = np.zeros_like(g)
+    if weight == 0.0:  # the backward pass's view of the same motion
+        r = slice(None, None, -1)
+        g, w, t = g[r], -w[r], -t[r]
+    s = AccelAssistSettings(form="gyro", gain=0.2, gyro_step_weight=weight)
+    impls = [FluxgateAssistedAccel]
+    try:
+        from nearbit._core import _prefilter
+        impls.append(_prefilter.FluxgateAssistedAccel)
+    except ImportError:  # no compiled core: the Python stage alone
+        pass
+    for cls in impls:
+        out = cls(s).batch(g, mag, w, t)
+        np.testing.assert_allclose(out, g, rtol=0, atol=1e-9, err_msg=str(cls))
+        off = cls(s.replace(gyro_step_weight=0.5)).batch(g, mag, w, t)
+        assert np.max(np.abs(off - g)) > 1e-3

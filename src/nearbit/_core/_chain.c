@@ -75,7 +75,8 @@ static const field_t t_magnetic[] = {
 static const field_t t_rotation[] = {F("offset_m", K_SKIP, m3.offset_m),
                                      F("rate_tracker_tc_s", K_REAL, m3.rate_tracker_tc_s), END};
 static const field_t t_assist[] = {F("form", K_M2_FORM, m2.form), F("gain", K_REAL, m2.gain),
-                                   F("paper_min_ut", K_REAL, m2.paper_min_ut), END};
+                                   F("paper_min_ut", K_REAL, m2.paper_min_ut),
+                                   F("gyro_step_weight", K_REAL, m2.gyro_step_weight), END};
 #define NB_CHAIN_KF1(f) F(#f, K_DOUBLE, kf1.f),
 static const field_t t_kf1[] = {NB_KF1_SETTINGS_FIELDS(NB_CHAIN_KF1) END};
 static const field_t t_kf2[] = {

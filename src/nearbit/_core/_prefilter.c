@@ -8,7 +8,8 @@
  *
  *   RotationCompensator(settings=None, *, offset_m=(0, 0), rate_tracker_tc_s=0.05)
  *       update(acc, gyr, dt) -> ndarray (3,);  batch(acc, gyr, time) -> ndarray (n, 3)
- *   FluxgateAssistedAccel(settings=None, *, form='rotation', gain=0.2, paper_min_ut=2.0)
+ *   FluxgateAssistedAccel(settings=None, *, form='rotation', gain=0.2, paper_min_ut=2.0,
+ *                         gyro_step_weight=0.5)
  *       update(acc, mag, gyr=None, dt=0.0) -> ndarray (3,)
  *       batch(acc, mag, gyr=None, time=None) -> ndarray (n, 3);  reset()
  *   DepthFilter(settings=None, *, accel_sigma_ms2=None, jerk_sigma=1e-6, max_rop_m_per_h=400,
@@ -453,7 +454,7 @@ static PyObject *m2_new(PyTypeObject *type, PyObject *args, PyObject *kwargs) {
 }
 
 static int m2_init(M2Object *self, PyObject *args, PyObject *kwargs) {
-    static const char *const names[] = {"form", "gain", "paper_min_ut", NULL};
+    static const char *const names[] = {"form", "gain", "paper_min_ut", "gyro_step_weight", NULL};
     nb_m2_settings s = NB_M2_SETTINGS_DEFAULT;
     PyObject *settings, *form;
     int err, i;
@@ -465,7 +466,8 @@ static int m2_init(M2Object *self, PyObject *args, PyObject *kwargs) {
         check_keywords(kwargs, names, "FluxgateAssistedAccel") < 0)
         return -1;
     if (setting_double(kwargs, settings, "gain", &s.gain) < 0 ||
-        setting_double(kwargs, settings, "paper_min_ut", &s.paper_min_ut) < 0)
+        setting_double(kwargs, settings, "paper_min_ut", &s.paper_min_ut) < 0 ||
+        setting_double(kwargs, settings, "gyro_step_weight", &s.gyro_step_weight) < 0)
         return -1;
     form = setting(kwargs, settings, "form", &err);
     if (err) return -1;
@@ -484,6 +486,10 @@ static int m2_init(M2Object *self, PyObject *args, PyObject *kwargs) {
     }
     if (!(s.gain > 0.0 && s.gain <= 1.0)) {
         PyErr_SetString(PyExc_ValueError, "accelerometer assist gain must be in (0, 1]");
+        return -1;
+    }
+    if (!(s.gyro_step_weight >= 0.0 && s.gyro_step_weight <= 1.0)) {
+        PyErr_SetString(PyExc_ValueError, "accelerometer assist gyro_step_weight must be in [0, 1]");
         return -1;
     }
     nb_m2_init(&self->st, &s);

@@ -162,6 +162,8 @@ static int pass_init(PassObject *self, PyObject *args, PyObject *kwargs) {
     m.gain = x;
     if (attr_number(o_m2, "paper_min_ut", &x) < 0) return -1;
     m.paper_min_ut = x;
+    if (attr_number(o_m2, "gyro_step_weight", &x) < 0) return -1;
+    m.gyro_step_weight = x;
     if (!nb_m2_settings_valid(&m)) {
         PyErr_SetString(PyExc_ValueError, "accelerometer assist gain must be in (0, 1]");
         return -1;

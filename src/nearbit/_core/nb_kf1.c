@@ -348,14 +348,16 @@ void nb_kf1_set_settings(nb_kf1_state *st, const nb_kf1_settings *settings) {
     s->mag_dip_sigma_deg = (nb_real)d->mag_dip_sigma_deg;
     s->mag_sharpens_inclination = (nb_real)d->mag_sharpens_inclination;
     s->noise_of_assisted_reading = (nb_real)d->noise_of_assisted_reading;
+    s->gyro_step_weight = (nb_real)d->gyro_step_weight;
 }
 
 /* ------------------------------------------------------------------ propagation */
-/* _mean_rate: the mean of the two gyro samples bounding the step */
+/* _mean_rate: the step's rate, w this sample + (1 - w) the previous (gyro_step_weight) */
 static int mean_rate(nb_kf1_state *st, const nb_real gyr[3], nb_real w[3]) {
     int ok = finite3(gyr), i;
     if (ok && finite3(st->w_prev)) {
-        for (i = 0; i < 3; ++i) w[i] = NB_R(0.5) * (gyr[i] + st->w_prev[i]);
+        const nb_real a = st->s.gyro_step_weight, b = NB_R(1.0) - a;
+        for (i = 0; i < 3; ++i) w[i] = a * gyr[i] + b * st->w_prev[i];
     } else if (ok) {
         for (i = 0; i < 3; ++i) w[i] = gyr[i];
     } else if (finite3(st->w_prev)) {

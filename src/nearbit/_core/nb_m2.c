@@ -5,7 +5,8 @@
 #include "nb_m2.h"
 
 int nb_m2_settings_valid(const nb_m2_settings *s) {
-    return s->form >= NB_M2_GYRO && s->form <= NB_M2_OFF && s->gain > NB_R(0.0) && s->gain <= NB_R(1.0);
+    return s->form >= NB_M2_GYRO && s->form <= NB_M2_OFF && s->gain > NB_R(0.0) && s->gain <= NB_R(1.0) &&
+           s->gyro_step_weight >= NB_R(0.0) && s->gyro_step_weight <= NB_R(1.0);
 }
 
 void nb_m2_init(nb_m2_state *st, const nb_m2_settings *settings) {
@@ -90,7 +91,8 @@ void nb_m2_step(nb_m2_state *st, const nb_real acc[3], const nb_real mag[3], con
     }
     if (gyro) {
         nb_real v[3], p[3];
-        for (i = 0; i < 3; ++i) v[i] = (NB_R(-0.5) * (w[i] + wp[i])) * dt;
+        const nb_real a = st->s.gyro_step_weight, b = NB_R(1.0) - a;
+        for (i = 0; i < 3; ++i) v[i] = (-(a * w[i] + b * wp[i])) * dt;
         rotate(v, g, p);
         for (i = 0; i < 3; ++i) {
             g[i] = p[i] + k * (acc[i] - p[i]);

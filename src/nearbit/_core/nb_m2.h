@@ -55,9 +55,10 @@ typedef struct {
     int32_t form;         /* NB_M2_GYRO / _ROTATION / _PAPER / _OFF */
     nb_real gain;         /* kappa, 0 < kappa <= 1 (1 passes the measurement through) */
     nb_real paper_min_ut; /* below this |B(k)| the paper form's ratio is not used, uT */
+    nb_real gyro_step_weight; /* gyro form: a step turns by w (this sample) + (1 - w) (the previous) */
 } nb_m2_settings;
 
-#define NB_M2_SETTINGS_DEFAULT {NB_M2_ROTATION, NB_R(0.2), NB_R(2.0)}
+#define NB_M2_SETTINGS_DEFAULT {NB_M2_ROTATION, NB_R(0.2), NB_R(2.0), NB_R(0.5)}
 
 typedef struct {
     nb_m2_settings s;

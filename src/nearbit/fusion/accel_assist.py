@@ -16,6 +16,7 @@ The axial channel does not rotate and gets the same κ without the rotation.
 whole rotation the gyros measure over the step, not by the fluxgate phase alone:
 
     Ĝ⁻(k+1) = Exp(−[ω̄ t_s ×]) Ĝ(k),     ω̄ the mean of the two gyro samples bounding the step
+                                          (or the sample alone: ``gyro_step_weight``, as KF1's)
 
 In the chain the rates M2 is given are the gyros' less KF1's gyro-bias estimate of the previous
 sample (:func:`nearbit.fusion.pipeline.assist_and_attitude`): with the raw rate a bias b turns
@@ -56,6 +57,9 @@ class AccelAssistSettings(Settings):
     gain: float = setting(
         0.2, positive=True, high=1.0, meaning="κ, the weight of the new measurement (1 passes it through; the "
         "average spans about 2/κ samples)")
+    gyro_step_weight: float = setting(
+        0.5, high=1.0, meaning="form 'gyro': a step turns by w·(this gyro sample) + (1 − w)·(the previous one); "
+        "kf1.gyro_step_weight says what it is and must be the same")
     paper_min_ut: float = setting(
         2.0, unit="µT", meaning="form 'paper': below this |B(k)| of a radial fluxgate its ratio is not used (the "
         "measurement is taken instead)")
@@ -130,7 +134,8 @@ class FluxgateAssistedAccel:
         g = self._g
         bp = self._b_prev
         if gyro:
-            px, py, pz = _rotate(-0.5 * (w + w_prev) * dt, g)
+            a = self.s.gyro_step_weight
+            px, py, pz = _rotate(-(a * w + (1.0 - a) * w_prev) * dt, g)
             g[0] = px + k * (acc[0] - px)
             g[1] = py + k * (acc[1] - py)
             g[2] = pz + k * (acc[2] - pz)

@@ -11,7 +11,10 @@ Deviations from the printed equations, each for a reason given in docs/seed-devi
 
 * eq. (5)/(8) lack the ½ of q̇ = ½ Ω(ω) q, and the first-order step (I + t_s Ω) is not a
   rotation at 1-12° per sample; the step here is the exact exponential
-  q(k) = q(k−1) ⊗ Exp(ω̄ t_s), ω̄ the mean of the two gyro samples bounding the step.
+  q(k) = q(k−1) ⊗ Exp(ω̄ t_s), ω̄ the mean of the two gyro samples bounding the step
+  (``gyro_step_weight`` 0.5), or the sample alone (1) where a sample is the mean rate over
+  the interval before it, as a MEMS IMU's output is: on BROAD's trials the trapezoid put the
+  estimate half a sample later than VQF's (1.25 against 0.75 samples behind the truth).
 * eq. (7): C_bnᵀ (navigation to tool) predicts the readings; the stray "0" row is dropped.
 * The filter is the multiplicative (error-state) form of the quaternion EKF: the covariance is
   kept on the 3-vector attitude error δθ (q_true = q ⊗ Exp(δθ)) plus the gyro-bias error, the
@@ -157,6 +160,12 @@ class AttitudeFilterSettings(Settings):
         "then carries the raw reading's information rate); true for a MEMS IMU moved by hand, whose "
         "accelerations average out over seconds and whose gyro errs under motion far beyond its white-noise "
         "model (see the module docstring)")
+    gyro_step_weight: float = setting(
+        0.5, high=1.0, meaning="what a gyro sample is: a step turns by w·(this sample) + (1 − w)·(the previous "
+        "one). 0.5, the trapezoid, for a rate sampled at its row's time (the simulator's); 1 for a sample that is "
+        "the mean rate over the interval ending at its time (a MEMS IMU's output after its digital filter: VQF "
+        "integrates so). The offline method's backward pass uses 1 − w. accel_assist.gyro_step_weight must be "
+        "the same")
 
 
 def _qmul(p, q):
@@ -317,7 +326,8 @@ class AttitudeEKF:
     def _mean_rate(self, gyr):
         ok = np.isfinite(gyr).all()
         if ok and np.isfinite(self._w_prev).all():
-            w = 0.5 * (gyr + self._w_prev)
+            a = self.s.gyro_step_weight
+            w = a * gyr + (1.0 - a) * self._w_prev
         elif ok:
             w = gyr
         else:

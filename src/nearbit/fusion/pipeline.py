@@ -383,6 +383,9 @@ class PaperPipeline:
                  settings: PaperSettings | None = None):
         self.ref = reference
         s = settings if settings is not None else PaperSettings()
+        if s.accel_assist.gyro_step_weight != s.kf1.gyro_step_weight:
+            raise ConfigError(f"accel_assist.gyro_step_weight ({s.accel_assist.gyro_step_weight:g}) differs from "
+                              f"kf1.gyro_step_weight ({s.kf1.gyro_step_weight:g}): both say what a gyro sample is")
         # the settings as given with the offset (before the reference's dip σ is folded in):
         # the chain's input
         self._given = s.replace(rotation=s.rotation.replace(offset_m=tuple(accel_offset_m)))

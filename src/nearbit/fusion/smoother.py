@@ -204,10 +204,11 @@ class _Stages:
         self.magnetic = m8.MagneticCorrector(pipe.ref.total_ut, **dataclasses.asdict(pipe.s.magnetic))
         self.rotation = pre.RotationCompensator(pipe.s.rotation)
 
-    def assist(self):
+    def assist(self, settings=None):
+        settings = self.accel_assist if settings is None else settings
         if self._core is None:
-            return FluxgateAssistedAccel(self.accel_assist)
-        return self._core[1].FluxgateAssistedAccel(self.accel_assist)
+            return FluxgateAssistedAccel(settings)
+        return self._core[1].FluxgateAssistedAccel(settings)
 
 
 def _compiled_smoother():
@@ -342,11 +343,17 @@ def _offline_passes(blocks, reference, s_given, pipe, spill):
     # pass 2: backward ------------------------------------------------------------------------
     # reversed time, negated gyro; a gap flagged on row k (step k−1 → k) belongs to row k−1 in
     # reverse order, and likewise a change of the correction at row k
+    # where a gyro sample is the mean rate over the interval before its time, that interval
+    # follows the sample in reversed time: the backward pass weighs the two samples of a step
+    # the other way round (1 − w; the trapezoid's 0.5 is its own mirror)
+    w_step = s.kf1.gyro_step_weight
+    kf1_b = s.kf1.replace(gyro_step_weight=1.0 - w_step)
+    assist_b = s_given.accel_assist.replace(gyro_step_weight=1.0 - w_step)
     if core is None:
-        bwd = AttitudeEKF(pipe.m_n, reference.gravity, s.kf1)
-        m2_b = stages.assist()
+        bwd = AttitudeEKF(pipe.m_n, reference.gravity, kf1_b)
+        m2_b = stages.assist(assist_b)
     else:
-        bwd = core.Pass(pipe.m_n, reference.gravity, s.kf1, s_given.accel_assist)
+        bwd = core.Pass(pipe.m_n, reference.gravity, kf1_b, assist_b)
         # pass 3's filter (forward M2 + KF1) needs nothing of pass 2: with a second core it runs
         # beside it (the compiled batches release the GIL), its rows spilled as pass 2's are
         pool = spill.pool = _pool()

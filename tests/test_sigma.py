@@ -2,6 +2,7 @@
 from __future__ import annotations
 
 import numpy as np
+import pytest
 
 import nearbit
 from nearbit.sim import simulate
@@ -193,7 +194,10 @@ def test_jacobian_at_the_singular_points_is_finite():
     assert 1e6 < np.abs(jac[6, 3, :2]).max() <= 1.0 / _SIN_MIN * (1 + 1e-12)  # MTF along the field
     sig = angle_sigmas(q, np.broadcast_to(np.eye(3) * 1e-4, (len(q), 3, 3)), m_n, tilt_floor_rad=3e-4)
     assert np.isfinite(sig).all()
-    np.testing.assert_allclose(sig[:6, 0], np.sqrt(1e-4 + 9e-8), rtol=1e-12)  # the tilt's own σ
+    # at the vertical inclination is the 2-D tilt's length: its σ is that vector's RMS error,
+    # both tilt axes (each the covariance's 1e-4 plus the floor's 9e-8; 1e-12 rad off it the
+    # bound's taper takes 1e-11 of it)
+    np.testing.assert_allclose(sig[:6, 0], np.sqrt(2.0 * (1e-4 + 9e-8)), rtol=1e-10)
 
 
 def test_unscented_sigma_are_continuous_in_a_degenerate_covariance():
@@ -279,3 +283,35 @@ def test_the_accelerometer_bias_floor_holds_the_heading_it_costs():
     m_n = 53.74 * np.array([np.cos(dip), 0.0, np.sin(dip)])
     floor = np.degrees(angle_sigmas(q, np.zeros((1, 3, 3)), m_n, tilt_floor_rad=b / 9.80665)[0, 1])
     assert 0.7 < observed / floor < 1.35, (observed, floor, errs)
+
+
+@pytest.mark.parametrize("pure", [True, False], ids=["python", "core"])
+def test_inclination_sigma_near_vertical_covers_the_length_of_a_2d_error(pure, monkeypatch):
+    # draws of a 1° isotropic attitude error about a tool 0.3° off vertical: the estimate's
+    # inclination is the length of a 2-D tilt, so it errs high (Rice); the along-tilt σ alone
+    # covered 55 % / 92 % of the draws within 1σ / 2σ, with the bound (a length's error is at
+    # most its vector's, tapered off at 4σ) 66 % / 94.5 %. Far from vertical (30°) the bound
+    # is off and σ is the Jacobian's: 68 % / 95.6 %.
+    from nearbit.conventions.rotations import angles_from_quat, quat_from_angles, quat_from_rotvec, quat_multiply
+    from nearbit.fusion import kf1 as kf1_mod
+
+    if pure:
+        sigmas = kf1_mod.angle_sigmas
+    else:
+        try:
+            from nearbit._core import _angles
+        except ImportError:
+            pytest.skip("the compiled angles core (nearbit._core._angles) is not built")
+        sigmas = _angles.angle_sigmas
+    dip = np.radians(60.0)
+    m_n = 50.0 * np.array([np.cos(dip), 0.0, np.sin(dip)])
+    rng = np.random.default_rng(4)
+    n = 20000
+    s = np.radians(1.0)
+    p = np.broadcast_to(np.eye(3) * s * s, (n, 3, 3)).copy()
+    for inc_deg, lo1, hi1, lo2, hi2 in ((0.3, 0.62, 0.72, 0.93, 0.98), (30.0, 0.66, 0.70, 0.94, 0.97)):
+        q_true = np.repeat(quat_from_angles(np.radians([inc_deg]), np.radians([40.0]), np.radians([70.0])), n, axis=0)
+        q_est = quat_multiply(q_true, quat_from_rotvec(rng.normal(0.0, s, (n, 3))))
+        err = angles_from_quat(q_est)[0] - angles_from_quat(q_true)[0]
+        z = np.abs(err) / np.asarray(sigmas(q_est, p, m_n))[:, 0]
+        assert lo1 < np.mean(z <= 1.0) < hi1 and lo2 < np.mean(z <= 2.0) <= hi2, (inc_deg, np.mean(z <= 1), np.mean(z <= 2))

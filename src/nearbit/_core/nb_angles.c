@@ -431,6 +431,26 @@ void nb_angle_sigmas(const nb_real q[4], const nb_real P[9], const nb_real m_n[3
             var[i] = np_maximum(var[i], s2 / NB_R(6.0));
         }
     }
+    {
+        /* kf1._vertical_length_var: near vertical inclination is the length of the vertical's
+         * tool-frame x/y part g_xy (g = row 2 of C), whose error is at most its vector's:
+         * tr(J P J^T) with J = [(0, -g2, g1), (g2, 0, -g0)] (a turn about the vertical leaves
+         * it), tapered from the vertical to nothing at NB_VERTICAL_SIGMAS of it */
+        const nb_real g0 = c[6], g1 = c[7], g2 = c[8];
+        const nb_real jx[3] = {NB_R(0.0), -g2, g1}, jy[3] = {g2, NB_R(0.0), -g0};
+        nb_real vx = NB_R(0.0), vy = NB_R(0.0), length, sig_h, var_h, taper = NB_R(0.0);
+        for (i = 0; i < 3; ++i)
+            for (j = 0; j < 3; ++j) {
+                vx += jx[i] * pp[i][j] * jx[j];
+                vy += jy[i] * pp[i][j] * jy[j];
+            }
+        var_h = vx + vy;
+        length = nb_hypot(g0, g1);
+        sig_h = nb_sqrt(np_maximum(var_h, NB_R(0.0)));
+        if (sig_h > NB_R(0.0)) taper = NB_R(1.0) - length / (NB_VERTICAL_SIGMAS * sig_h);
+        taper = taper < NB_R(0.0) ? NB_R(0.0) : (taper > NB_R(1.0) ? NB_R(1.0) : taper);
+        var[0] = np_maximum(var[0], var_h * taper);
+    }
     for (i = 0; i < 4; ++i) sig[i] = nb_sqrt(np_maximum(var[i], NB_R(0.0)));
 }
 

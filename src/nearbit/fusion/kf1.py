@@ -65,6 +65,7 @@ from .._core import kf1_update as _core_update
 from ..conventions.rotations import angles_from_quat, dcm_from_quat, quat_from_dcm, quat_multiply, quat_normalize
 from ..settings import Settings, setting
 from .stage import StageState, restore_fields, snapshot
+from .toolface import VERTICAL_SIGMAS
 
 DEG = np.pi / 180.0
 #: error states: attitude 3, gyro bias 3, axial fluxgate bias 1, reference dip 1
@@ -1123,5 +1124,30 @@ def angle_sigmas(q, p_att, field_ned_ut, eps=1e-6, tilt_floor_rad=0.0):
                 dev[:, 2 * j + k] = d
         var_ut = np.mean((dev - dev.mean(axis=1)[:, None, :]) ** 2, axis=1)
         var[big] = np.maximum(var[big], var_ut)
+    var[:, 0] = np.maximum(var[:, 0], _vertical_length_var(c, pp))
     out[ok] = np.sqrt(np.maximum(var, 0.0))
     return out
+
+
+def _vertical_length_var(c, pp):
+    """Near vertical, inclination is the length of the vertical's tool-frame x/y part g_xy
+    (sin I), and a length's error is at most its vector's (|‖a‖ − ‖b‖| ≤ ‖a − b‖), whose mean
+    square is tr(J P Jᵀ): g = Cᵀ e_D (row 2 of C) moves as δg = g × δθ, so
+    J = [(0, −g2, g1), (g2, 0, −g0)]; a turn about the vertical leaves g, and so the bound, as
+    it is (the heading's σ does not count). The along-tilt Jacobian counts only the error's
+    component along g_xy; within a few σ of vertical the across component lengthens g_xy too
+    (second order, |tilt| folds at zero), so inclination errs high: on the interference
+    scenario (0.5°, 32 runs) the online error was +1.3σ on average with a spread of 0.55σ, 40 %
+    of rows within 1σ and 89 % within 2σ, the Rayleigh law of a 2-D error's length. The bound
+    counts fully at the vertical and tapers linearly to nothing at VERTICAL_SIGMAS of it, where
+    near-vertical blanking also stops (mean square of the bound, rad², per row)."""
+    g = c[:, 2, :]
+    zero = np.zeros(len(g))
+    jx = np.stack([zero, -g[:, 2], g[:, 1]], axis=1)
+    jy = np.stack([g[:, 2], zero, -g[:, 0]], axis=1)
+    var_h = np.einsum("ni,nij,nj->n", jx, pp, jx) + np.einsum("ni,nij,nj->n", jy, pp, jy)
+    length = np.hypot(g[:, 0], g[:, 1])  # sin I
+    sig_h = np.sqrt(np.maximum(var_h, 0.0))
+    with np.errstate(divide="ignore", invalid="ignore"):
+        taper = np.where(sig_h > 0.0, 1.0 - length / (VERTICAL_SIGMAS * sig_h), 0.0)
+    return var_h * np.clip(taper, 0.0, 1.0)

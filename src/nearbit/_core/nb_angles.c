@@ -437,18 +437,14 @@ void nb_angle_sigmas(const nb_real q[4], const nb_real P[9], const nb_real m_n[3
          * tr(J P J^T) with J = [(0, -g2, g1), (g2, 0, -g0)] (a turn about the vertical leaves
          * it), tapered from the vertical to nothing at NB_VERTICAL_SIGMAS of it */
         const nb_real g0 = c[6], g1 = c[7], g2 = c[8];
-        const nb_real jx[3] = {NB_R(0.0), -g2, g1}, jy[3] = {g2, NB_R(0.0), -g0};
-        nb_real vx = NB_R(0.0), vy = NB_R(0.0), length, sig_h, var_h, taper = NB_R(0.0);
-        for (i = 0; i < 3; ++i)
-            for (j = 0; j < 3; ++j) {
-                vx += jx[i] * pp[i][j] * jx[j];
-                vy += jy[i] * pp[i][j] * jy[j];
-            }
-        var_h = vx + vy;
-        length = nb_hypot(g0, g1);
-        sig_h = nb_sqrt(np_maximum(var_h, NB_R(0.0)));
-        if (sig_h > NB_R(0.0)) taper = NB_R(1.0) - length / (NB_VERTICAL_SIGMAS * sig_h);
-        taper = taper < NB_R(0.0) ? NB_R(0.0) : (taper > NB_R(1.0) ? NB_R(1.0) : taper);
+        const nb_real var_h = (((g2 * g2) * pp[1][1] - NB_R(2.0) * (g2 * g1) * pp[1][2]) + (g1 * g1) * pp[2][2]) +
+                              (((g2 * g2) * pp[0][0] - NB_R(2.0) * (g2 * g0) * pp[0][2]) + (g0 * g0) * pp[2][2]);
+        const nb_real length2 = g0 * g0 + g1 * g1;
+        nb_real taper = NB_R(0.0);
+        /* farther than NB_VERTICAL_SIGMAS of vertical (most rows): no roots, the taper is 0 */
+        if (NB_VERTICAL_SIGMAS * NB_VERTICAL_SIGMAS * var_h > length2)
+            taper = NB_R(1.0) - nb_sqrt(length2) / (NB_VERTICAL_SIGMAS * nb_sqrt(var_h));
+        taper = taper > NB_R(1.0) ? NB_R(1.0) : taper;
         var[0] = np_maximum(var[0], var_h * taper);
     }
     for (i = 0; i < 4; ++i) sig[i] = nb_sqrt(np_maximum(var[i], NB_R(0.0)));

@@ -1141,13 +1141,13 @@ def _vertical_length_var(c, pp):
     of rows within 1σ and 89 % within 2σ, the Rayleigh law of a 2-D error's length. The bound
     counts fully at the vertical and tapers linearly to nothing at VERTICAL_SIGMAS of it, where
     near-vertical blanking also stops (mean square of the bound, rad², per row)."""
-    g = c[:, 2, :]
-    zero = np.zeros(len(g))
-    jx = np.stack([zero, -g[:, 2], g[:, 1]], axis=1)
-    jy = np.stack([g[:, 2], zero, -g[:, 0]], axis=1)
-    var_h = np.einsum("ni,nij,nj->n", jx, pp, jx) + np.einsum("ni,nij,nj->n", jy, pp, jy)
-    length = np.hypot(g[:, 0], g[:, 1])  # sin I
-    sig_h = np.sqrt(np.maximum(var_h, 0.0))
-    with np.errstate(divide="ignore", invalid="ignore"):
-        taper = np.where(sig_h > 0.0, 1.0 - length / (VERTICAL_SIGMAS * sig_h), 0.0)
+    g0, g1, g2 = c[:, 2, 0], c[:, 2, 1], c[:, 2, 2]
+    # the two quadratic forms with J's zeros taken out (the same sums as the C core's)
+    var_h = (((g2 * g2) * pp[:, 1, 1] - 2.0 * (g2 * g1) * pp[:, 1, 2]) + (g1 * g1) * pp[:, 2, 2]) \
+        + (((g2 * g2) * pp[:, 0, 0] - 2.0 * (g2 * g0) * pp[:, 0, 2]) + (g0 * g0) * pp[:, 2, 2])
+    length2 = g0 * g0 + g1 * g1  # sin² I
+    # rows farther than VERTICAL_SIGMAS of it (most) need no roots: the taper is 0 there
+    near = VERTICAL_SIGMAS * VERTICAL_SIGMAS * var_h > length2
+    taper = np.zeros(len(var_h))
+    taper[near] = 1.0 - np.sqrt(length2[near]) / (VERTICAL_SIGMAS * np.sqrt(var_h[near]))
     return var_h * np.clip(taper, 0.0, 1.0)

@@ -369,7 +369,7 @@ def test_core_is_strict_c99_without_heap(tmp_path, single):
     assert not undefined - {"cos", "sin", "hypot", "sqrt", "sqrtf", "cosf", "fabs", "fabsf", "__stack_chk_fail"} - {
         f"nb_{x}" for x in ("m8_init", "m8_update", "m8_correction", "m8_dead", "m3_init", "m3_active", "m3_step",
                             "m2_init", "m2_step", "kf1_init", "kf1_update", "kf1_reopen", "kf1_status", "kf1_get_q",
-                            "kf1_get_P", "kf1_get_vib", "kf1_unbiased_rate", "kf2_init", "kf2_step", "stations_init", "stations_step",
+                            "kf1_attitude_covariance", "kf1_get_vib", "kf1_unbiased_rate", "kf2_init", "kf2_step", "stations_init", "stations_step",
                             "toolface_init", "toolface_update", "attitude_angles", "angle_sigmas", "mod")}, undefined
 
 

@@ -315,3 +315,51 @@ def test_inclination_sigma_near_vertical_covers_the_length_of_a_2d_error(pure, m
         err = angles_from_quat(q_est)[0] - angles_from_quat(q_true)[0]
         z = np.abs(err) / np.asarray(sigmas(q_est, p, m_n))[:, 0]
         assert lo1 < np.mean(z <= 1.0) < hi1 and lo2 < np.mean(z <= 2.0) <= hi2, (inc_deg, np.mean(z <= 1), np.mean(z <= 2))
+
+
+@pytest.mark.parametrize("pure", [True, False], ids=["python", "core"])
+def test_the_reported_covariance_counts_the_alignments_weak_direction(pure, monkeypatch):
+    # after a field-first TRIAD the rotation about the field is 1/cos(dip) less certain than
+    # the isotropic alignment covariance says: the reported covariance adds
+    # P0 (1/cos² dip − 1) r² b bᵀ, r the least share of the prior the filter has had, so it is
+    # the whole shortfall right after the alignment, shrinks as the accelerometers inform that
+    # rotation, and a reopening of the heading does not bring it back
+    from nearbit.fusion.kf1 import AttitudeEKF, AttitudeFilterSettings
+
+    if pure:
+        monkeypatch.setenv("NEARBIT_PURE_PYTHON", "1")
+    else:
+        from nearbit.fusion import kf1 as kf1_mod
+
+        if not kf1_mod.HAVE_CORE:
+            pytest.skip("compiled KF1 core not built")
+        monkeypatch.delenv("NEARBIT_PURE_PYTHON", raising=False)
+    dip = np.radians(60.0)
+    m_n = 50.0 * np.array([np.cos(dip), 0.0, np.sin(dip)])
+    rng = np.random.default_rng(2)
+    n, rate = 3000, 100.0
+    t = np.arange(n) / rate
+    # a tool at rest, horizontal, east (the rotation about the field moves inclination)
+    from nearbit.conventions.rotations import dcm_from_angles
+
+    c = dcm_from_angles(np.radians([90.0]), np.radians([90.0]), np.radians([30.0]))[0]
+    acc = np.tile(c.T @ np.array([0.0, 0.0, 9.80665]), (n, 1)) + rng.normal(0.0, 2.0, (n, 3))
+    mag = np.tile(c.T @ m_n, (n, 1)) + rng.normal(0.0, 0.05, (n, 3))
+    gyr = rng.normal(0.0, 1e-3, (n, 3))
+    ekf = AttitudeEKF(m_n, 9.80665, AttitudeFilterSettings())
+    q, p_rep, _, _ = ekf.batch(t, gyr, acc, mag)
+    _, p_own, _, _ = AttitudeEKF(m_n, 9.80665, AttitudeFilterSettings()).batch(t, gyr, acc, mag, reported=False)
+    k0 = int(np.argmax(np.isfinite(q[:, 0])))
+    b = c.T @ m_n / 50.0  # the field in the tool frame (the estimate is within a degree of it)
+    p0 = ekf._align_var
+    want0 = p0 * (1.0 / np.cos(dip) ** 2 - 1.0)  # r = 1 at the alignment
+    diff = np.einsum("i,nij,j->n", b, p_rep - p_own, b)
+    assert p0 > 0.0 and abs(diff[k0] - want0) < 0.02 * want0, (diff[k0], want0)
+    assert diff[-1] < 0.2 * diff[k0]  # the accelerometers have informed that rotation
+    np.testing.assert_allclose(p_rep[-1] - p_own[-1], diff[-1] * np.outer(b, b), atol=0.02 * diff[-1])
+    # a reopening of the heading (a new interference correction) does not bring it back
+    r_before = ekf._align_ratio
+    extra_before = ekf.attitude_covariance() - ekf.P[:3, :3]
+    ekf.reopen()
+    assert ekf._align_ratio == r_before
+    np.testing.assert_allclose(ekf.attitude_covariance() - ekf.P[:3, :3], extra_before, rtol=0, atol=1e-15)

@@ -37,13 +37,13 @@ enum {
     A_S, A_M_N, A_G, A_Q, A_BIAS, A_MAG_BIAS_Z, A_P, A_ALIGNED, A_STATUS, A_N_GATED, A_Q_REL,
     A_SUM_G, A_SUM_B, A_SUM_GG, A_N_ALIGN, A_T0, A_T_FIRST, A_T_PREV, A_W_PREV, A_VIB, A_DT, A_DIP_ERROR,
     A_N_MAG_REJECTED, A_N_REACQUIRED, A_MAG_AVG, A_MAG_AVG_BZ, A_T_AXIAL_SINCE, A_T_MAG_BAD, A_T_QC_BAD, A_T_INNO_GOOD,
-    A_SUM_GA, A_SUM_GGA, A_N_GA, A_HEADING_KNOWN, A_T_HEADING_SINCE, A_COUNT
+    A_SUM_GA, A_SUM_GGA, A_N_GA, A_HEADING_KNOWN, A_T_HEADING_SINCE, A_ALIGN_VAR, A_ALIGN_EXCESS, A_ALIGN_RATIO, A_ALIGN_B, A_COUNT
 };
 static const char *attr_names[A_COUNT] = {
     "s", "m_n", "g", "q", "bias", "mag_bias_z", "P", "aligned", "status", "n_gated", "_q_rel",
     "_sum_g", "_sum_b", "_sum_gg", "_n_align", "_t0", "_t_first", "_t_prev", "_w_prev", "_vib", "_dt",
     "dip_error", "n_mag_rejected", "n_reacquired", "_mag_avg", "_mag_avg_bz", "_t_axial_since", "_t_mag_bad", "_t_qc_bad", "_t_inno_good",
-    "_sum_ga", "_sum_gga", "_n_ga", "heading_known", "_t_heading_since"};
+    "_sum_ga", "_sum_gga", "_n_ga", "heading_known", "_t_heading_since", "_align_var", "_align_excess", "_align_ratio", "_align_b"};
 static PyObject *attr[A_COUNT];
 
 #define NB_KF1_NAME(f) #f,
@@ -198,7 +198,10 @@ static int load_state(PyObject *ekf, nb_kf1_state *st) {
         get_double(ekf, attr[A_T_INNO_GOOD], &st->t_inno_good) < 0 ||
         get_array(ekf, A_SUM_GA, st->sum_ga, 3) < 0 || get_double(ekf, attr[A_SUM_GGA], &st->sum_gga) < 0 ||
         get_int64(ekf, A_N_GA, &st->n_ga) < 0 ||
-        get_double(ekf, attr[A_T_HEADING_SINCE], &st->t_heading_since) < 0)
+        get_double(ekf, attr[A_T_HEADING_SINCE], &st->t_heading_since) < 0 ||
+        get_double(ekf, attr[A_ALIGN_VAR], &st->align_var) < 0 ||
+        get_double(ekf, attr[A_ALIGN_EXCESS], &st->align_excess) < 0 ||
+        get_double(ekf, attr[A_ALIGN_RATIO], &st->align_ratio) < 0 || get_array(ekf, A_ALIGN_B, st->align_b, 3) < 0)
         return -1;
     v = PyObject_GetAttr(ekf, attr[A_HEADING_KNOWN]);
     if (v == NULL) return -1;
@@ -241,7 +244,9 @@ static int store_state(PyObject *ekf, const nb_kf1_state *st) {
         set_array(ekf, A_SUM_GA, st->sum_ga, 3, shape3) < 0 || set_double(ekf, A_SUM_GGA, st->sum_gga) < 0 ||
         set_int64(ekf, A_N_GA, st->n_ga) < 0 ||
         PyObject_SetAttr(ekf, attr[A_HEADING_KNOWN], st->heading_known ? Py_True : Py_False) < 0 ||
-        set_double(ekf, A_T_HEADING_SINCE, st->t_heading_since) < 0)
+        set_double(ekf, A_T_HEADING_SINCE, st->t_heading_since) < 0 ||
+        set_double(ekf, A_ALIGN_VAR, st->align_var) < 0 || set_double(ekf, A_ALIGN_EXCESS, st->align_excess) < 0 ||
+        set_double(ekf, A_ALIGN_RATIO, st->align_ratio) < 0 || set_array(ekf, A_ALIGN_B, st->align_b, 3, shape3) < 0)
         return -1;
     return 0;
 }
@@ -348,12 +353,8 @@ static PyObject *kf1_batch(PyObject *self, PyObject *const *args, Py_ssize_t nar
             so[k] = (signed char)st.status;
             if (have) {
                 for (i = 0; i < 4; ++i) qo[4 * k + i] = st.q[i];
-                for (i = 0; i < 3; ++i) {
-                    po[9 * k + 3 * i + 0] = st.P[i][0];
-                    po[9 * k + 3 * i + 1] = st.P[i][1];
-                    po[9 * k + 3 * i + 2] = st.P[i][2];
-                    vo[3 * k + i] = st.vib[i];
-                }
+                nb_kf1_attitude_covariance(&st, po + 9 * k);
+                for (i = 0; i < 3; ++i) vo[3 * k + i] = st.vib[i];
             }
         }
     }

@@ -122,7 +122,7 @@ void nb_chain_step(nb_chain_state *st, const nb_chain_sample *in, nb_chain_row *
     const nb_time t = in->t;
     nb_time dt;
     uint32_t flags = in->flags, status;
-    int i, j, valid, dead, gap, trusted, reopen, have, k1, no_heading, vertical = 0, along = 0, lag, rest;
+    int i, valid, dead, gap, trusted, reopen, have, k1, no_heading, vertical = 0, along = 0, lag, rest;
 
     for (i = 0; i < 3; ++i) {
         acc[i] = in->acc[i];
@@ -199,9 +199,8 @@ void nb_chain_step(nb_chain_state *st, const nb_chain_sample *in, nb_chain_row *
     k1 = nb_kf1_status(&st->kf1);
     if (have) {
         nb_kf1_get_q(&st->kf1, q);
-        /* the attitude block of KF1's covariance, read in place (no copy of the whole P) */
-        for (i = 0; i < 3; ++i)
-            for (j = 0; j < 3; ++j) p3[3 * i + j] = st->kf1.P[i][j];
+        /* the attitude covariance KF1 reports (its own, and what its alignment's prior leaves out) */
+        nb_kf1_attitude_covariance(&st->kf1, p3);
         nb_kf1_get_vib(&st->kf1, vib);
     } else {
         for (i = 0; i < 4; ++i) q[i] = NB_NAN;

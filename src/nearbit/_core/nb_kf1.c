@@ -21,6 +21,8 @@
 #define nb_copysign copysign
 #endif
 #define NB_TNAN ((nb_time)NAN) /* a time that is not set */
+/* kf1._ALIGN_RATIO_MIN: below this share of the alignment's prior its shortfall is not followed */
+#define NB_ALIGN_RATIO_MIN NB_R(1e-3)
 
 /* isfinite of a time, from its exponent bits (nb_time is double in both builds: no soft-float
  * comparisons on an FPU with single precision only) */
@@ -316,6 +318,10 @@ void nb_kf1_init(nb_kf1_state *st, const nb_kf1_settings *settings, const nb_rea
     st->t_first = NB_TNAN;
     st->t_prev = NB_TNAN;
     st->dt = NB_R(1e-3);
+    st->align_var = NB_R(0.0);
+    st->align_excess = NB_R(0.0);
+    st->align_ratio = NB_R(1.0);
+    st->align_b[0] = st->align_b[1] = st->align_b[2] = NB_R(0.0);
 }
 
 void nb_kf1_set_settings(nb_kf1_state *st, const nb_kf1_settings *settings) {
@@ -508,6 +514,9 @@ static nb_real spread(const double sum_g[3], double sum_gg, double n, double fl)
     return (nb_real)((fl > v) ? fl : v); /* py_max(v, fl) */
 }
 
+static void field_direction(const nb_kf1_state *st, nb_real b[3]);
+static nb_real quad3(const nb_kf1_state *st, const nb_real b[3]);
+
 /* _finish_alignment: TRIAD on the means, an honest initial covariance */
 /* _align_sigma: 1 sigma (rad) the accumulated accelerometer average pins the attitude to */
 static nb_real align_sigma(const nb_kf1_state *st) {
@@ -589,7 +598,14 @@ static int finish_alignment(nb_kf1_state *st, nb_time t) {
     else
         triad(g0, b0, gn, st->m_n, c0);
     start(st, c0, st->sum_g, st->sum_gg, n);
-    if (field_ok) return NB_KF1_OK;
+    if (field_ok) {
+        nb_real cd = py_max(nb_hypot(st->m_n[0], st->m_n[1]) / F, NB_R(1e-3));
+        st->align_var = st->P[0][0];
+        st->align_excess = st->align_var * (NB_R(1.0) / (cd * cd) - NB_R(1.0));
+        st->align_ratio = NB_R(1.0);
+        field_direction(st, st->align_b);
+        return NB_KF1_OK;
+    }
     a = NB_R(30.0) * NB_DEG;
     open_heading_toolface(st, a * a);
     st->t_mag_bad = t;
@@ -1234,7 +1250,40 @@ int nb_kf1_update(nb_kf1_state *st, nb_time t, const nb_real gyr[3], const nb_re
     propagate(st, w, dt, gyro_ok, gap);
     if ((gap || !gyro_ok) && finite3(mag)) rephase(st, mag);
     st->status = measure(st, t, acc, mag, acc_raw, finite3(acc), finite3(mag));
+    if (st->align_var > NB_R(0.0) && st->align_ratio > NB_ALIGN_RATIO_MIN) {
+        field_direction(st, st->align_b);
+        st->align_ratio = py_min(st->align_ratio, quad3(st, st->align_b) / st->align_var);
+    }
     return 1;
+}
+
+/* _field_direction: the reference field's direction in the tool frame, C^T m_n / |m_n| */
+static void field_direction(const nb_kf1_state *st, nb_real b[3]) {
+    nb_real c[3][3], F;
+    int i;
+    dcm(st->q, c);
+    F = nb_sqrt(st->m_n[0] * st->m_n[0] + st->m_n[1] * st->m_n[1] + st->m_n[2] * st->m_n[2]);
+    for (i = 0; i < 3; ++i) b[i] = (c[0][i] * st->m_n[0] + c[1][i] * st->m_n[1] + c[2][i] * st->m_n[2]) / F;
+}
+
+/* b^T P[0:3, 0:3] b, as numpy's (b @ P) @ b */
+static nb_real quad3(const nb_kf1_state *st, const nb_real b[3]) {
+    nb_real t[3];
+    int j;
+    for (j = 0; j < 3; ++j) t[j] = b[0] * st->P[0][j] + b[1] * st->P[1][j] + b[2] * st->P[2][j];
+    return t[0] * b[0] + t[1] * b[1] + t[2] * b[2];
+}
+
+void nb_kf1_attitude_covariance(const nb_kf1_state *st, nb_real p3[9]) {
+    int i, j;
+    for (i = 0; i < 3; ++i)
+        for (j = 0; j < 3; ++j) p3[3 * i + j] = st->P[i][j];
+    if (st->align_var > NB_R(0.0)) {
+        const nb_real r = st->align_ratio, k = st->align_excess * (r * r);
+        const nb_real *b = st->align_b;
+        for (i = 0; i < 3; ++i)
+            for (j = 0; j < 3; ++j) p3[3 * i + j] += k * (b[i] * b[j]);
+    }
 }
 
 /* ------------------------------------------------------------------ readers */

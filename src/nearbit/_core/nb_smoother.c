@@ -22,7 +22,7 @@ void nb_smoother_pass_init(nb_smoother_pass *st, const nb_m2_settings *m2, const
 
 int nb_smoother_pass_step(nb_smoother_pass *st, nb_time t, const nb_real acc_c[3], const nb_real mag_c[3],
                           const nb_real gyr[3], int gap, int reopen, nb_real q[4], nb_real P[9]) {
-    nb_real acc_a[3], w_m2[3], p8[NB_KF1_NX * NB_KF1_NX];
+    nb_real acc_a[3], w_m2[3];
     int i, j, have;
     /* assist_and_attitude: dt = t - t_prev (0 while there is none), t_prev carried; M2 by the
      * rate less KF1's gyro bias so far */
@@ -34,10 +34,11 @@ int nb_smoother_pass_step(nb_smoother_pass *st, nb_time t, const nb_real acc_c[3
     if (reopen) nb_kf1_reopen(&st->kf1);
     have = nb_kf1_update(&st->kf1, t, gyr, acc_a, mag_c, acc_c, gap, 1);
     if (have) {
+        /* the filter's own attitude covariance: the passes fuse by it (assist_and_attitude's
+         * reported=False), not by what a row reports */
         nb_kf1_get_q(&st->kf1, q);
-        nb_kf1_get_P(&st->kf1, p8);
         for (i = 0; i < 3; ++i)
-            for (j = 0; j < 3; ++j) P[3 * i + j] = p8[NB_KF1_NX * i + j];
+            for (j = 0; j < 3; ++j) P[3 * i + j] = st->kf1.P[i][j];
     } else {
         for (i = 0; i < 4; ++i) q[i] = NB_NAN;
         for (i = 0; i < 9; ++i) P[i] = NB_NAN;

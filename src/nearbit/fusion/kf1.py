@@ -72,6 +72,8 @@ DEG = np.pi / 180.0
 NX = 8
 #: below this sin I the fluxgates correct only the rotation about the vertical (3°)
 _SIN_VERTICAL = float(np.sin(3.0 * DEG))
+#: below this share of the alignment's prior (r) its shortfall, r²ΔP₀, is no longer followed
+_ALIGN_RATIO_MIN = 1e-3
 
 
 def _use_core():
@@ -253,7 +255,7 @@ class AttitudeEKF:
                     "_sum_gg", "_n_align", "_sum_ga", "_sum_gga", "_n_ga", "heading_known", "_t_heading_since",
                     "_t0", "_t_first", "_t_prev", "_dt", "_w_prev", "_vib", "n_gated", "_mag_avg", "_mag_avg_bz",
                     "_t_mag_bad", "_t_qc_bad", "_t_inno_good", "_t_axial_since", "n_mag_rejected",
-                    "n_reacquired")
+                    "n_reacquired", "_align_var", "_align_excess", "_align_ratio", "_align_b")
 
     def __init__(self, field_ned_ut, gravity=9.80665, settings: AttitudeFilterSettings = AttitudeFilterSettings()):
         self.s = settings
@@ -302,6 +304,12 @@ class AttitudeEKF:
         self._t_axial_since = np.nan  # since when a step of the axial bias explains the field
         self.n_mag_rejected = 0
         self.n_reacquired = 0
+        # the field-first alignment's weak direction (see attitude_covariance): its variance at
+        # the alignment (rad², 0: none) and the least share of it the filter has had since
+        self._align_var = 0.0
+        self._align_excess = 0.0  # rad², the prior's shortfall along the field, ΔP₀
+        self._align_ratio = 1.0
+        self._align_b = np.zeros(3)  # the field's direction in the tool frame, as of the last update
 
     @property
     def vibration(self) -> np.ndarray:
@@ -426,6 +434,12 @@ class AttitudeEKF:
         c0 = triad(b0, g0, self.m_n, self.g_n) if field_ok else triad(g0, b0, self.g_n, self.m_n)
         self._start(c0, g0, self._sum_gg, n)
         if field_ok:
+            F = float(np.sqrt(self.m_n @ self.m_n))
+            cos_dip = max(float(np.hypot(self.m_n[0], self.m_n[1])) / F, 1e-3)
+            self._align_var = float(self.P[0, 0])
+            self._align_excess = self._align_var * (1.0 / (cos_dip * cos_dip) - 1.0)
+            self._align_ratio = 1.0
+            self._align_b = self._field_direction()
             return "ok"
         self._open_heading_toolface((30.0 * DEG) ** 2)
         self._t_mag_bad = t
@@ -892,7 +906,37 @@ class AttitudeEKF:
         use_acc = bool(np.isfinite(acc).all())
         use_mag = bool(np.isfinite(mag).all())
         self.status = self._measure(t, acc, mag, acc_raw, use_acc, use_mag)
+        if self._align_var > 0.0 and self._align_ratio > _ALIGN_RATIO_MIN:
+            b = self._field_direction()
+            self._align_b = b
+            self._align_ratio = min(self._align_ratio, float(b @ self.P[:3, :3] @ b) / self._align_var)
         return True
+
+    def _field_direction(self):
+        """The reference field's direction in the tool frame (the estimate's)."""
+        return _dcm(self.q).T @ self.m_n / float(np.sqrt(self.m_n @ self.m_n))
+
+    def attitude_covariance(self):
+        """The attitude error's covariance to report (3×3, rad²; a copy): the filter's own, plus
+        what its prior leaves out. A field-first TRIAD takes only the rotation about the field
+        from gravity, whose component across the field is cos(dip) of it, so that rotation is
+        1/cos(dip) times less certain than the tilt the alignment's isotropic covariance
+        states (1.8 times at dip 56°). Opening the filter's covariance there (its gains then
+        follow) cost the lab accuracy (README: azimuth 0.76 → 0.78° online, 0.59 → 0.83°
+        offline); here the estimate stays the filter's and only the reported covariance counts
+        the prior's error: a static state's estimate carries its prior's error in the share
+        r = P(t)/P(0) the prior still has, so the actual covariance exceeds the filter's by
+        r²·ΔP₀ along the field, with ΔP₀ = P₀(1/cos² dip − 1) the prior's shortfall and r the
+        least bᵀPb/P₀ since the alignment (a later reopening of the heading does not bring
+        the alignment's error back; below a share of _ALIGN_RATIO_MIN, 1e-6 of ΔP₀ or less, it
+        is no longer followed). On the disturbance scenario (64 runs, both biases drawn) the
+        online coverage went from 56 / 88 to 62 / 93 (inclination)."""
+        p = self.P[:3, :3].copy()
+        if self._align_var > 0.0:
+            r = self._align_ratio
+            b = self._align_b
+            p += (self._align_excess * (r * r)) * np.outer(b, b)
+        return p
 
     def angles(self):
         """(I, A, GTF, MTF) in radians of the current estimate."""
@@ -901,14 +945,20 @@ class AttitudeEKF:
         hm = c.T @ self.m_n
         return float(inc), float(azi), float(gtf), float(np.mod(np.arctan2(hm[0], hm[1]), 2 * np.pi))
 
-    def batch(self, time, gyr, acc, mag, acc_raw=None, gap=None, mag_trusted=None, reopen=None, acc_of=None):
+    def batch(self, time, gyr, acc, mag, acc_raw=None, gap=None, mag_trusted=None, reopen=None, acc_of=None,
+              reported=True):
         """Run over arrays. Returns (q (n, 4) NaN before alignment, P_att (n, 3, 3),
         status (n,) object, vibration variance per axis (n, 3) in (m/s²)²).
 
         ``acc_of(k)``, when given, stands for ``acc[k]`` and is called just before row k's
         update, so it may read this filter's state as of row k − 1 (the chain's M2 reads the
-        gyro bias: :func:`nearbit.fusion.pipeline.assist_and_attitude`)."""
-        if _use_core() and acc_of is None:
+        gyro bias: :func:`nearbit.fusion.pipeline.assist_and_attitude`).
+
+        ``reported`` (default): P_att is :meth:`attitude_covariance`, what the rows report;
+        False gives the filter's own (the offline method's passes fuse by it: the prior's
+        shortfall counted there made the fusion lean on the other pass and cost the lab 14 %
+        of its azimuth, while the offline σ without it is honest, README)."""
+        if _use_core() and acc_of is None and reported:
             return _core_batch(self, time, gyr, acc, mag, acc_raw, gap, mag_trusted, reopen)
         n = len(time)
         qs = np.full((n, 4), np.nan)
@@ -925,7 +975,7 @@ class AttitudeEKF:
             status[k] = self.status
             if have:
                 qs[k] = self.q
-                ps[k] = self.P[:3, :3]
+                ps[k] = self.attitude_covariance() if reported else self.P[:3, :3]
                 vib[k] = self._vib
         return qs, ps, status, vib
 

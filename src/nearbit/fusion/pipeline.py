@@ -462,7 +462,7 @@ class PaperPipeline:
         have = self.kf1.update(t, gyr, acc_a, mag_k1, acc_raw=acc_c, gap=bool(flags & FLAG_GAP),
                                mag_trusted=bool(trusted[0]))
         q = self.kf1.q.copy() if have else np.full(4, np.nan)
-        p = self.kf1.P[:3, :3].copy() if have else np.full((3, 3), np.nan)
+        p = self.kf1.attitude_covariance() if have else np.full((3, 3), np.nan)
         vib = self.kf1.vibration if have else np.full(3, np.nan)
         kf1_status = self.kf1.status
         rows = _Rows.single(t, md, acc_c, gyr, q, p, vib, kf1_status, flags, corr, c.valid, dead)
@@ -579,10 +579,12 @@ class PaperPipeline:
         return rows
 
 
-def assist_and_attitude(assist, kf1, time, acc, mag, gyr, acc_raw=None, gap=None, mag_trusted=None, reopen=None):
+def assist_and_attitude(assist, kf1, time, acc, mag, gyr, acc_raw=None, gap=None, mag_trusted=None, reopen=None,
+                        reported=True):
     """M2 and KF1 over arrays, sample by sample: M2 carries its estimate by the gyro rate less
     the gyro bias KF1 has estimated up to the previous sample, then KF1 takes M2's output.
-    Returns what ``AttitudeEKF.batch`` returns (q, P_att, status, vibration).
+    Returns what ``AttitudeEKF.batch`` returns (q, P_att, status, vibration; ``reported`` as
+    there).
 
     Deviation (from the stages run one after the other over the whole array, as before): with
     the raw rate, a gyro bias b turns M2's carried gravity at b, and its constant-gain average
@@ -595,7 +597,7 @@ def assist_and_attitude(assist, kf1, time, acc, mag, gyr, acc_raw=None, gap=None
         return assist.batch(acc[k:k + 1], mag[k:k + 1], (gyr[k] - kf1.bias)[None], time[k:k + 1])[0]
 
     return kf1.batch(time, gyr, None, mag, acc_raw=acc_raw, gap=gap, mag_trusted=mag_trusted, reopen=reopen,
-                     acc_of=assisted)
+                     acc_of=assisted, reported=reported)
 
 
 def usable_readings(acc, mag, gyr, flags):

@@ -62,7 +62,7 @@ import numpy as np
 from .._core import HAVE_KF1 as HAVE_CORE
 from .._core import kf1_batch as _core_batch
 from .._core import kf1_update as _core_update
-from ..conventions.rotations import angles_from_quat, dcm_from_quat, quat_from_dcm, quat_multiply, quat_normalize
+from ..conventions.rotations import angles_from_quat, dcm_from_quat, quat_from_dcm, quat_multiply
 from ..settings import Settings, setting
 from .stage import StageState, restore_fields, snapshot
 from .toolface import VERTICAL_SIGMAS

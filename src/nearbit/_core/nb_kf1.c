@@ -1257,13 +1257,19 @@ int nb_kf1_update(nb_kf1_state *st, nb_time t, const nb_real gyr[3], const nb_re
     return 1;
 }
 
-/* _field_direction: the reference field's direction in the tool frame, C^T m_n / |m_n| */
+/* _field_direction: the reference field's direction in the tool frame, C^T m_n / |m_n|, as the
+ * rotation q* m q (no DCM: t = -2 (q_v x m), b = m + q0 t - q_v x t; the Python's C^T m_n to
+ * rounding) */
 static void field_direction(const nb_kf1_state *st, nb_real b[3]) {
-    nb_real c[3][3], F;
-    int i;
-    dcm(st->q, c);
-    F = nb_sqrt(st->m_n[0] * st->m_n[0] + st->m_n[1] * st->m_n[1] + st->m_n[2] * st->m_n[2]);
-    for (i = 0; i < 3; ++i) b[i] = (c[0][i] * st->m_n[0] + c[1][i] * st->m_n[1] + c[2][i] * st->m_n[2]) / F;
+    const nb_real *m = st->m_n, *q = st->q;
+    const nb_real F = nb_sqrt(m[0] * m[0] + m[1] * m[1] + m[2] * m[2]);
+    nb_real t[3];
+    t[0] = NB_R(-2.0) * (q[2] * m[2] - q[3] * m[1]);
+    t[1] = NB_R(-2.0) * (q[3] * m[0] - q[1] * m[2]);
+    t[2] = NB_R(-2.0) * (q[1] * m[1] - q[2] * m[0]);
+    b[0] = (m[0] + q[0] * t[0] - (q[2] * t[2] - q[3] * t[1])) / F;
+    b[1] = (m[1] + q[0] * t[1] - (q[3] * t[0] - q[1] * t[2])) / F;
+    b[2] = (m[2] + q[0] * t[2] - (q[1] * t[1] - q[2] * t[0])) / F;
 }
 
 /* b^T P[0:3, 0:3] b, as numpy's (b @ P) @ b */

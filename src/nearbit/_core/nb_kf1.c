@@ -514,10 +514,29 @@ static nb_real spread(const double sum_g[3], double sum_gg, double n, double fl)
     return (nb_real)((fl > v) ? fl : v); /* py_max(v, fl) */
 }
 
-static void field_direction(const nb_kf1_state *st, nb_real b[3]);
-static nb_real quad3(const nb_kf1_state *st, const nb_real b[3]);
+/* _field_direction: the reference field's direction in the tool frame, C^T m_n / |m_n|, as the
+ * rotation q* m q (no DCM: t = -2 (q_v x m), b = m + q0 t - q_v x t; the Python's C^T m_n to
+ * rounding) */
+static void field_direction(const nb_kf1_state *st, nb_real b[3]) {
+    const nb_real *m = st->m_n, *q = st->q;
+    const nb_real F = nb_sqrt(m[0] * m[0] + m[1] * m[1] + m[2] * m[2]);
+    nb_real t[3];
+    t[0] = NB_R(-2.0) * (q[2] * m[2] - q[3] * m[1]);
+    t[1] = NB_R(-2.0) * (q[3] * m[0] - q[1] * m[2]);
+    t[2] = NB_R(-2.0) * (q[1] * m[1] - q[2] * m[0]);
+    b[0] = (m[0] + q[0] * t[0] - (q[2] * t[2] - q[3] * t[1])) / F;
+    b[1] = (m[1] + q[0] * t[1] - (q[3] * t[0] - q[1] * t[2])) / F;
+    b[2] = (m[2] + q[0] * t[2] - (q[1] * t[1] - q[2] * t[0])) / F;
+}
 
-/* _finish_alignment: TRIAD on the means, an honest initial covariance */
+/* b^T P[0:3, 0:3] b, as numpy's (b @ P) @ b */
+static nb_real quad3(const nb_kf1_state *st, const nb_real b[3]) {
+    nb_real t[3];
+    int j;
+    for (j = 0; j < 3; ++j) t[j] = b[0] * st->P[0][j] + b[1] * st->P[1][j] + b[2] * st->P[2][j];
+    return t[0] * b[0] + t[1] * b[1] + t[2] * b[2];
+}
+
 /* _align_sigma: 1 sigma (rad) the accumulated accelerometer average pins the attitude to */
 static nb_real align_sigma(const nb_kf1_state *st) {
     double n = (double)st->n_align;
@@ -1255,29 +1274,6 @@ int nb_kf1_update(nb_kf1_state *st, nb_time t, const nb_real gyr[3], const nb_re
         st->align_ratio = py_min(st->align_ratio, quad3(st, st->align_b) / st->align_var);
     }
     return 1;
-}
-
-/* _field_direction: the reference field's direction in the tool frame, C^T m_n / |m_n|, as the
- * rotation q* m q (no DCM: t = -2 (q_v x m), b = m + q0 t - q_v x t; the Python's C^T m_n to
- * rounding) */
-static void field_direction(const nb_kf1_state *st, nb_real b[3]) {
-    const nb_real *m = st->m_n, *q = st->q;
-    const nb_real F = nb_sqrt(m[0] * m[0] + m[1] * m[1] + m[2] * m[2]);
-    nb_real t[3];
-    t[0] = NB_R(-2.0) * (q[2] * m[2] - q[3] * m[1]);
-    t[1] = NB_R(-2.0) * (q[3] * m[0] - q[1] * m[2]);
-    t[2] = NB_R(-2.0) * (q[1] * m[1] - q[2] * m[0]);
-    b[0] = (m[0] + q[0] * t[0] - (q[2] * t[2] - q[3] * t[1])) / F;
-    b[1] = (m[1] + q[0] * t[1] - (q[3] * t[0] - q[1] * t[2])) / F;
-    b[2] = (m[2] + q[0] * t[2] - (q[1] * t[1] - q[2] * t[0])) / F;
-}
-
-/* b^T P[0:3, 0:3] b, as numpy's (b @ P) @ b */
-static nb_real quad3(const nb_kf1_state *st, const nb_real b[3]) {
-    nb_real t[3];
-    int j;
-    for (j = 0; j < 3; ++j) t[j] = b[0] * st->P[0][j] + b[1] * st->P[1][j] + b[2] * st->P[2][j];
-    return t[0] * b[0] + t[1] * b[1] + t[2] * b[2];
 }
 
 void nb_kf1_attitude_covariance(const nb_kf1_state *st, nb_real p3[9]) {

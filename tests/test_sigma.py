@@ -318,12 +318,16 @@ def test_inclination_sigma_near_vertical_covers_the_length_of_a_2d_error(pure, m
 
 
 @pytest.mark.parametrize("pure", [True, False], ids=["python", "core"])
-def test_the_reported_covariance_counts_the_alignments_weak_direction(pure, monkeypatch):
-    # after a field-first TRIAD the rotation about the field is 1/cos(dip) less certain than
-    # the isotropic alignment covariance says: the reported covariance adds
-    # P0 (1/cos² dip − 1) r² b bᵀ, r the least share of the prior the filter has had, so it is
-    # the whole shortfall right after the alignment, shrinks as the accelerometers inform that
-    # rotation, and a reopening of the heading does not bring it back
+@pytest.mark.parametrize("assisted", [False, True], ids=["raw", "averaged"])
+def test_the_alignment_covariance_is_honest_about_the_field(pure, assisted, monkeypatch):
+    # A field-first TRIAD takes the rotation about the field from gravity's component across
+    # it, cos(dip) of gravity: that rotation's error is 1/cos(dip) the tilt's, and the
+    # alignment's covariance must say so (200 alignments of a tool at rest, 6 m/s² of white
+    # vibration per axis, 2 s at 100 Hz: the tilt's 1σ is 2.5°, above the 2° floor). When KF1
+    # is given an average (M2's, here an exponential one with κ = 0.2) with the raw reading
+    # beside it, the spread is the raw reading's: the average's is (2 − κ)/κ times smaller,
+    # and the covariance would be 3 times too small.
+    from nearbit.conventions.rotations import dcm_from_angles, quat_conjugate, quat_from_dcm, quat_multiply
     from nearbit.fusion.kf1 import AttitudeEKF, AttitudeFilterSettings
 
     if pure:
@@ -336,30 +340,31 @@ def test_the_reported_covariance_counts_the_alignments_weak_direction(pure, monk
         monkeypatch.delenv("NEARBIT_PURE_PYTHON", raising=False)
     dip = np.radians(60.0)
     m_n = 50.0 * np.array([np.cos(dip), 0.0, np.sin(dip)])
-    rng = np.random.default_rng(2)
-    n, rate = 3000, 100.0
-    t = np.arange(n) / rate
-    # a tool at rest, horizontal, east (the rotation about the field moves inclination)
-    from nearbit.conventions.rotations import dcm_from_angles
-
-    c = dcm_from_angles(np.radians([90.0]), np.radians([90.0]), np.radians([30.0]))[0]
-    acc = np.tile(c.T @ np.array([0.0, 0.0, 9.80665]), (n, 1)) + rng.normal(0.0, 2.0, (n, 3))
-    mag = np.tile(c.T @ m_n, (n, 1)) + rng.normal(0.0, 0.05, (n, 3))
-    gyr = rng.normal(0.0, 1e-3, (n, 3))
-    ekf = AttitudeEKF(m_n, 9.80665, AttitudeFilterSettings())
-    q, p_rep, _, _ = ekf.batch(t, gyr, acc, mag)
-    _, p_own, _, _ = AttitudeEKF(m_n, 9.80665, AttitudeFilterSettings()).batch(t, gyr, acc, mag, reported=False)
-    k0 = int(np.argmax(np.isfinite(q[:, 0])))
-    b = c.T @ m_n / 50.0  # the field in the tool frame (the estimate is within a degree of it)
-    p0 = ekf._align_var
-    want0 = p0 * (1.0 / np.cos(dip) ** 2 - 1.0)  # r = 1 at the alignment
-    diff = np.einsum("i,nij,j->n", b, p_rep - p_own, b)
-    assert p0 > 0.0 and abs(diff[k0] - want0) < 0.02 * want0, (diff[k0], want0)
-    assert diff[-1] < 0.2 * diff[k0]  # the accelerometers have informed that rotation
-    np.testing.assert_allclose(p_rep[-1] - p_own[-1], diff[-1] * np.outer(b, b), atol=0.02 * diff[-1])
-    # a reopening of the heading (a new interference correction) does not bring it back
-    r_before = ekf._align_ratio
-    extra_before = ekf.attitude_covariance() - ekf.P[:3, :3]
-    ekf.reopen()
-    assert ekf._align_ratio == r_before
-    np.testing.assert_allclose(ekf.attitude_covariance() - ekf.P[:3, :3], extra_before, rtol=0, atol=1e-15)
+    c = dcm_from_angles(np.radians([50.0]), np.radians([70.0]), np.radians([30.0]))[0]
+    q_true = np.asarray(quat_from_dcm(c), float)
+    b = c.T @ m_n / 50.0  # the field's direction in the tool frame
+    u = np.cross(b, c[2])
+    u /= np.linalg.norm(u)  # a direction across the field
+    rng = np.random.default_rng(7)
+    n = 210
+    t = np.arange(n) / 100.0
+    zb, zu = [], []
+    for _ in range(200):
+        raw = np.tile(c.T @ np.array([0.0, 0.0, 9.80665]), (n, 1)) + rng.normal(0.0, 6.0, (n, 3))
+        mag = np.tile(c.T @ m_n, (n, 1)) + rng.normal(0.0, 0.05, (n, 3))
+        acc = raw
+        if assisted:
+            acc = raw.copy()
+            for k in range(1, n):
+                acc[k] = acc[k - 1] + 0.2 * (raw[k] - acc[k - 1])
+        q, p, _, _ = AttitudeEKF(m_n, 9.80665, AttitudeFilterSettings()).batch(
+            t, np.zeros((n, 3)), acc, mag, acc_raw=raw)
+        k0 = int(np.argmax(np.isfinite(q[:, 0])))
+        d = quat_multiply(quat_conjugate(q_true), q[k0])
+        err = 2.0 * np.sign(d[0]) * np.asarray(d[1:])  # the body-frame error, rad
+        zb.append(err @ b / np.sqrt(b @ p[k0] @ b))
+        zu.append(err @ u / np.sqrt(u @ p[k0] @ u))
+    # along the field the error is what the covariance says; across it the field pins the
+    # attitude, far inside the covariance (which the fluxgates then shrink at once)
+    assert 0.85 < np.std(zb) < 1.15, np.std(zb)
+    assert np.std(zu) < 0.2, np.std(zu)

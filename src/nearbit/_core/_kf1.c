@@ -35,15 +35,15 @@ static PyObject *status_str[N_STATUS];
 /* attribute names (interned) */
 enum {
     A_S, A_M_N, A_G, A_Q, A_BIAS, A_MAG_BIAS_Z, A_P, A_ALIGNED, A_STATUS, A_N_GATED, A_Q_REL,
-    A_SUM_G, A_SUM_B, A_SUM_GG, A_N_ALIGN, A_T0, A_T_FIRST, A_T_PREV, A_W_PREV, A_VIB, A_DT, A_DIP_ERROR,
+    A_SUM_B, A_N_ALIGN, A_T0, A_T_FIRST, A_T_PREV, A_W_PREV, A_VIB, A_DT, A_DIP_ERROR,
     A_N_MAG_REJECTED, A_N_REACQUIRED, A_MAG_AVG, A_MAG_AVG_BZ, A_T_AXIAL_SINCE, A_T_MAG_BAD, A_T_QC_BAD, A_T_INNO_GOOD,
-    A_SUM_GA, A_SUM_GGA, A_N_GA, A_HEADING_KNOWN, A_T_HEADING_SINCE, A_ALIGN_VAR, A_ALIGN_EXCESS, A_ALIGN_RATIO, A_ALIGN_B, A_COUNT
+    A_SUM_GA, A_SUM_GGA, A_N_GA, A_HEADING_KNOWN, A_T_HEADING_SINCE, A_COUNT
 };
 static const char *attr_names[A_COUNT] = {
     "s", "m_n", "g", "q", "bias", "mag_bias_z", "P", "aligned", "status", "n_gated", "_q_rel",
-    "_sum_g", "_sum_b", "_sum_gg", "_n_align", "_t0", "_t_first", "_t_prev", "_w_prev", "_vib", "_dt",
+    "_sum_b", "_n_align", "_t0", "_t_first", "_t_prev", "_w_prev", "_vib", "_dt",
     "dip_error", "n_mag_rejected", "n_reacquired", "_mag_avg", "_mag_avg_bz", "_t_axial_since", "_t_mag_bad", "_t_qc_bad", "_t_inno_good",
-    "_sum_ga", "_sum_gga", "_n_ga", "heading_known", "_t_heading_since", "_align_var", "_align_excess", "_align_ratio", "_align_b"};
+    "_sum_ga", "_sum_gga", "_n_ga", "heading_known", "_t_heading_since"};
 static PyObject *attr[A_COUNT];
 
 #define NB_KF1_NAME(f) #f,
@@ -181,8 +181,7 @@ static int load_state(PyObject *ekf, nb_kf1_state *st) {
         get_double(ekf, attr[A_MAG_BIAS_Z], &st->mag_bias_z) < 0 ||
         get_array(ekf, A_P, &st->P[0][0], NB_KF1_NX * NB_KF1_NX) < 0 ||
         get_int64(ekf, A_N_GATED, &st->n_gated) < 0 || get_array(ekf, A_Q_REL, st->q_rel, 4) < 0 ||
-        get_array(ekf, A_SUM_G, st->sum_g, 3) < 0 || get_array(ekf, A_SUM_B, st->sum_b, 3) < 0 ||
-        get_double(ekf, attr[A_SUM_GG], &st->sum_gg) < 0 ||
+        get_array(ekf, A_SUM_B, st->sum_b, 3) < 0 ||
         get_int64(ekf, A_N_ALIGN, &st->n_align) < 0 || get_double(ekf, attr[A_T0], &st->t0) < 0 ||
         get_double(ekf, attr[A_T_FIRST], &st->t_first) < 0 ||
         get_double(ekf, attr[A_T_PREV], &st->t_prev) < 0 ||
@@ -198,10 +197,7 @@ static int load_state(PyObject *ekf, nb_kf1_state *st) {
         get_double(ekf, attr[A_T_INNO_GOOD], &st->t_inno_good) < 0 ||
         get_array(ekf, A_SUM_GA, st->sum_ga, 3) < 0 || get_double(ekf, attr[A_SUM_GGA], &st->sum_gga) < 0 ||
         get_int64(ekf, A_N_GA, &st->n_ga) < 0 ||
-        get_double(ekf, attr[A_T_HEADING_SINCE], &st->t_heading_since) < 0 ||
-        get_double(ekf, attr[A_ALIGN_VAR], &st->align_var) < 0 ||
-        get_double(ekf, attr[A_ALIGN_EXCESS], &st->align_excess) < 0 ||
-        get_double(ekf, attr[A_ALIGN_RATIO], &st->align_ratio) < 0 || get_array(ekf, A_ALIGN_B, st->align_b, 3) < 0)
+        get_double(ekf, attr[A_T_HEADING_SINCE], &st->t_heading_since) < 0)
         return -1;
     v = PyObject_GetAttr(ekf, attr[A_HEADING_KNOWN]);
     if (v == NULL) return -1;
@@ -231,8 +227,7 @@ static int store_state(PyObject *ekf, const nb_kf1_state *st) {
         PyObject_SetAttr(ekf, attr[A_ALIGNED], st->aligned ? Py_True : Py_False) < 0 ||
         PyObject_SetAttr(ekf, attr[A_STATUS], status_str[st->status]) < 0 ||
         set_int64(ekf, A_N_GATED, st->n_gated) < 0 || set_array(ekf, A_Q_REL, st->q_rel, 4, shape4) < 0 ||
-        set_array(ekf, A_SUM_G, st->sum_g, 3, shape3) < 0 || set_array(ekf, A_SUM_B, st->sum_b, 3, shape3) < 0 ||
-        set_double(ekf, A_SUM_GG, st->sum_gg) < 0 || set_int64(ekf, A_N_ALIGN, st->n_align) < 0 ||
+        set_array(ekf, A_SUM_B, st->sum_b, 3, shape3) < 0 || set_int64(ekf, A_N_ALIGN, st->n_align) < 0 ||
         set_double(ekf, A_T0, st->t0) < 0 || set_double(ekf, A_T_FIRST, st->t_first) < 0 ||
         set_double(ekf, A_T_PREV, st->t_prev) < 0 || set_array(ekf, A_W_PREV, st->w_prev, 3, shape3) < 0 ||
         set_array(ekf, A_VIB, st->vib, 3, shape3) < 0 || set_double(ekf, A_DT, st->dt) < 0 ||
@@ -244,9 +239,7 @@ static int store_state(PyObject *ekf, const nb_kf1_state *st) {
         set_array(ekf, A_SUM_GA, st->sum_ga, 3, shape3) < 0 || set_double(ekf, A_SUM_GGA, st->sum_gga) < 0 ||
         set_int64(ekf, A_N_GA, st->n_ga) < 0 ||
         PyObject_SetAttr(ekf, attr[A_HEADING_KNOWN], st->heading_known ? Py_True : Py_False) < 0 ||
-        set_double(ekf, A_T_HEADING_SINCE, st->t_heading_since) < 0 ||
-        set_double(ekf, A_ALIGN_VAR, st->align_var) < 0 || set_double(ekf, A_ALIGN_EXCESS, st->align_excess) < 0 ||
-        set_double(ekf, A_ALIGN_RATIO, st->align_ratio) < 0 || set_array(ekf, A_ALIGN_B, st->align_b, 3, shape3) < 0)
+        set_double(ekf, A_T_HEADING_SINCE, st->t_heading_since) < 0)
         return -1;
     return 0;
 }

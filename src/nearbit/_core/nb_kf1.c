@@ -21,8 +21,8 @@
 #define nb_copysign copysign
 #endif
 #define NB_TNAN ((nb_time)NAN) /* a time that is not set */
-/* kf1._ALIGN_RATIO_MIN: below this share of the alignment's prior its shortfall is not followed */
-#define NB_ALIGN_RATIO_MIN NB_R(1e-3)
+/* kf1._ALIGN_SIGMA_MIN_DEG: the alignment's attitude 1 sigma is at least this (deg) */
+#define NB_ALIGN_SIGMA_MIN_DEG NB_R(2.0)
 
 /* isfinite of a time, from its exponent bits (nb_time is double in both builds: no soft-float
  * comparisons on an FPU with single precision only) */
@@ -304,13 +304,11 @@ void nb_kf1_init(nb_kf1_state *st, const nb_kf1_settings *settings, const nb_rea
     st->n_gated = 0;
     st->q_rel[0] = NB_R(1.0); st->q_rel[1] = NB_R(0.0); st->q_rel[2] = NB_R(0.0); st->q_rel[3] = NB_R(0.0);
     for (i = 0; i < 3; ++i) {
-        st->sum_g[i] = 0.0;
         st->sum_b[i] = 0.0;
         st->sum_ga[i] = 0.0;
         st->w_prev[i] = NAN;
         st->vib[i] = NAN;
     }
-    st->sum_gg = 0.0;
     st->n_align = 0;
     st->sum_gga = 0.0;
     st->n_ga = 0;
@@ -318,10 +316,6 @@ void nb_kf1_init(nb_kf1_state *st, const nb_kf1_settings *settings, const nb_rea
     st->t_first = NB_TNAN;
     st->t_prev = NB_TNAN;
     st->dt = NB_R(1e-3);
-    st->align_var = NB_R(0.0);
-    st->align_excess = NB_R(0.0);
-    st->align_ratio = NB_R(1.0);
-    st->align_b[0] = st->align_b[1] = st->align_b[2] = NB_R(0.0);
 }
 
 void nb_kf1_set_settings(nb_kf1_state *st, const nb_kf1_settings *settings) {
@@ -466,40 +460,36 @@ static void reset_alignment(nb_kf1_state *st) {
     int i;
     st->n_align = 0;
     for (i = 0; i < 3; ++i) {
-        st->sum_g[i] = 0.0;
         st->sum_b[i] = 0.0;
         st->sum_ga[i] = 0.0;
     }
-    st->sum_gg = 0.0;
     st->n_ga = 0;
     st->sum_gga = 0.0;
     st->q_rel[0] = NB_R(1.0); st->q_rel[1] = NB_R(0.0); st->q_rel[2] = NB_R(0.0); st->q_rel[3] = NB_R(0.0);
 }
 
-/* _accumulate_alignment: de-rotate into the first sample's frame and sum */
+/* _accumulate_alignment: de-rotate into the window's first frame and sum: the accelerometer
+ * reading the vibration estimate learns from (acc_raw, or acc with noise_of_assisted_reading),
+ * the finite fluxgate readings */
 static void accumulate_alignment(nb_kf1_state *st, const nb_real w[3], nb_real dt, const nb_real acc[3],
-                                 const nb_real mag[3]) {
+                                 const nb_real mag[3], const nb_real acc_raw[3]) {
     nb_real c[3][3];
-    int i;
-    if (st->n_ga > 0) rotate_by(st->q_rel, w[0] * dt, w[1] * dt, w[2] * dt);
-    if (finite3(acc)) {
+    const nb_real *a = (acc_raw == NULL || st->s.noise_of_assisted_reading != NB_R(0.0)) ? acc : acc_raw;
+    int i, have_c = 0;
+    if (st->n_ga > 0 || st->n_align > 0) rotate_by(st->q_rel, w[0] * dt, w[1] * dt, w[2] * dt);
+    if (finite3(acc) && finite3(a)) {
         /* the sums in double: a float square of a float reading is exact in double */
-        double aa = (double)acc[0] * (double)acc[0] + (double)acc[1] * (double)acc[1] +
-                    (double)acc[2] * (double)acc[2];
-        nb_real ga[3];
+        double aa = (double)a[0] * (double)a[0] + (double)a[1] * (double)a[1] + (double)a[2] * (double)a[2];
         dcm(st->q_rel, c);
-        for (i = 0; i < 3; ++i) ga[i] = c[i][0] * acc[0] + c[i][1] * acc[1] + c[i][2] * acc[2];
-        for (i = 0; i < 3; ++i) st->sum_ga[i] += (double)ga[i];
+        have_c = 1;
+        for (i = 0; i < 3; ++i) st->sum_ga[i] += (double)(c[i][0] * a[0] + c[i][1] * a[1] + c[i][2] * a[2]);
         st->sum_gga += aa;
         st->n_ga += 1;
-        if (finite3(mag)) {
-            for (i = 0; i < 3; ++i) {
-                st->sum_g[i] += (double)ga[i];
-                st->sum_b[i] += (double)(c[i][0] * mag[0] + c[i][1] * mag[1] + c[i][2] * mag[2]);
-            }
-            st->sum_gg += aa;
-            st->n_align += 1;
-        }
+    }
+    if (finite3(mag)) {
+        if (!have_c) dcm(st->q_rel, c);
+        for (i = 0; i < 3; ++i) st->sum_b[i] += (double)(c[i][0] * mag[0] + c[i][1] * mag[1] + c[i][2] * mag[2]);
+        st->n_align += 1;
     }
 }
 
@@ -529,19 +519,11 @@ static void field_direction(const nb_kf1_state *st, nb_real b[3]) {
     b[2] = (m[2] + q[0] * t[2] - (q[1] * t[1] - q[2] * t[0])) / F;
 }
 
-/* b^T P[0:3, 0:3] b, as numpy's (b @ P) @ b */
-static nb_real quad3(const nb_kf1_state *st, const nb_real b[3]) {
-    nb_real t[3];
-    int j;
-    for (j = 0; j < 3; ++j) t[j] = b[0] * st->P[0][j] + b[1] * st->P[1][j] + b[2] * st->P[2][j];
-    return t[0] * b[0] + t[1] * b[1] + t[2] * b[2];
-}
-
 /* _align_sigma: 1 sigma (rad) the accumulated accelerometer average pins the attitude to */
 static nb_real align_sigma(const nb_kf1_state *st) {
-    double n = (double)st->n_align;
+    double n = (double)st->n_ga;
     double a = (double)st->s.accel_noise_ms2;
-    nb_real var_total = spread(st->sum_g, st->sum_gg, n, 3.0 * a * a);
+    nb_real var_total = spread(st->sum_ga, st->sum_gga, n, 3.0 * a * a);
     return nb_sqrt(var_total / NB_R(3.0) / (nb_real)n) / st->g;
 }
 
@@ -566,20 +548,18 @@ static void open_heading_toolface(nb_kf1_state *st, nb_real s2) {
 }
 
 /* _start: the common end of an alignment: C_bn = c0 at the window's first sample carried to
- * now, the vibration estimate and the initial covariance */
-static void start(nb_kf1_state *st, nb_real c0[3][3], const double sum_g[3], double sum_gg, double n) {
+ * now, the vibration estimate and the initial covariance (the gravity average's own) */
+static void start(nb_kf1_state *st, nb_real c0[3][3]) {
     const nb_kf1_tuning *s = &st->s;
-    nb_real q0[4], r[4], var_total, sig, s_att, a;
+    nb_real q0[4], r[4], var_noise, s_att, a;
     double ad = (double)s->accel_noise_ms2;
     int i, j;
-    /* per-axis vibration variance from the spread of |acc|^2 about g^2 */
-    var_total = spread(sum_g, sum_gg, n, 3.0 * (ad * ad));
-    sig = nb_sqrt(var_total / NB_R(3.0) / (nb_real)n) / st->g;
-    s_att = py_min(py_max(NB_R(3.0) * sig, NB_R(2.0) * NB_DEG), NB_R(30.0) * NB_DEG);
+    var_noise = spread(st->sum_ga, st->sum_gga, (double)st->n_ga, 3.0 * (ad * ad));
+    s_att = py_min(py_max(align_sigma(st), NB_ALIGN_SIGMA_MIN_DEG * NB_DEG), NB_R(30.0) * NB_DEG);
     quat_from_dcm(c0, q0);
     qmul(q0, st->q_rel, r);
     qnorm(r, st->q);
-    for (i = 0; i < 3; ++i) st->vib[i] = var_total / NB_R(3.0);
+    for (i = 0; i < 3; ++i) st->vib[i] = var_noise / NB_R(3.0);
     for (i = 0; i < NX; ++i)
         for (j = 0; j < NX; ++j) st->P[i][j] = NB_R(0.0);
     st->P[0][0] = st->P[1][1] = st->P[2][2] = s_att * s_att;
@@ -595,13 +575,12 @@ static void start(nb_kf1_state *st, nb_real c0[3][3], const double sum_g[3], dou
  * first with heading and toolface opened), an honest initial covariance; the row's status */
 static int finish_alignment(nb_kf1_state *st, nb_time t) {
     const nb_kf1_tuning *s = &st->s;
-    double n = (double)st->n_align;
     nb_real g0[3], b0[3], gn[3], c0[3][3];
     nb_real a, F, bn, gnorm;
-    int i, field_ok = 0;
+    int i, j, field_ok = 0;
     for (i = 0; i < 3; ++i) {
-        g0[i] = (nb_real)(st->sum_g[i] / n);
-        b0[i] = (nb_real)(st->sum_b[i] / n);
+        g0[i] = (nb_real)(st->sum_ga[i] / (double)st->n_ga);
+        b0[i] = (nb_real)(st->sum_b[i] / (double)st->n_align);
     }
     F = nb_sqrt(st->m_n[0] * st->m_n[0] + st->m_n[1] * st->m_n[1] + st->m_n[2] * st->m_n[2]);
     bn = nb_sqrt(b0[0] * b0[0] + b0[1] * b0[1] + b0[2] * b0[2]);
@@ -616,13 +595,14 @@ static int finish_alignment(nb_kf1_state *st, nb_time t) {
         triad(b0, g0, st->m_n, gn, c0);
     else
         triad(g0, b0, gn, st->m_n, c0);
-    start(st, c0, st->sum_g, st->sum_gg, n);
+    start(st, c0);
     if (field_ok) {
+        /* the field exact, the rotation about it from gravity's part across it: 1/cos dip */
         nb_real cd = py_max(nb_hypot(st->m_n[0], st->m_n[1]) / F, NB_R(1e-3));
-        st->align_var = st->P[0][0];
-        st->align_excess = st->align_var * (NB_R(1.0) / (cd * cd) - NB_R(1.0));
-        st->align_ratio = NB_R(1.0);
-        field_direction(st, st->align_b);
+        nb_real p0 = st->P[0][0], k = NB_R(1.0) / (cd * cd) - NB_R(1.0), b[3];
+        field_direction(st, b);
+        for (i = 0; i < 3; ++i)
+            for (j = 0; j < 3; ++j) st->P[i][j] = p0 * ((i == j ? NB_R(1.0) : NB_R(0.0)) + k * (b[i] * b[j]));
         return NB_KF1_OK;
     }
     a = NB_R(30.0) * NB_DEG;
@@ -635,17 +615,16 @@ static int finish_alignment(nb_kf1_state *st, nb_time t) {
 /* _finish_gravity_alignment: no usable fluxgate reading for align_wait_s: gravity alone, an
  * arbitrary heading with its sigma opened to 180 degrees */
 static int finish_gravity_alignment(nb_kf1_state *st) {
-    double n = (double)st->n_ga;
     nb_real g0[3], gn[3], ref[3], c0[3][3], c[3][3], gb[3], gnorm;
     int i, j;
-    for (i = 0; i < 3; ++i) g0[i] = (nb_real)(st->sum_ga[i] / n);
+    for (i = 0; i < 3; ++i) g0[i] = (nb_real)(st->sum_ga[i] / (double)st->n_ga);
     /* any body vector not along gravity fixes the (arbitrary) rotation about it */
     gnorm = nb_sqrt(g0[0] * g0[0] + g0[1] * g0[1] + g0[2] * g0[2]);
     ref[0] = NB_R(0.0); ref[1] = NB_R(0.0); ref[2] = NB_R(0.0);
     if (nb_fabs(g0[0]) < NB_R(0.9) * gnorm) ref[0] = NB_R(1.0); else ref[1] = NB_R(1.0);
     gn[0] = NB_R(0.0); gn[1] = NB_R(0.0); gn[2] = st->g;
     triad(g0, ref, gn, st->m_n, c0);
-    start(st, c0, st->sum_ga, st->sum_gga, n);
+    start(st, c0);
     dcm(st->q, c);
     for (i = 0; i < 3; ++i) gb[i] = c[2][i];
     for (i = 0; i < 3; ++i)
@@ -1245,14 +1224,19 @@ int nb_kf1_update(nb_kf1_state *st, nb_time t, const nb_real gyr[3], const nb_re
             st->t_first = t;
         }
         if (!mag_trusted && since(t, st->t_first) < st->s.align_wait_s) {
-            /* restart the window: align on corrected fluxgates only */
-            st->t0 = t;
-            reset_alignment(st);
+            /* the fluxgates await their correction: the accelerometers still count (within
+             * align_max_s, so that the gyro's drift over the window stays bounded) */
+            static const nb_real none[3] = {NAN, NAN, NAN};
+            if (since(t, st->t0) > st->s.align_max_s) {
+                st->t0 = t;
+                reset_alignment(st);
+            }
+            accumulate_alignment(st, w, dt, acc, none, acc_raw);
             st->status = NB_KF1_WARM_UP;
             return 0;
         }
-        accumulate_alignment(st, w, dt, acc, mag);
-        if (since(t, st->t0) >= st->s.align_s && st->n_align >= 3 &&
+        accumulate_alignment(st, w, dt, acc, mag, acc_raw);
+        if (since(t, st->t0) >= st->s.align_s && st->n_align >= 3 && st->n_ga >= 3 &&
             (since(t, st->t0) >= st->s.align_max_s || align_sigma(st) <= st->s.align_target_deg * NB_DEG)) {
             st->status = finish_alignment(st, t);
             return 1;
@@ -1269,10 +1253,6 @@ int nb_kf1_update(nb_kf1_state *st, nb_time t, const nb_real gyr[3], const nb_re
     propagate(st, w, dt, gyro_ok, gap);
     if ((gap || !gyro_ok) && finite3(mag)) rephase(st, mag);
     st->status = measure(st, t, acc, mag, acc_raw, finite3(acc), finite3(mag));
-    if (st->align_var > NB_R(0.0) && st->align_ratio > NB_ALIGN_RATIO_MIN) {
-        field_direction(st, st->align_b);
-        st->align_ratio = py_min(st->align_ratio, quad3(st, st->align_b) / st->align_var);
-    }
     return 1;
 }
 
@@ -1280,12 +1260,6 @@ void nb_kf1_attitude_covariance(const nb_kf1_state *st, nb_real p3[9]) {
     int i, j;
     for (i = 0; i < 3; ++i)
         for (j = 0; j < 3; ++j) p3[3 * i + j] = st->P[i][j];
-    if (st->align_var > NB_R(0.0)) {
-        const nb_real r = st->align_ratio, k = st->align_excess * (r * r);
-        const nb_real *b = st->align_b;
-        for (i = 0; i < 3; ++i)
-            for (j = 0; j < 3; ++j) p3[3 * i + j] += k * (b[i] * b[j]);
-    }
 }
 
 /* ------------------------------------------------------------------ readers */

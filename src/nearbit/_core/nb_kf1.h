@@ -89,7 +89,7 @@ typedef struct {
     X(noise_of_assisted_reading) X(gyro_step_weight)
 
 #define NB_KF1_SETTINGS_DEFAULT \
-    {0.05, 0.2, 1e-4, 0.01, 0.3, 1.0, 2.0, 20.0, 4.0, 10.0, 0.0, 5.0, 3.0, 10.0, 0.3, 0.45, 4.0, 0.5, 1.0, 30.0, 5.0, \
+    {0.05, 0.2, 1e-4, 0.01, 0.3, 1.0, 2.0, 20.0, 4.0, 10.0, 0.0, 5.0, 9.0, 10.0, 0.3, 0.45, 4.0, 0.5, 1.0, 30.0, 5.0, \
      0.34, 0.15, 1.0, 0.0, 0.5}
 
 /* The settings as the filter uses them: the same fields in nb_real (see nb_kf1_set_settings). */
@@ -127,19 +127,13 @@ typedef struct {
     nb_time t_qc_bad;          /* last time the total-field or dip test failed */
     nb_time t_inno_good;       /* last time the innovation test passed */
     nb_time t_heading_since;   /* heading unknown: since when the field passes QC (NaN) */
-    nb_real align_var;         /* the field-first alignment's attitude variance, rad^2 (0: none) */
-    nb_real align_excess;      /* its shortfall along the field, align_var (1/cos^2 dip - 1), rad^2 */
-    nb_real align_ratio;       /* the least b^T P b / align_var since (b: the field direction) */
-    nb_real align_b[3];        /* b in the tool frame as of the last update */
     /* alignment accumulators */
     nb_real q_rel[4];          /* current tool frame -> first sample's frame */
-    double sum_g[3];          /* alignment sums: double in both builds */
-    double sum_b[3];
-    double sum_gg;
-    int64_t n_align;
-    double sum_ga[3];         /* gravity alone: rows with a usable accelerometer */
+    double sum_b[3];          /* alignment sums (double in both builds): the finite fluxgate */
+    int64_t n_align;          /* readings, de-rotated, and their count */
+    double sum_ga[3];         /* the accelerometer reading, de-rotated, and its squares */
     double sum_gga;
-    int64_t n_ga;
+    int64_t n_ga;             /* rows with a usable accelerometer */
     nb_time t0;                /* start of the alignment window (NaN: none yet) */
     nb_time t_first;           /* first sample's time */
     nb_time t_prev;            /* previous sample's time (NaN: none yet) */
@@ -173,8 +167,7 @@ int nb_kf1_status(const nb_kf1_state *st);
 void nb_kf1_get_q(const nb_kf1_state *st, nb_real q[4]);
 void nb_kf1_get_P(const nb_kf1_state *st, nb_real P[NB_KF1_NX * NB_KF1_NX]); /* row-major */
 void nb_kf1_get_vib(const nb_kf1_state *st, nb_real vib[3]);
-/* The attitude error's covariance to report, row-major 3 x 3 (AttitudeEKF.attitude_covariance):
- * the filter's plus what a field-first alignment's isotropic prior leaves out about the field. */
+/* The attitude error's covariance, row-major 3 x 3 (AttitudeEKF.attitude_covariance). */
 void nb_kf1_attitude_covariance(const nb_kf1_state *st, nb_real p3[9]);
 /* gyr less the gyro bias estimated so far (rad/s): the rate M2 carries its estimate by */
 void nb_kf1_unbiased_rate(const nb_kf1_state *st, const nb_real gyr[3], nb_real out[3]);

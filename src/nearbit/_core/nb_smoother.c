@@ -34,8 +34,7 @@ int nb_smoother_pass_step(nb_smoother_pass *st, nb_time t, const nb_real acc_c[3
     if (reopen) nb_kf1_reopen(&st->kf1);
     have = nb_kf1_update(&st->kf1, t, gyr, acc_a, mag_c, acc_c, gap, 1);
     if (have) {
-        /* the filter's own attitude covariance: the passes fuse by it (assist_and_attitude's
-         * reported=False), not by what a row reports */
+        /* the filter's attitude covariance: the passes fuse by it */
         nb_kf1_get_q(&st->kf1, q);
         for (i = 0; i < 3; ++i)
             for (j = 0; j < 3; ++j) P[3 * i + j] = st->kf1.P[i][j];

@@ -68,12 +68,15 @@ from .stage import StageState, restore_fields, snapshot
 from .toolface import VERTICAL_SIGMAS
 
 DEG = np.pi / 180.0
+#: the alignment's attitude 1σ is at least this (deg): the accelerometer biases no state
+#: estimates and the EKF's first linearisation
+_ALIGN_SIGMA_MIN_DEG = 2.0
+_NAN3 = np.full(3, np.nan)
+
 #: error states: attitude 3, gyro bias 3, axial fluxgate bias 1, reference dip 1
 NX = 8
 #: below this sin I the fluxgates correct only the rotation about the vertical (3°)
 _SIN_VERTICAL = float(np.sin(3.0 * DEG))
-#: below this share of the alignment's prior (r) its shortfall, r²ΔP₀, is no longer followed
-_ALIGN_RATIO_MIN = 1e-3
 
 
 def _use_core():
@@ -118,9 +121,11 @@ class AttitudeFilterSettings(Settings):
         5.0, unit="°", meaning="1σ about the axis after the toolface is re-phased from the fluxgates following a "
         "gap")
     align_target_deg: float = setting(
-        3.0, unit="°", meaning="the alignment goes on past align_s until the averaged accelerometer pins the "
-        "attitude to about this (σ_vib/(g·√N)), at most align_max_s: under heavy vibration at a low rate a 2 s "
-        "average leaves the EKF tens of degrees off in its weak direction, which it then linearises about")
+        9.0, unit="°", meaning="the alignment goes on past align_s until the averaged accelerometer pins the "
+        "attitude to about this (1σ, σ_vib/(g·√N) from the raw reading's spread), at most align_max_s: under heavy vibration at a low rate a 2 s "
+        "average leaves the EKF tens of degrees off in its weak direction, which it then linearises about (9°: "
+        "the EKF takes over at 1σ of 9° as well as at 3°, and starts sooner: the sweep at 50-100 Hz, 0.3-3 g, "
+        "within a few % either way)")
     align_max_s: float = setting(
         10.0, unit="s", positive=True, meaning="the longest the alignment goes on for align_target_deg")
     mag_total_tol_ut: float = setting(
@@ -251,11 +256,11 @@ class AttitudeEKF:
 
     #: the mutable state (``state()`` copies these; the attributes the compiled core reads and
     #: writes besides the settings s, m_n and g); the rest is settings and work arrays
-    STATE_FIELDS = ("q", "bias", "mag_bias_z", "dip_error", "P", "aligned", "status", "_q_rel", "_sum_g", "_sum_b",
-                    "_sum_gg", "_n_align", "_sum_ga", "_sum_gga", "_n_ga", "heading_known", "_t_heading_since",
+    STATE_FIELDS = ("q", "bias", "mag_bias_z", "dip_error", "P", "aligned", "status", "_q_rel", "_sum_b",
+                    "_n_align", "_sum_ga", "_sum_gga", "_n_ga", "heading_known", "_t_heading_since",
                     "_t0", "_t_first", "_t_prev", "_dt", "_w_prev", "_vib", "n_gated", "_mag_avg", "_mag_avg_bz",
                     "_t_mag_bad", "_t_qc_bad", "_t_inno_good", "_t_axial_since", "n_mag_rejected",
-                    "n_reacquired", "_align_var", "_align_excess", "_align_ratio", "_align_b")
+                    "n_reacquired")
 
     def __init__(self, field_ned_ut, gravity=9.80665, settings: AttitudeFilterSettings = AttitudeFilterSettings()):
         self.s = settings
@@ -271,13 +276,10 @@ class AttitudeEKF:
         self.status = "warm_up"
         # alignment accumulators
         self._q_rel = np.array([1.0, 0.0, 0.0, 0.0])
-        self._sum_g = np.zeros(3)
-        self._sum_b = np.zeros(3)
-        self._sum_gg = 0.0
+        self._sum_b = np.zeros(3)  # the finite fluxgate readings, de-rotated
         self._n_align = 0
-        # gravity alone (rows with a usable accelerometer, with or without fluxgates)
-        self._sum_ga = np.zeros(3)
-        self._sum_gga = 0.0
+        self._sum_ga = np.zeros(3)  # the accelerometer (rows with a usable one), de-rotated
+        self._sum_gga = 0.0  # and its squares
         self._n_ga = 0
         self.heading_known = True
         self._t_heading_since = np.nan
@@ -304,12 +306,6 @@ class AttitudeEKF:
         self._t_axial_since = np.nan  # since when a step of the axial bias explains the field
         self.n_mag_rejected = 0
         self.n_reacquired = 0
-        # the field-first alignment's weak direction (see attitude_covariance): its variance at
-        # the alignment (rad², 0: none) and the least share of it the filter has had since
-        self._align_var = 0.0
-        self._align_excess = 0.0  # rad², the prior's shortfall along the field, ΔP₀
-        self._align_ratio = 1.0
-        self._align_b = np.zeros(3)  # the field's direction in the tool frame, as of the last update
 
     @property
     def vibration(self) -> np.ndarray:
@@ -387,27 +383,43 @@ class AttitudeEKF:
         self.P[2, 2] = (self.s.rephase_deg * DEG) ** 2
 
     # ------------------------------------------------------------------ alignment
-    def _accumulate_alignment(self, w, dt, acc, mag):
-        if self._n_ga > 0:
+    def _accumulate_alignment(self, w, dt, acc, mag, acc_raw=None):
+        """Sum the sample, de-rotated by the gyro into the window's first tool frame: the
+        accelerometer reading the vibration estimate learns from (acc_raw when given, acc with
+        noise_of_assisted_reading), whose mean is gravity and whose spread over √N is the
+        mean's own σ (white vibration), and the finite fluxgate readings."""
+        if self._n_ga > 0 or self._n_align > 0:
             vx, vy, vz = w * dt
             self._q_rel = _qnorm(_qmul(self._q_rel, _exp_quat(vx, vy, vz)))
-        if np.isfinite(acc).all():
+        a = acc if acc_raw is None or self.s.noise_of_assisted_reading else acc_raw
+        c = None
+        if np.isfinite(acc).all() and np.isfinite(a).all():
             c = _dcm(self._q_rel)  # current tool frame -> first sample's frame
-            ga = c @ acc
-            self._sum_ga += ga
-            self._sum_gga += float(acc @ acc)
+            self._sum_ga += c @ a
+            self._sum_gga += float(a @ a)
             self._n_ga += 1
-            if np.isfinite(mag).all():
-                self._sum_g += ga
-                self._sum_b += c @ mag
-                self._sum_gg += float(acc @ acc)
-                self._n_align += 1
+        if np.isfinite(mag).all():
+            if c is None:
+                c = _dcm(self._q_rel)
+            self._sum_b += c @ mag
+            self._n_align += 1
+
+    def _reset_alignment(self, t):
+        """Start the alignment window again at t."""
+        self._t0 = t
+        self._n_align = 0
+        self._sum_b[:] = 0.0
+        self._n_ga = 0
+        self._sum_ga[:] = 0.0
+        self._sum_gga = 0.0
+        self._q_rel[:] = (1.0, 0.0, 0.0, 0.0)
 
     def _align_sigma(self):
-        """1σ (rad) the accumulated accelerometer average pins the attitude to."""
-        n = self._n_align
-        g0 = self._sum_g / n
-        var_total = max(self._sum_gg / n - float(g0 @ g0), 3 * self.s.accel_noise_ms2**2)
+        """1σ (rad) the accumulated accelerometer average pins the attitude to: the raw
+        reading's spread about its mean over √N (white vibration: the mean of N samples)."""
+        n = self._n_ga
+        g0 = self._sum_ga / n
+        var_total = max(self._sum_gga / n - float(g0 @ g0), 3 * self.s.accel_noise_ms2**2)
         return np.sqrt(var_total / 3.0 / n) / self.g
 
     def _finish_alignment(self, t):
@@ -419,9 +431,8 @@ class AttitudeEKF:
         tilt, degrees off under heavy vibration, and a false alarm costs the alignment its
         exact field: at 2 g and 50 Hz the RMS inclination error went from 3.4° to 5.6°.)
         Returns the row's status."""
-        n = self._n_align
-        g0 = self._sum_g / n
-        b0 = self._sum_b / n
+        g0 = self._sum_ga / self._n_ga
+        b0 = self._sum_b / self._n_align
         s = self.s
         F = float(np.sqrt(self.m_n @ self.m_n))
         bn = float(np.sqrt(b0 @ b0))
@@ -432,32 +443,39 @@ class AttitudeEKF:
             tol_b = s.mag_total_tol_ut + 2.0 * abs(mh[2]) * s.axial_mag_bias_ut
             field_ok = abs(bn - F) <= tol_b
         c0 = triad(b0, g0, self.m_n, self.g_n) if field_ok else triad(g0, b0, self.g_n, self.m_n)
-        self._start(c0, g0, self._sum_gg, n)
+        self._start(c0)
         if field_ok:
-            F = float(np.sqrt(self.m_n @ self.m_n))
+            # the field is taken as exact, and the rotation about it comes from gravity's part
+            # across it, cos(dip) of gravity: 1/cos(dip) as uncertain as the tilt
             cos_dip = max(float(np.hypot(self.m_n[0], self.m_n[1])) / F, 1e-3)
-            self._align_var = float(self.P[0, 0])
-            self._align_excess = self._align_var * (1.0 / (cos_dip * cos_dip) - 1.0)
-            self._align_ratio = 1.0
-            self._align_b = self._field_direction()
+            b = self._field_direction()
+            self.P[:3, :3] = self.P[0, 0] * (np.eye(3) + (1.0 / (cos_dip * cos_dip) - 1.0) * np.outer(b, b))
             return "ok"
         self._open_heading_toolface((30.0 * DEG) ** 2)
         self._t_mag_bad = t
         self.n_mag_rejected += 1
         return "mag_disturbed"
 
-    def _start(self, c0, g0, sum_gg, n):
+    def _start(self, c0):
         """The common end of an alignment: the attitude C_bn = c0 at the window's first
-        sample carried to now, the vibration estimate from the spread of |acc|² about |g0|²,
-        and the initial covariance (3σ of the average's tilt, within 2-30°: the spread of the
-        pre-filtered (M2) accelerometer understates the average's noise; the priors of the
-        other states)."""
+        sample carried to now, the vibration estimate from the spread of the accelerometer
+        reading, and the initial covariance: the gravity average's own (that spread over N,
+        :meth:`_align_sigma`), within _ALIGN_SIGMA_MIN_DEG-30°; the priors of the other
+        states.
+
+        Deviation (from the alignment before, whose prior was 3σ of the average of M2's
+        output): M2's gyro-carried average has the raw reading's mean but a spread (2 − κ)/κ
+        times smaller, 9 times at the downhole κ = 0.2, so its σ was taken three times over
+        and the EKF then discarded most of what the alignment had averaged; on the sweep's
+        first hold at 50 Hz, 1-3 g, the end-of-hold inclination error was 1.3-1.4 times the
+        bound (VQF, whose filter starts from the mean of its first samples: 1.0)."""
         s = self.s
-        var_total = max(sum_gg / n - float(g0 @ g0), 3 * s.accel_noise_ms2**2)
-        sig = np.sqrt(var_total / 3.0 / n) / self.g
-        s_att = min(max(3.0 * sig, 2.0 * DEG), 30.0 * DEG)
+        n = self._n_ga
+        g0 = self._sum_ga / n
+        var_noise = max(self._sum_gga / n - float(g0 @ g0), 3 * s.accel_noise_ms2**2)
+        s_att = min(max(self._align_sigma(), _ALIGN_SIGMA_MIN_DEG * DEG), 30.0 * DEG)
         self.q = _qnorm(_qmul(np.asarray(quat_from_dcm(c0), float), self._q_rel))
-        self._vib[:] = var_total / 3.0
+        self._vib[:] = var_noise / 3.0
         self.P[:] = 0.0
         self.P[0, 0] = self.P[1, 1] = self.P[2, 2] = s_att**2
         sb = (s.gyro_bias_dps * DEG) ** 2
@@ -471,11 +489,10 @@ class AttitudeEKF:
         Inclination and gravity toolface are as good as gravity makes them; the rotation about
         the vertical is unknown (an arbitrary heading, its σ opened to 180°) and stays so,
         carried by the gyro, until :meth:`_acquire_heading`. Returns 'no_heading'."""
-        n = self._n_ga
-        g0 = self._sum_ga / n
+        g0 = self._sum_ga / self._n_ga
         # any body vector not along gravity fixes the (arbitrary) rotation about it
         ref = np.array([1.0, 0.0, 0.0]) if abs(g0[0]) < 0.9 * float(np.sqrt(g0 @ g0)) else np.array([0.0, 1.0, 0.0])
-        self._start(triad(g0, ref, self.g_n, self.m_n), g0, self._sum_gga, n)
+        self._start(triad(g0, ref, self.g_n, self.m_n))
         gb = _dcm(self.q)[2]
         self.P[:3, :3] += np.pi**2 * np.outer(gb, gb)
         self.aligned = True
@@ -875,21 +892,16 @@ class AttitudeEKF:
                 self._t0 = t
                 self._t_first = t
             if not mag_trusted and t - self._t_first < self.s.align_wait_s:
-                # restart the window: align on corrected fluxgates only
-                self._t0 = t
-                self._n_align = 0
-                self._sum_g[:] = 0.0
-                self._sum_b[:] = 0.0
-                self._sum_gg = 0.0
-                self._n_ga = 0
-                self._sum_ga[:] = 0.0
-                self._sum_gga = 0.0
-                self._q_rel[:] = (1.0, 0.0, 0.0, 0.0)
+                # the fluxgates await their correction: the accelerometers still count (within
+                # align_max_s, so that the gyro's drift over the window stays bounded)
+                if t - self._t0 > self.s.align_max_s:
+                    self._reset_alignment(t)
+                self._accumulate_alignment(w, dt, acc, _NAN3, acc_raw)
                 self.status = "warm_up"
                 return False
-            self._accumulate_alignment(w, dt, acc, mag)
+            self._accumulate_alignment(w, dt, acc, mag, acc_raw)
             span = t - self._t0
-            if span >= self.s.align_s and self._n_align >= 3 and (
+            if span >= self.s.align_s and self._n_align >= 3 and self._n_ga >= 3 and (
                     span >= self.s.align_max_s or self._align_sigma() <= self.s.align_target_deg * DEG):
                 self.status = self._finish_alignment(t)
                 return True
@@ -906,10 +918,6 @@ class AttitudeEKF:
         use_acc = bool(np.isfinite(acc).all())
         use_mag = bool(np.isfinite(mag).all())
         self.status = self._measure(t, acc, mag, acc_raw, use_acc, use_mag)
-        if self._align_var > 0.0 and self._align_ratio > _ALIGN_RATIO_MIN:
-            b = self._field_direction()
-            self._align_b = b
-            self._align_ratio = min(self._align_ratio, float(b @ self.P[:3, :3] @ b) / self._align_var)
         return True
 
     def _field_direction(self):
@@ -917,26 +925,11 @@ class AttitudeEKF:
         return _dcm(self.q).T @ self.m_n / float(np.sqrt(self.m_n @ self.m_n))
 
     def attitude_covariance(self):
-        """The attitude error's covariance to report (3×3, rad²; a copy): the filter's own, plus
-        what its prior leaves out. A field-first TRIAD takes only the rotation about the field
-        from gravity, whose component across the field is cos(dip) of it, so that rotation is
-        1/cos(dip) times less certain than the tilt the alignment's isotropic covariance
-        states (1.8 times at dip 56°). Opening the filter's covariance there (its gains then
-        follow) cost the lab accuracy (README: azimuth 0.76 → 0.78° online, 0.59 → 0.83°
-        offline); here the estimate stays the filter's and only the reported covariance counts
-        the prior's error: a static state's estimate carries its prior's error in the share
-        r = P(t)/P(0) the prior still has, so the actual covariance exceeds the filter's by
-        r²·ΔP₀ along the field, with ΔP₀ = P₀(1/cos² dip − 1) the prior's shortfall and r the
-        least bᵀPb/P₀ since the alignment (a later reopening of the heading does not bring
-        the alignment's error back; below a share of _ALIGN_RATIO_MIN, 1e-6 of ΔP₀ or less, it
-        is no longer followed). On the disturbance scenario (64 runs, both biases drawn) the
-        online coverage went from 56 / 88 to 62 / 93 (inclination)."""
-        p = self.P[:3, :3].copy()
-        if self._align_var > 0.0:
-            r = self._align_ratio
-            b = self._align_b
-            p += (self._align_excess * (r * r)) * np.outer(b, b)
-        return p
+        """The attitude error's covariance the rows report (3×3, rad²; a copy of the filter's).
+        It is honest from the alignment on (:meth:`_finish_alignment`): the field-first
+        TRIAD's rotation about the field is 1/cos(dip) as uncertain as the tilt, and the
+        alignment's prior says so."""
+        return self.P[:3, :3].copy()
 
     def angles(self):
         """(I, A, GTF, MTF) in radians of the current estimate."""
@@ -945,20 +938,14 @@ class AttitudeEKF:
         hm = c.T @ self.m_n
         return float(inc), float(azi), float(gtf), float(np.mod(np.arctan2(hm[0], hm[1]), 2 * np.pi))
 
-    def batch(self, time, gyr, acc, mag, acc_raw=None, gap=None, mag_trusted=None, reopen=None, acc_of=None,
-              reported=True):
+    def batch(self, time, gyr, acc, mag, acc_raw=None, gap=None, mag_trusted=None, reopen=None, acc_of=None):
         """Run over arrays. Returns (q (n, 4) NaN before alignment, P_att (n, 3, 3),
         status (n,) object, vibration variance per axis (n, 3) in (m/s²)²).
 
         ``acc_of(k)``, when given, stands for ``acc[k]`` and is called just before row k's
         update, so it may read this filter's state as of row k − 1 (the chain's M2 reads the
-        gyro bias: :func:`nearbit.fusion.pipeline.assist_and_attitude`).
-
-        ``reported`` (default): P_att is :meth:`attitude_covariance`, what the rows report;
-        False gives the filter's own (the offline method's passes fuse by it: the prior's
-        shortfall counted there made the fusion lean on the other pass and cost the lab 14 %
-        of its azimuth, while the offline σ without it is honest, README)."""
-        if _use_core() and acc_of is None and reported:
+        gyro bias: :func:`nearbit.fusion.pipeline.assist_and_attitude`)."""
+        if _use_core() and acc_of is None:
             return _core_batch(self, time, gyr, acc, mag, acc_raw, gap, mag_trusted, reopen)
         n = len(time)
         qs = np.full((n, 4), np.nan)
@@ -975,7 +962,7 @@ class AttitudeEKF:
             status[k] = self.status
             if have:
                 qs[k] = self.q
-                ps[k] = self.attitude_covariance() if reported else self.P[:3, :3]
+                ps[k] = self.P[:3, :3]
                 vib[k] = self._vib
         return qs, ps, status, vib
 

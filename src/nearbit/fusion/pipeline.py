@@ -579,12 +579,10 @@ class PaperPipeline:
         return rows
 
 
-def assist_and_attitude(assist, kf1, time, acc, mag, gyr, acc_raw=None, gap=None, mag_trusted=None, reopen=None,
-                        reported=True):
+def assist_and_attitude(assist, kf1, time, acc, mag, gyr, acc_raw=None, gap=None, mag_trusted=None, reopen=None):
     """M2 and KF1 over arrays, sample by sample: M2 carries its estimate by the gyro rate less
     the gyro bias KF1 has estimated up to the previous sample, then KF1 takes M2's output.
-    Returns what ``AttitudeEKF.batch`` returns (q, P_att, status, vibration; ``reported`` as
-    there).
+    Returns what ``AttitudeEKF.batch`` returns (q, P_att, status, vibration).
 
     Deviation (from the stages run one after the other over the whole array, as before): with
     the raw rate, a gyro bias b turns M2's carried gravity at b, and its constant-gain average
@@ -597,7 +595,7 @@ def assist_and_attitude(assist, kf1, time, acc, mag, gyr, acc_raw=None, gap=None
         return assist.batch(acc[k:k + 1], mag[k:k + 1], (gyr[k] - kf1.bias)[None], time[k:k + 1])[0]
 
     return kf1.batch(time, gyr, None, mag, acc_raw=acc_raw, gap=gap, mag_trusted=mag_trusted, reopen=reopen,
-                     acc_of=assisted, reported=reported)
+                     acc_of=assisted)
 
 
 def usable_readings(acc, mag, gyr, flags):

@@ -394,7 +394,7 @@ def _offline_passes(blocks, reference, s_given, pipe, spill):
             spill.put(k, "st_b", st_b)
             continue
         q_b, p_b, st_b, _ = assist_and_attitude(m2_b, bwd, -t[r], b["acc_c"][r], b["mag_c"][r], -gyr[r],
-                                                acc_raw=b["acc_c"][r], gap=gap_b[r], reopen=reopen_b[r], reported=False)
+                                                acc_raw=b["acc_c"][r], gap=gap_b[r], reopen=reopen_b[r])
         spill.put(k, "q_b", q_b[r])
         spill.put(k, "p_b", p_b[r])
         spill.put(k, "st_b", st_b[r].astype(str))
@@ -440,7 +440,7 @@ def _offline_passes(blocks, reference, s_given, pipe, spill):
         b = block(k, starts[k])
         t, gyr = b["t"], b["gyr"]
         q_f, p_f, st_f, _ = assist_and_attitude(m2_f, fwd, t, b["acc_c"], b["mag_c"], gyr, acc_raw=b["acc_c"],
-                                                gap=b["gap"], reopen=spill.get(k, "reopen"), reported=False)
+                                                gap=b["gap"], reopen=spill.get(k, "reopen"))
         q_b, p_b, st_b = spill.get(k, "q_b"), spill.get(k, "p_b"), spill.get(k, "st_b")
         md = _depth(t, b["md"], md_known, prev_known[k], next_known[k])
         yield _offline_rows(t, b, q_f, p_f, st_f, q_b, p_b, st_b, pipe, s, reference, md)

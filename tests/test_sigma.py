@@ -368,3 +368,44 @@ def test_the_alignment_covariance_is_honest_about_the_field(pure, assisted, monk
     # attitude, far inside the covariance (which the fluxgates then shrink at once)
     assert 0.85 < np.std(zb) < 1.15, np.std(zb)
     assert np.std(zu) < 0.2, np.std(zu)
+
+
+@pytest.mark.parametrize("pure", [True, False], ids=["python", "core"])
+def test_the_alignment_counts_the_accelerometers_while_the_fluxgates_wait(pure, monkeypatch):
+    # While the fluxgates await their interference correction (mag_trusted false) the
+    # accelerometers still count towards the gravity average, and the field average takes only
+    # the corrected readings that follow: here 3 s untrusted, with a 5 µT error (6° of
+    # direction) in the readings, then 2 s trusted and exact.
+    from nearbit.conventions.rotations import dcm_from_angles, quat_conjugate, quat_from_dcm, quat_multiply
+    from nearbit.fusion.kf1 import AttitudeEKF, AttitudeFilterSettings
+
+    if pure:
+        monkeypatch.setenv("NEARBIT_PURE_PYTHON", "1")
+    else:
+        from nearbit.fusion import kf1 as kf1_mod
+
+        if not kf1_mod.HAVE_CORE:
+            pytest.skip("compiled KF1 core not built")
+        monkeypatch.delenv("NEARBIT_PURE_PYTHON", raising=False)
+    dip = np.radians(60.0)
+    m_n = 50.0 * np.array([np.cos(dip), 0.0, np.sin(dip)])
+    c = dcm_from_angles(np.radians([40.0]), np.radians([120.0]), np.radians([10.0]))[0]
+    rng = np.random.default_rng(3)
+    n = 600
+    t = np.arange(n) / 100.0
+    trusted = t >= 3.0
+    acc = np.tile(c.T @ np.array([0.0, 0.0, 9.80665]), (n, 1)) + rng.normal(0.0, 3.0, (n, 3))
+    mag = np.tile(c.T @ m_n, (n, 1)) + rng.normal(0.0, 0.05, (n, 3))
+    mag[~trusted] += np.array([5.0, 0.0, 0.0])
+    ekf = AttitudeEKF(m_n, 9.80665, AttitudeFilterSettings())
+    q, p, _, _ = ekf.batch(t, np.zeros((n, 3)), acc, mag, acc_raw=acc, mag_trusted=trusted)
+    k0 = int(np.argmax(np.isfinite(q[:, 0])))
+    assert abs(t[k0] - 5.0) < 0.02  # align_s of corrected readings after the wait
+    st = ekf.state()
+    # the gravity average holds every row up to the alignment, the field only the trusted ones
+    assert st["_n_ga"] == k0 + 1 and st["_n_align"] == k0 + 1 - int(np.sum(~trusted))
+    d = quat_multiply(quat_conjugate(np.asarray(quat_from_dcm(c), float)), q[k0])
+    err = np.degrees(2.0 * np.linalg.norm(d[1:]))
+    # 500 samples at 3 m/s²: 1σ 0.8° per axis, 1/cos(dip) more about the field (a 6° error
+    # of the untrusted field would show)
+    assert err < 3.0, err

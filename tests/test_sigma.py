@@ -409,3 +409,51 @@ def test_the_alignment_counts_the_accelerometers_while_the_fluxgates_wait(pure, 
     # 500 samples at 3 m/s²: 1σ 0.8° per axis, 1/cos(dip) more about the field (a 6° error
     # of the untrusted field would show)
     assert err < 3.0, err
+
+
+def test_inclination_sigma_counts_the_curvature_where_the_jacobian_is_flat():
+    # After an alignment the error is largest about the field; at an attitude whose azimuth is
+    # near magnetic south, that rotation leaves inclination unchanged to first order, and the
+    # Jacobian's σ says almost nothing while the error's second-order part does not vanish.
+    # The σ (J P Jᵀ + 2 tr(MPMP) + tr(MP)², the mean square about the estimate) matches the
+    # Monte Carlo RMS of the inclination error for errors drawn from P; M is the inclination's
+    # half Hessian in the body-frame error (held to central differences).
+    from nearbit.conventions.rotations import angles_from_quat, dcm_from_angles, quat_from_dcm, quat_from_rotvec
+    from nearbit.conventions.rotations import quat_multiply
+    from nearbit.fusion.kf1 import _angle_jacobian, angle_sigmas
+
+    dip = np.radians(55.8)
+    m_n = 50.0 * np.array([np.cos(dip), 0.0, np.sin(dip)])
+    rng = np.random.default_rng(11)
+    for azi in (182.0, 190.0, 120.0):
+        c = dcm_from_angles(np.radians([34.0]), np.radians([azi]), np.radians([40.0]))[0]
+        q = np.asarray(quat_from_dcm(c), float)
+        b = c.T @ m_n / 50.0
+        p = np.radians(5.0) ** 2 * np.outer(b, b) + np.radians(0.1) ** 2 * np.eye(3)
+        sig = angle_sigmas(q[None], p[None], m_n)[0, 0]
+        d = rng.multivariate_normal(np.zeros(3), p, 20000)
+        inc0 = angles_from_quat(q[None])[0][0]
+        err = angles_from_quat(quat_multiply(np.tile(q, (len(d), 1)), quat_from_rotvec(d)))[0] - inc0
+        rms = np.sqrt(np.mean(err**2))
+        assert 0.95 * rms < sig < 1.1 * rms, (azi, np.degrees(sig), np.degrees(rms))
+        jac = _angle_jacobian(c[None], m_n)[0, 0]
+        if abs(azi - 180.0) < 5.0:
+            assert np.sqrt(jac @ p @ jac) < 0.5 * rms  # the first order alone falls short
+    # the half Hessian against central differences
+    c = dcm_from_angles(np.radians([35.0]), np.radians([190.0]), np.radians([40.0]))[0]
+    q = np.asarray(quat_from_dcm(c), float)
+    g = c[2]
+    s = np.hypot(g[0], g[1])
+    m = g[2] / (2 * s) * np.eye(3)
+    m[2, :] -= g / (4 * s)
+    m[:, 2] -= g / (4 * s)
+    v = np.array([g[1], -g[0], 0.0])
+    m -= g[2] / (2 * s**3) * np.outer(v, v)
+
+    def f(x):
+        return angles_from_quat(quat_multiply(q[None], quat_from_rotvec(np.asarray(x)[None])))[0][0]
+
+    h, e = 1e-4, np.eye(3)
+    hess = np.array([[(f(h * e[i] + h * e[j]) - f(h * e[i] - h * e[j]) - f(-h * e[i] + h * e[j])
+                       + f(-h * e[i] - h * e[j])) / (4 * h * h) for j in range(3)] for i in range(3)])
+    np.testing.assert_allclose(hess / 2.0, m, atol=1e-6)

@@ -358,7 +358,7 @@ static void ut_sqrt(const nb_real s[9], nb_real l[9]) {
 /* kf1.angle_sigmas for one row (eps: unused, kept for the callers) */
 void nb_angle_sigmas(const nb_real q[4], const nb_real P[9], const nb_real m_n[3], nb_real eps,
                      nb_real tilt_floor_rad, nb_real sig[4]) {
-    nb_real pp[3][3], c[9], jac[4][3], var[4], rv[3];
+    nb_real pp[3][3], c[9], jac[4][3], var[4], rv[3], var_inc_jac;
     int i, j, k;
     (void)eps;
     if (!(nb_isfinite(q[0]) && nb_isfinite(q[1]) && nb_isfinite(q[2]) && nb_isfinite(q[3]))) {
@@ -401,6 +401,7 @@ void nb_angle_sigmas(const nb_real q[4], const nb_real P[9], const nb_real m_n[3
             for (k = 0; k < 3; ++k) acc += (jac[i][j] * pp[j][k]) * jac[i][k];
         var[i] = acc;
     }
+    var_inc_jac = var[0];
     /* the sigma points where the attitude is uncertain enough for curvature to count */
     if (pp[0][0] + pp[1][1] + pp[2][2] > NB_UT_MIN_TRACE_RAD2) {
         nb_real sym[9], l[9], base[4], dev[6][4], mean[4], sqrt3 = nb_sqrt(NB_R(3.0));
@@ -429,6 +430,38 @@ void nb_angle_sigmas(const nb_real q[4], const nb_real P[9], const nb_real m_n[3
                 s2 += e * e;
             }
             var[i] = np_maximum(var[i], s2 / NB_R(6.0));
+        }
+    }
+    {
+        /* kf1._inclination_second_order_var: J P J^T + 2 tr(M P M P) + tr(M P)^2, capped at
+         * tr P - g^T P g; M = (cos I/(2s)) I - (e2 g^T + g e2^T)/(4s) - (cos I/(2s^3)) v v^T,
+         * v = (g1, -g0, 0), g = row 2 of C; only where 6.75 tr(P)^2 >= 1e-3 s^2 J P J^T */
+        const nb_real g[3] = {c[6], c[7], c[8]};
+        const nb_real s2 = np_maximum(g[0] * g[0] + g[1] * g[1], NB_ANGLE_SIN_MIN * NB_ANGLE_SIN_MIN);
+        const nb_real t = (pp[0][0] + pp[1][1]) + pp[2][2];
+        if (NB_R(6.75) * (t * t) >= NB_R(1e-3) * (s2 * var_inc_jac)) {
+            const nb_real s = nb_sqrt(s2);
+            const nb_real a = g[2] / (NB_R(2.0) * s), b = g[2] / (NB_R(2.0) * ((s * s) * s));
+            const nb_real v[3] = {g[1], -g[0], NB_R(0.0)};
+            nb_real m[3][3], mp[3][3], tr, tr2, var2, cap, pg;
+            for (i = 0; i < 3; ++i)
+                for (j = 0; j < 3; ++j) m[i][j] = (i == j) ? a : NB_R(0.0);
+            for (j = 0; j < 3; ++j) m[2][j] = m[2][j] - g[j] / (NB_R(4.0) * s);
+            for (i = 0; i < 3; ++i) m[i][2] = m[i][2] - g[i] / (NB_R(4.0) * s);
+            for (i = 0; i < 3; ++i)
+                for (j = 0; j < 3; ++j) m[i][j] = m[i][j] - (b * v[i]) * v[j];
+            for (i = 0; i < 3; ++i)
+                for (j = 0; j < 3; ++j) mp[i][j] = (m[i][0] * pp[0][j] + m[i][1] * pp[1][j]) + m[i][2] * pp[2][j];
+            tr = (mp[0][0] + mp[1][1]) + mp[2][2];
+            tr2 = NB_R(0.0);
+            for (i = 0; i < 3; ++i)
+                for (j = 0; j < 3; ++j) tr2 += mp[i][j] * mp[j][i];
+            var2 = (var_inc_jac + NB_R(2.0) * tr2) + tr * tr;
+            pg = NB_R(0.0);
+            for (i = 0; i < 3; ++i)
+                for (j = 0; j < 3; ++j) pg += (g[i] * pp[i][j]) * g[j];
+            cap = t - pg;
+            var[0] = np_maximum(var[0], var2 < cap ? var2 : cap);
         }
     }
     {

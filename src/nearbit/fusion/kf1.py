@@ -1151,6 +1151,7 @@ def angle_sigmas(q, p_att, field_ned_ut, eps=1e-6, tilt_floor_rad=0.0):
     # the sigma points' spread but not the error, so it stays where it is the larger
     jac = _angle_jacobian(c, m_n)
     var = np.einsum("nii->ni", np.einsum("nij,njk,nlk->nil", jac, pp, jac))
+    var_inc_jac = var[:, 0].copy()
     # the sigma points where the attitude is uncertain enough for curvature to count (a σ of
     # 3° leaves a second-order part under 0.08°)
     big = np.einsum("nii->n", pp) > UT_MIN_TRACE_RAD2
@@ -1171,8 +1172,53 @@ def angle_sigmas(q, p_att, field_ned_ut, eps=1e-6, tilt_floor_rad=0.0):
                 dev[:, 2 * j + k] = d
         var_ut = np.mean((dev - dev.mean(axis=1)[:, None, :]) ** 2, axis=1)
         var[big] = np.maximum(var[big], var_ut)
+    var[:, 0] = np.maximum(var[:, 0], _inclination_second_order_var(c, pp, var_inc_jac))
     var[:, 0] = np.maximum(var[:, 0], _vertical_length_var(c, pp))
     out[ok] = np.sqrt(np.maximum(var, 0.0))
+    return out
+
+
+def _inclination_second_order_var(c, pp, var_jac):
+    """Inclination's mean square error about the estimate to second order in the attitude
+    error δθ ~ N(0, P): J P Jᵀ + 2 tr(M P M P) + tr(M P)², where ΔI = J δθ + δθᵀ M δθ. With
+    g = Cᵀ e_D (row 2 of C; cos I = g2, s = sin I) moving as g' = g − δθ × g + ½ δθ × (δθ × g)
+    and acos(g2 + u) = I − u/s − cos I u²/(2 s³):
+    M = (cos I/(2s)) I₃ − (e₂ gᵀ + g e₂ᵀ)/(4s) − (cos I/(2s³)) v vᵀ, v = (g1, −g0, 0).
+    At an attitude where the weak direction of the error (after an alignment, the rotation
+    about the field) leaves inclination unchanged to first order, J P Jᵀ says almost nothing
+    while a 2-3σ error there holds inclination a degree off (at 50 Hz, 1 g, inc 35°, azimuth
+    near magnetic south: errors of 4-10σ on 4 of 40 runs; the unscented transform, taken only
+    for a larger P, sees the curvature in its mean, not its spread). Capped at E|δθ × g|²
+    (tr P − gᵀ P g), which bounds the error of the angle g makes with the vertical; so near
+    vertical, where the series fails, the bound and _vertical_length_var take over (rad²).
+
+    Taken only where it can count: ‖M‖ ≤ 3/(2s), so the second-order part is at most
+    6.75 tr(P)²/s², and rows where that is below 1e-3 of J P Jᵀ (a converged filter: all but
+    the first seconds) keep J P Jᵀ (σ within 0.05 %; the firmware's per-sample cost)."""
+    g0, g1, g2 = c[:, 2, 0], c[:, 2, 1], c[:, 2, 2]
+    s2 = np.maximum(g0 * g0 + g1 * g1, _SIN_MIN * _SIN_MIN)
+    t = np.einsum("nii->n", pp)
+    out = np.array(var_jac, float)
+    use = 6.75 * (t * t) >= 1e-3 * (s2 * var_jac)
+    if not use.any():
+        return out
+    c, pp, var_jac, s2, t = c[use], pp[use], var_jac[use], s2[use], t[use]
+    g0, g1, g2 = c[:, 2, 0], c[:, 2, 1], c[:, 2, 2]
+    s = np.sqrt(s2)
+    n = len(g0)
+    m = np.zeros((n, 3, 3))
+    a = g2 / (2.0 * s)
+    m[:, 0, 0] = m[:, 1, 1] = m[:, 2, 2] = a
+    g = c[:, 2, :]
+    m[:, 2, :] -= g / (4.0 * s)[:, None]
+    m[:, :, 2] -= g / (4.0 * s)[:, None]
+    v = np.stack([g1, -g0, np.zeros(n)], axis=-1)
+    m -= (g2 / (2.0 * s**3))[:, None, None] * v[:, :, None] * v[:, None, :]
+    mp = m @ pp
+    tr = np.einsum("nii->n", mp)
+    var2 = var_jac + 2.0 * np.einsum("nij,nji->n", mp, mp) + tr * tr
+    cap = t - np.einsum("ni,nij,nj->n", g, pp, g)
+    out[use] = np.minimum(var2, cap)
     return out
 
 

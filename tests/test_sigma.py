@@ -317,6 +317,18 @@ def test_inclination_sigma_near_vertical_covers_the_length_of_a_2d_error(pure, m
         assert lo1 < np.mean(z <= 1.0) < hi1 and lo2 < np.mean(z <= 2.0) <= hi2, (inc_deg, np.mean(z <= 1), np.mean(z <= 2))
 
 
+def _kf1_path(pure, monkeypatch):
+    """The Python stages (pure) or the compiled KF1 (skipped where it is not built)."""
+    if pure:
+        monkeypatch.setenv("NEARBIT_PURE_PYTHON", "1")
+        return
+    from nearbit.fusion import kf1 as kf1_mod
+
+    if not kf1_mod.HAVE_CORE:
+        pytest.skip("compiled KF1 core not built")
+    monkeypatch.delenv("NEARBIT_PURE_PYTHON", raising=False)
+
+
 @pytest.mark.parametrize("pure", [True, False], ids=["python", "core"])
 @pytest.mark.parametrize("assisted", [False, True], ids=["raw", "averaged"])
 def test_the_alignment_covariance_is_honest_about_the_field(pure, assisted, monkeypatch):
@@ -330,14 +342,7 @@ def test_the_alignment_covariance_is_honest_about_the_field(pure, assisted, monk
     from nearbit.conventions.rotations import dcm_from_angles, quat_conjugate, quat_from_dcm, quat_multiply
     from nearbit.fusion.kf1 import AttitudeEKF, AttitudeFilterSettings
 
-    if pure:
-        monkeypatch.setenv("NEARBIT_PURE_PYTHON", "1")
-    else:
-        from nearbit.fusion import kf1 as kf1_mod
-
-        if not kf1_mod.HAVE_CORE:
-            pytest.skip("compiled KF1 core not built")
-        monkeypatch.delenv("NEARBIT_PURE_PYTHON", raising=False)
+    _kf1_path(pure, monkeypatch)
     dip = np.radians(60.0)
     m_n = 50.0 * np.array([np.cos(dip), 0.0, np.sin(dip)])
     c = dcm_from_angles(np.radians([50.0]), np.radians([70.0]), np.radians([30.0]))[0]
@@ -379,14 +384,7 @@ def test_the_alignment_counts_the_accelerometers_while_the_fluxgates_wait(pure, 
     from nearbit.conventions.rotations import dcm_from_angles, quat_conjugate, quat_from_dcm, quat_multiply
     from nearbit.fusion.kf1 import AttitudeEKF, AttitudeFilterSettings
 
-    if pure:
-        monkeypatch.setenv("NEARBIT_PURE_PYTHON", "1")
-    else:
-        from nearbit.fusion import kf1 as kf1_mod
-
-        if not kf1_mod.HAVE_CORE:
-            pytest.skip("compiled KF1 core not built")
-        monkeypatch.delenv("NEARBIT_PURE_PYTHON", raising=False)
+    _kf1_path(pure, monkeypatch)
     dip = np.radians(60.0)
     m_n = 50.0 * np.array([np.cos(dip), 0.0, np.sin(dip)])
     c = dcm_from_angles(np.radians([40.0]), np.radians([120.0]), np.radians([10.0]))[0]

@@ -457,14 +457,17 @@ static void rephase(nb_kf1_state *st, const nb_real mag[3]) {
 }
 
 /* ------------------------------------------------------------------ alignment */
-static void reset_alignment(nb_kf1_state *st) {
-    int i;
+/* _reset_field_average: the field's average starts again (the accelerometers' goes on) */
+static void reset_field_average(nb_kf1_state *st) {
     st->t_b0 = NB_TNAN;
     st->n_align = 0;
-    for (i = 0; i < 3; ++i) {
-        st->sum_b[i] = 0.0;
-        st->sum_ga[i] = 0.0;
-    }
+    st->sum_b[0] = st->sum_b[1] = st->sum_b[2] = 0.0;
+}
+
+static void reset_alignment(nb_kf1_state *st) {
+    int i;
+    reset_field_average(st);
+    for (i = 0; i < 3; ++i) st->sum_ga[i] = 0.0;
     st->n_ga = 0;
     st->sum_gga = 0.0;
     st->q_rel[0] = NB_R(1.0); st->q_rel[1] = NB_R(0.0); st->q_rel[2] = NB_R(0.0); st->q_rel[3] = NB_R(0.0);
@@ -1235,9 +1238,7 @@ int nb_kf1_update(nb_kf1_state *st, nb_time t, const nb_real gyr[3], const nb_re
                 st->t0 = t;
                 reset_alignment(st);
             }
-            st->t_b0 = NB_TNAN;
-            st->n_align = 0;
-            st->sum_b[0] = st->sum_b[1] = st->sum_b[2] = 0.0;
+            reset_field_average(st);
             accumulate_alignment(st, t, w, dt, acc, none, acc_raw);
             st->status = NB_KF1_WARM_UP;
             return 0;

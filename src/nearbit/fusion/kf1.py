@@ -122,8 +122,8 @@ class AttitudeFilterSettings(Settings):
         "gap")
     align_target_deg: float = setting(
         9.0, unit="°", meaning="the alignment goes on past align_s until the averaged accelerometer pins the "
-        "attitude to about this (1σ, σ_vib/(g·√N) from the raw reading's spread), at most align_max_s: under heavy vibration at a low rate a 2 s "
-        "average leaves the EKF tens of degrees off in its weak direction, which it then linearises about (9°: "
+        "attitude to about this (1σ, σ_vib/(g·√N) from the raw reading's spread), at most align_max_s: under "
+        "heavy vibration at a low rate a 2 s average leaves the EKF tens of degrees off in its weak direction, which it then linearises about (9°: "
         "the EKF takes over at 1σ of 9° as well as at 3°, and starts sooner: the sweep at 50-100 Hz, 0.3-3 g, "
         "within a few % either way)")
     align_max_s: float = setting(
@@ -258,7 +258,8 @@ class AttitudeEKF:
     #: writes besides the settings s, m_n and g); the rest is settings and work arrays
     STATE_FIELDS = ("q", "bias", "mag_bias_z", "dip_error", "P", "aligned", "status", "_q_rel", "_sum_b",
                     "_n_align", "_sum_ga", "_sum_gga", "_n_ga", "heading_known", "_t_heading_since",
-                    "_t0", "_t_first", "_t_b0", "_t_prev", "_dt", "_w_prev", "_vib", "n_gated", "_mag_avg", "_mag_avg_bz",
+                    "_t0", "_t_first", "_t_b0", "_t_prev", "_dt", "_w_prev", "_vib", "n_gated", "_mag_avg",
+                    "_mag_avg_bz",
                     "_t_mag_bad", "_t_qc_bad", "_t_inno_good", "_t_axial_since", "n_mag_rejected",
                     "n_reacquired")
 
@@ -407,12 +408,16 @@ class AttitudeEKF:
             self._sum_b += c @ mag
             self._n_align += 1
 
-    def _reset_alignment(self, t):
-        """Start the alignment window again at t."""
-        self._t0 = t
+    def _reset_field_average(self):
+        """Start the alignment's field average again (the accelerometers' goes on)."""
         self._t_b0 = np.nan
         self._n_align = 0
         self._sum_b[:] = 0.0
+
+    def _reset_alignment(self, t):
+        """Start the alignment window again at t."""
+        self._t0 = t
+        self._reset_field_average()
         self._n_ga = 0
         self._sum_ga[:] = 0.0
         self._sum_gga = 0.0
@@ -901,9 +906,7 @@ class AttitudeEKF:
                 # so that the gyro's drift over the window stays bounded)
                 if t - self._t0 > self.s.align_max_s:
                     self._reset_alignment(t)
-                self._t_b0 = np.nan
-                self._n_align = 0
-                self._sum_b[:] = 0.0
+                self._reset_field_average()
                 self._accumulate_alignment(t, w, dt, acc, _NAN3, acc_raw)
                 self.status = "warm_up"
                 return False
@@ -1193,8 +1196,8 @@ def _inclination_second_order_var(c, pp, var_jac):
     vertical, where the series fails, the bound and _vertical_length_var take over (rad²).
 
     Taken only where it can count: ‖M‖ ≤ 3/(2s), so the second-order part is at most
-    6.75 tr(P)²/s², and rows where that is below 1e-3 of J P Jᵀ (a converged filter: all but
-    the first seconds) keep J P Jᵀ (σ within 0.05 %; the firmware's per-sample cost)."""
+    6.75 tr(P)²/s², and rows where that is below 1e-3 of J P Jᵀ (a converged filter away from
+    vertical) keep J P Jᵀ (σ within 0.05 %; the firmware's per-sample cost)."""
     g0, g1, g2 = c[:, 2, 0], c[:, 2, 1], c[:, 2, 2]
     s2 = np.maximum(g0 * g0 + g1 * g1, _SIN_MIN * _SIN_MIN)
     t = np.einsum("nii->n", pp)

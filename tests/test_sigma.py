@@ -379,8 +379,8 @@ def test_the_alignment_covariance_is_honest_about_the_field(pure, assisted, monk
 def test_the_alignment_counts_the_accelerometers_while_the_fluxgates_wait(pure, monkeypatch):
     # While the fluxgates await their interference correction (mag_trusted false) the
     # accelerometers still count towards the gravity average, and the field average takes only
-    # the corrected readings that follow: here 3 s untrusted, with a 5 µT error (6° of
-    # direction) in the readings, then 2 s trusted and exact.
+    # the corrected readings that follow: here 3 s untrusted, with a 15 µT error (17° of
+    # direction) in the readings, then trusted and exact.
     from nearbit.conventions.rotations import dcm_from_angles, quat_conjugate, quat_from_dcm, quat_multiply
     from nearbit.fusion.kf1 import AttitudeEKF, AttitudeFilterSettings
 
@@ -394,19 +394,19 @@ def test_the_alignment_counts_the_accelerometers_while_the_fluxgates_wait(pure, 
     trusted = t >= 3.0
     acc = np.tile(c.T @ np.array([0.0, 0.0, 9.80665]), (n, 1)) + rng.normal(0.0, 3.0, (n, 3))
     mag = np.tile(c.T @ m_n, (n, 1)) + rng.normal(0.0, 0.05, (n, 3))
-    mag[~trusted] += np.array([5.0, 0.0, 0.0])
+    mag[~trusted] += np.array([15.0, 0.0, 0.0])
     ekf = AttitudeEKF(m_n, 9.80665, AttitudeFilterSettings())
     q, p, _, _ = ekf.batch(t, np.zeros((n, 3)), acc, mag, acc_raw=acc, mag_trusted=trusted)
     k0 = int(np.argmax(np.isfinite(q[:, 0])))
-    assert abs(t[k0] - 5.0) < 0.02  # align_s of corrected readings after the wait
+    assert abs(t[k0] - 3.02) < 0.005  # align_s has passed: three corrected readings suffice
     st = ekf.state()
     # the gravity average holds every row up to the alignment, the field only the trusted ones
     assert st["_n_ga"] == k0 + 1 and st["_n_align"] == k0 + 1 - int(np.sum(~trusted))
     d = quat_multiply(quat_conjugate(np.asarray(quat_from_dcm(c), float)), q[k0])
     err = np.degrees(2.0 * np.linalg.norm(d[1:]))
-    # 500 samples at 3 m/s²: 1σ 0.8° per axis, 1/cos(dip) more about the field (a 6° error
-    # of the untrusted field would show)
-    assert err < 3.0, err
+    # 303 samples at 3 m/s²: 1σ 1.0° per axis, 1/cos(dip) more about the field (the untrusted
+    # field's 17° would show)
+    assert err < 5.0, err
 
 
 def test_inclination_sigma_counts_the_curvature_where_the_jacobian_is_flat():

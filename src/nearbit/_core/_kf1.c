@@ -37,13 +37,13 @@ enum {
     A_S, A_M_N, A_G, A_Q, A_BIAS, A_MAG_BIAS_Z, A_P, A_ALIGNED, A_STATUS, A_N_GATED, A_Q_REL,
     A_SUM_B, A_N_ALIGN, A_T0, A_T_FIRST, A_T_PREV, A_W_PREV, A_VIB, A_DT, A_DIP_ERROR,
     A_N_MAG_REJECTED, A_N_REACQUIRED, A_MAG_AVG, A_MAG_AVG_BZ, A_T_AXIAL_SINCE, A_T_MAG_BAD, A_T_QC_BAD, A_T_INNO_GOOD,
-    A_SUM_GA, A_SUM_GGA, A_N_GA, A_HEADING_KNOWN, A_T_HEADING_SINCE, A_T_B0, A_COUNT
+    A_SUM_GA, A_SUM_GGA, A_N_GA, A_HEADING_KNOWN, A_T_HEADING_SINCE, A_COUNT
 };
 static const char *attr_names[A_COUNT] = {
     "s", "m_n", "g", "q", "bias", "mag_bias_z", "P", "aligned", "status", "n_gated", "_q_rel",
     "_sum_b", "_n_align", "_t0", "_t_first", "_t_prev", "_w_prev", "_vib", "_dt",
     "dip_error", "n_mag_rejected", "n_reacquired", "_mag_avg", "_mag_avg_bz", "_t_axial_since", "_t_mag_bad", "_t_qc_bad", "_t_inno_good",
-    "_sum_ga", "_sum_gga", "_n_ga", "heading_known", "_t_heading_since", "_t_b0"};
+    "_sum_ga", "_sum_gga", "_n_ga", "heading_known", "_t_heading_since"};
 static PyObject *attr[A_COUNT];
 
 #define NB_KF1_NAME(f) #f,
@@ -197,8 +197,7 @@ static int load_state(PyObject *ekf, nb_kf1_state *st) {
         get_double(ekf, attr[A_T_INNO_GOOD], &st->t_inno_good) < 0 ||
         get_array(ekf, A_SUM_GA, st->sum_ga, 3) < 0 || get_double(ekf, attr[A_SUM_GGA], &st->sum_gga) < 0 ||
         get_int64(ekf, A_N_GA, &st->n_ga) < 0 ||
-        get_double(ekf, attr[A_T_HEADING_SINCE], &st->t_heading_since) < 0 ||
-        get_double(ekf, attr[A_T_B0], &st->t_b0) < 0)
+        get_double(ekf, attr[A_T_HEADING_SINCE], &st->t_heading_since) < 0)
         return -1;
     v = PyObject_GetAttr(ekf, attr[A_HEADING_KNOWN]);
     if (v == NULL) return -1;
@@ -240,7 +239,7 @@ static int store_state(PyObject *ekf, const nb_kf1_state *st) {
         set_array(ekf, A_SUM_GA, st->sum_ga, 3, shape3) < 0 || set_double(ekf, A_SUM_GGA, st->sum_gga) < 0 ||
         set_int64(ekf, A_N_GA, st->n_ga) < 0 ||
         PyObject_SetAttr(ekf, attr[A_HEADING_KNOWN], st->heading_known ? Py_True : Py_False) < 0 ||
-        set_double(ekf, A_T_HEADING_SINCE, st->t_heading_since) < 0 || set_double(ekf, A_T_B0, st->t_b0) < 0)
+        set_double(ekf, A_T_HEADING_SINCE, st->t_heading_since) < 0)
         return -1;
     return 0;
 }

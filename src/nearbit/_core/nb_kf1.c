@@ -314,7 +314,6 @@ void nb_kf1_init(nb_kf1_state *st, const nb_kf1_settings *settings, const nb_rea
     st->n_ga = 0;
     st->t0 = NB_TNAN;
     st->t_first = NB_TNAN;
-    st->t_b0 = NB_TNAN;
     st->t_prev = NB_TNAN;
     st->dt = NB_R(1e-3);
 }
@@ -459,7 +458,6 @@ static void rephase(nb_kf1_state *st, const nb_real mag[3]) {
 /* ------------------------------------------------------------------ alignment */
 /* _reset_field_average: the field's average starts again (the accelerometers' goes on) */
 static void reset_field_average(nb_kf1_state *st) {
-    st->t_b0 = NB_TNAN;
     st->n_align = 0;
     st->sum_b[0] = st->sum_b[1] = st->sum_b[2] = 0.0;
 }
@@ -476,8 +474,8 @@ static void reset_alignment(nb_kf1_state *st) {
 /* _accumulate_alignment: de-rotate into the window's first frame and sum: the accelerometer
  * reading the vibration estimate learns from (acc_raw, or acc with noise_of_assisted_reading),
  * the finite fluxgate readings */
-static void accumulate_alignment(nb_kf1_state *st, nb_time t, const nb_real w[3], nb_real dt,
-                                 const nb_real acc[3], const nb_real mag[3], const nb_real acc_raw[3]) {
+static void accumulate_alignment(nb_kf1_state *st, const nb_real w[3], nb_real dt, const nb_real acc[3],
+                                 const nb_real mag[3], const nb_real acc_raw[3]) {
     nb_real c[3][3];
     const nb_real *a = (acc_raw == NULL || st->s.noise_of_assisted_reading != NB_R(0.0)) ? acc : acc_raw;
     int i, have_c = 0;
@@ -493,7 +491,6 @@ static void accumulate_alignment(nb_kf1_state *st, nb_time t, const nb_real w[3]
     }
     if (finite3(mag)) {
         if (!have_c) dcm(st->q_rel, c);
-        if (st->n_align == 0) st->t_b0 = t;
         for (i = 0; i < 3; ++i) st->sum_b[i] += (double)(c[i][0] * mag[0] + c[i][1] * mag[1] + c[i][2] * mag[2]);
         st->n_align += 1;
     }
@@ -1239,13 +1236,12 @@ int nb_kf1_update(nb_kf1_state *st, nb_time t, const nb_real gyr[3], const nb_re
                 reset_alignment(st);
             }
             reset_field_average(st);
-            accumulate_alignment(st, t, w, dt, acc, none, acc_raw);
+            accumulate_alignment(st, w, dt, acc, none, acc_raw);
             st->status = NB_KF1_WARM_UP;
             return 0;
         }
-        accumulate_alignment(st, t, w, dt, acc, mag, acc_raw);
-        /* the field averaged over align_s too (see Python) */
-        if (time_set(st->t_b0) && since(t, st->t_b0) >= st->s.align_s && st->n_align >= 3 && st->n_ga >= 3 &&
+        accumulate_alignment(st, w, dt, acc, mag, acc_raw);
+        if (since(t, st->t0) >= st->s.align_s && st->n_align >= 3 && st->n_ga >= 3 &&
             (since(t, st->t0) >= st->s.align_max_s || align_sigma(st) <= st->s.align_target_deg * NB_DEG)) {
             st->status = finish_alignment(st, t);
             return 1;

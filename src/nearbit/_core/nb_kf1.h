@@ -136,7 +136,6 @@ typedef struct {
     int64_t n_ga;             /* rows with a usable accelerometer */
     nb_time t0;                /* start of the alignment window (NaN: none yet) */
     nb_time t_first;           /* first sample's time */
-    nb_time t_b0;              /* the window's first fluxgate reading's time (NaN: none yet) */
     nb_time t_prev;            /* previous sample's time (NaN: none yet) */
     nb_real w_prev[3];         /* previous finite gyro reading (NaN: none yet) */
     nb_real vib[3];            /* vibration variance per axis, (m/s^2)^2 (NaN before alignment) */

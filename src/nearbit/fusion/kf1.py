@@ -258,7 +258,7 @@ class AttitudeEKF:
     #: writes besides the settings s, m_n and g); the rest is settings and work arrays
     STATE_FIELDS = ("q", "bias", "mag_bias_z", "dip_error", "P", "aligned", "status", "_q_rel", "_sum_b",
                     "_n_align", "_sum_ga", "_sum_gga", "_n_ga", "heading_known", "_t_heading_since",
-                    "_t0", "_t_first", "_t_b0", "_t_prev", "_dt", "_w_prev", "_vib", "n_gated", "_mag_avg",
+                    "_t0", "_t_first", "_t_prev", "_dt", "_w_prev", "_vib", "n_gated", "_mag_avg",
                     "_mag_avg_bz",
                     "_t_mag_bad", "_t_qc_bad", "_t_inno_good", "_t_axial_since", "n_mag_rejected",
                     "n_reacquired")
@@ -286,7 +286,6 @@ class AttitudeEKF:
         self._t_heading_since = np.nan
         self._t0 = np.nan
         self._t_first = np.nan  # time of the first sample (the alignment's wait counts from it)
-        self._t_b0 = np.nan  # time of the window's first fluxgate reading
         self._t_prev = np.nan
         self._dt = 1e-3  # the last step (set by every update before use; nb_kf1_init's value)
         self._w_prev = np.full(3, np.nan)
@@ -385,7 +384,7 @@ class AttitudeEKF:
         self.P[2, 2] = (self.s.rephase_deg * DEG) ** 2
 
     # ------------------------------------------------------------------ alignment
-    def _accumulate_alignment(self, t, w, dt, acc, mag, acc_raw=None):
+    def _accumulate_alignment(self, w, dt, acc, mag, acc_raw=None):
         """Sum the sample, de-rotated by the gyro into the window's first tool frame: the
         accelerometer reading the vibration estimate learns from (acc_raw when given, acc with
         noise_of_assisted_reading), whose mean is gravity and whose spread over √N is the
@@ -403,14 +402,11 @@ class AttitudeEKF:
         if np.isfinite(mag).all():
             if c is None:
                 c = _dcm(self._q_rel)
-            if self._n_align == 0:
-                self._t_b0 = t
             self._sum_b += c @ mag
             self._n_align += 1
 
     def _reset_field_average(self):
         """Start the alignment's field average again (the accelerometers' goes on)."""
-        self._t_b0 = np.nan
         self._n_align = 0
         self._sum_b[:] = 0.0
 
@@ -907,14 +903,12 @@ class AttitudeEKF:
                 if t - self._t0 > self.s.align_max_s:
                     self._reset_alignment(t)
                 self._reset_field_average()
-                self._accumulate_alignment(t, w, dt, acc, _NAN3, acc_raw)
+                self._accumulate_alignment(w, dt, acc, _NAN3, acc_raw)
                 self.status = "warm_up"
                 return False
-            self._accumulate_alignment(t, w, dt, acc, mag, acc_raw)
+            self._accumulate_alignment(w, dt, acc, mag, acc_raw)
             span = t - self._t0
-            # the field averaged over align_s too: over revolutions the residual of the
-            # interference correction's first fit, fixed in the tool frame, averages out
-            if t - self._t_b0 >= self.s.align_s and self._n_align >= 3 and self._n_ga >= 3 and (
+            if span >= self.s.align_s and self._n_align >= 3 and self._n_ga >= 3 and (
                     span >= self.s.align_max_s or self._align_sigma() <= self.s.align_target_deg * DEG):
                 self.status = self._finish_alignment(t)
                 return True

@@ -404,7 +404,7 @@ void nb_angle_sigmas(const nb_real q[4], const nb_real P[9], const nb_real m_n[3
     var_inc_jac = var[0];
     /* the sigma points where the attitude is uncertain enough for curvature to count */
     if (pp[0][0] + pp[1][1] + pp[2][2] > NB_UT_MIN_TRACE_RAD2) {
-        nb_real sym[9], l[9], base[4], dev[6][4], mean[4], sqrt3 = nb_sqrt(NB_R(3.0));
+        nb_real sym[9], l[9], base[4], dev[6][4], sqrt3 = nb_sqrt(NB_R(3.0));
         for (i = 0; i < 3; ++i)
             for (j = 0; j < 3; ++j) sym[3 * i + j] = NB_R(0.5) * (pp[i][j] + pp[j][i]);
         ut_sqrt(sym, l);
@@ -419,22 +419,15 @@ void nb_angle_sigmas(const nb_real q[4], const nb_real P[9], const nb_real m_n[3
             for (k = 1; k < 4; ++k) dq[k] = -dq[k];
             deviation(q, dq, m_n, base, dev[2 * j + 1]);
         }
+        /* the mean square about the estimate (see Python) */
         for (i = 0; i < 4; ++i) {
-            nb_real s = dev[0][i], s2, e;
-            for (k = 1; k < 6; ++k) s += dev[k][i];
-            mean[i] = s / NB_R(6.0);
-            e = dev[0][i] - mean[i];
-            s2 = e * e;
-            for (k = 1; k < 6; ++k) {
-                e = dev[k][i] - mean[i];
-                s2 += e * e;
-            }
+            nb_real s2 = dev[0][i] * dev[0][i];
+            for (k = 1; k < 6; ++k) s2 += dev[k][i] * dev[k][i];
             var[i] = np_maximum(var[i], s2 / NB_R(6.0));
         }
-    }
-    {
-        /* kf1._inclination_second_order_var: J P J^T + 2 tr(M P M P) + tr(M P)^2, capped at
-         * tr P - g^T P g; M = (cos I/(2s)) I - (e2 g^T + g e2^T)/(4s) - (cos I/(2s^3)) v v^T,
+    } else {
+        /* where the sigma points are not taken: kf1._inclination_second_order_var,
+         * J P J^T + 2 tr(M P M P) + tr(M P)^2, capped at tr P - g^T P g; M = (cos I/(2s)) I - (e2 g^T + g e2^T)/(4s) - (cos I/(2s^3)) v v^T,
          * v = (g1, -g0, 0), g = row 2 of C; only where 6.75 tr(P)^2 >= 1e-3 s^2 J P J^T */
         const nb_real g[3] = {c[6], c[7], c[8]};
         const nb_real s2 = np_maximum(g[0] * g[0] + g[1] * g[1], NB_ANGLE_SIN_MIN * NB_ANGLE_SIN_MIN);

@@ -1073,8 +1073,10 @@ def angle_sigmas(q, p_att, field_ned_ut, eps=1e-6, tilt_floor_rad=0.0):
     """1σ (rad) of inclination, azimuth, GTF and MTF from the attitude covariance, by the
     larger of the Jacobian's J P Jᵀ and, where the attitude is uncertain (trace P above
     UT_MIN_TRACE_RAD2; below it the two agree), the unscented transform of the body-frame
-    error δθ (six sigma points ±√3·L_j, L the lower Cholesky factor of P). Rows with NaN q give
-    NaN. eps: accepted and unused (the step of the finite differences the Jacobian was taken
+    error δθ (six sigma points ±√3·L_j, L the lower Cholesky factor of P; the mean square of
+    the angles' deviations from the estimate's), and below it, for inclination, the
+    second-order part in closed form (:func:`_inclination_second_order_var`). Rows with NaN q
+    give NaN. eps: accepted and unused (the step of the finite differences the Jacobian was taken
     by before).
 
     Deviation from the first version (the Jacobian J P Jᵀ): with the rotation about the field
@@ -1167,9 +1169,16 @@ def angle_sigmas(q, p_att, field_ned_ut, eps=1e-6, tilt_floor_rad=0.0):
                 d = ang(quat_multiply(qb, quat_from_rotvec(sign * cols[:, :, j]))) - bb
                 d[:, 1:] = np.mod(d[:, 1:] + np.pi, 2 * np.pi) - np.pi
                 dev[:, 2 * j + k] = d
-        var_ut = np.mean((dev - dev.mean(axis=1)[:, None, :]) ** 2, axis=1)
+        # the mean square about the estimate (the angle a row reports), not about the sigma
+        # points' mean: a curvature's mean shift is error too (for a quadratic along one
+        # direction exactly the Gaussian √3 c σ² that _inclination_second_order_var gives)
+        var_ut = np.mean(dev**2, axis=1)
         var[big] = np.maximum(var[big], var_ut)
-    var[:, 0] = np.maximum(var[:, 0], _inclination_second_order_var(c, pp, var_inc_jac))
+    # where the sigma points are not taken, the second-order part in closed form
+    small = ~big
+    if small.any():
+        var[small, 0] = np.maximum(var[small, 0],
+                                   _inclination_second_order_var(c[small], pp[small], var_inc_jac[small]))
     var[:, 0] = np.maximum(var[:, 0], _vertical_length_var(c, pp))
     out[ok] = np.sqrt(np.maximum(var, 0.0))
     return out

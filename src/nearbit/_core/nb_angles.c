@@ -427,8 +427,9 @@ void nb_angle_sigmas(const nb_real q[4], const nb_real P[9], const nb_real m_n[3
         }
     } else {
         /* where the sigma points are not taken: kf1._inclination_second_order_var,
-         * J P J^T + 2 tr(M P M P) + tr(M P)^2, capped at tr P - g^T P g; M = (cos I/(2s)) I - (e2 g^T + g e2^T)/(4s) - (cos I/(2s^3)) v v^T,
-         * v = (g1, -g0, 0), g = row 2 of C; only where 6.75 tr(P)^2 >= 1e-3 s^2 J P J^T */
+         * J P J^T + 2 tr(M P M P) + tr(M P)^2, capped at tr P - g^T P g;
+         * M = (cos I/(2s)) I - (e2 g^T + g e2^T)/(4s) - (cos I/(2s^3)) v v^T, v = (g1, -g0, 0),
+         * g = row 2 of C; only where 6.75 tr(P)^2 >= 1e-3 s^2 J P J^T */
         const nb_real g[3] = {c[6], c[7], c[8]};
         const nb_real s2 = np_maximum(g[0] * g[0] + g[1] * g[1], NB_ANGLE_SIN_MIN * NB_ANGLE_SIN_MIN);
         const nb_real t = (pp[0][0] + pp[1][1]) + pp[2][2];

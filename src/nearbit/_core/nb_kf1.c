@@ -522,12 +522,15 @@ static void field_direction(const nb_kf1_state *st, nb_real b[3]) {
     b[2] = (m[2] + q[0] * t[2] - (q[1] * t[1] - q[2] * t[0])) / F;
 }
 
-/* _align_sigma: 1 sigma (rad) the accumulated accelerometer average pins the attitude to */
-static nb_real align_sigma(const nb_kf1_state *st) {
-    double n = (double)st->n_ga;
+/* _align_spread: the accelerometer's spread about its de-rotated mean, (m/s^2)^2 */
+static nb_real align_spread(const nb_kf1_state *st) {
     double a = (double)st->s.accel_noise_ms2;
-    nb_real var_total = spread(st->sum_ga, st->sum_gga, n, 3.0 * a * a);
-    return nb_sqrt(var_total / NB_R(3.0) / (nb_real)n) / st->g;
+    return spread(st->sum_ga, st->sum_gga, (double)st->n_ga, 3.0 * a * a);
+}
+
+/* _align_sigma: 1 sigma (rad) the average pins the attitude to, from the spread var_total */
+static nb_real align_sigma(const nb_kf1_state *st, nb_real var_total) {
+    return nb_sqrt(var_total / NB_R(3.0) / (nb_real)st->n_ga) / st->g;
 }
 
 /* _open_heading_toolface: add s2 (rad^2) about the vertical and about the tool axis (its part
@@ -555,10 +558,9 @@ static void open_heading_toolface(nb_kf1_state *st, nb_real s2) {
 static void start(nb_kf1_state *st, nb_real c0[3][3]) {
     const nb_kf1_tuning *s = &st->s;
     nb_real q0[4], r[4], var_noise, s_att, a;
-    double ad = (double)s->accel_noise_ms2;
     int i, j;
-    var_noise = spread(st->sum_ga, st->sum_gga, (double)st->n_ga, 3.0 * (ad * ad));
-    s_att = py_min(py_max(align_sigma(st), NB_ALIGN_SIGMA_MIN_DEG * NB_DEG), NB_R(30.0) * NB_DEG);
+    var_noise = align_spread(st);
+    s_att = py_min(py_max(align_sigma(st, var_noise), NB_ALIGN_SIGMA_MIN_DEG * NB_DEG), NB_R(30.0) * NB_DEG);
     quat_from_dcm(c0, q0);
     qmul(q0, st->q_rel, r);
     qnorm(r, st->q);
@@ -1242,7 +1244,7 @@ int nb_kf1_update(nb_kf1_state *st, nb_time t, const nb_real gyr[3], const nb_re
         }
         accumulate_alignment(st, w, dt, acc, mag, acc_raw);
         if (since(t, st->t0) >= st->s.align_s && st->n_align >= 3 && st->n_ga >= 3 &&
-            (since(t, st->t0) >= st->s.align_max_s || align_sigma(st) <= st->s.align_target_deg * NB_DEG)) {
+            (since(t, st->t0) >= st->s.align_max_s || align_sigma(st, align_spread(st)) <= st->s.align_target_deg * NB_DEG)) {
             st->status = finish_alignment(st, t);
             return 1;
         }

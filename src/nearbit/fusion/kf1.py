@@ -419,13 +419,20 @@ class AttitudeEKF:
         self._sum_gga = 0.0
         self._q_rel[:] = (1.0, 0.0, 0.0, 0.0)
 
-    def _align_sigma(self):
-        """1σ (rad) the accumulated accelerometer average pins the attitude to: the raw
-        reading's spread about its mean over √N (white vibration: the mean of N samples)."""
+    def _align_spread(self):
+        """The accelerometer reading's spread about its de-rotated mean, (m/s²)² (at least
+        three times the noise floor's variance)."""
         n = self._n_ga
         g0 = self._sum_ga / n
-        var_total = max(self._sum_gga / n - float(g0 @ g0), 3 * self.s.accel_noise_ms2**2)
-        return np.sqrt(var_total / 3.0 / n) / self.g
+        return max(self._sum_gga / n - float(g0 @ g0), 3 * self.s.accel_noise_ms2**2)
+
+    def _align_sigma(self, var_total=None):
+        """1σ (rad) the accumulated accelerometer average pins the attitude to: the reading's
+        spread (var_total, else :meth:`_align_spread`) over √N (white vibration: the mean of N
+        samples)."""
+        if var_total is None:
+            var_total = self._align_spread()
+        return np.sqrt(var_total / 3.0 / self._n_ga) / self.g
 
     def _finish_alignment(self, t):
         """TRIAD on the averaged readings, field first (exact) when the averaged field passes
@@ -475,10 +482,8 @@ class AttitudeEKF:
         first hold at 50 Hz, 1-3 g, the end-of-hold inclination error was 1.3-1.4 times the
         bound (VQF, whose filter starts from the mean of its first samples: 1.0)."""
         s = self.s
-        n = self._n_ga
-        g0 = self._sum_ga / n
-        var_noise = max(self._sum_gga / n - float(g0 @ g0), 3 * s.accel_noise_ms2**2)
-        s_att = min(max(self._align_sigma(), _ALIGN_SIGMA_MIN_DEG * DEG), 30.0 * DEG)
+        var_noise = self._align_spread()
+        s_att = min(max(self._align_sigma(var_noise), _ALIGN_SIGMA_MIN_DEG * DEG), 30.0 * DEG)
         self.q = _qnorm(_qmul(np.asarray(quat_from_dcm(c0), float), self._q_rel))
         self._vib[:] = var_noise / 3.0
         self.P[:] = 0.0

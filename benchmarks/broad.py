@@ -59,6 +59,8 @@ import numpy as np
 sys.path.insert(0, os.path.dirname(os.path.abspath(__file__)))
 from _common import peak_rss_mb  # noqa: E402
 
+from nearbit.streams.calibration import fluxgate_delay  # noqa: E402
+
 REPO = Path(__file__).resolve().parent.parent
 DEFAULT_DATA = REPO.parent / "shared" / "data" / "broad"
 
@@ -354,6 +356,7 @@ def main(argv=None) -> int:
     rates = {m: [0, 0.0] for m in args.methods}
     extra = {m: {} for m in args.methods}
     trials_info = {}
+    delays = []
     first_trial = None
     for path in files:
         trial = load_trial(path)
@@ -364,12 +367,15 @@ def main(argv=None) -> int:
         ref = reference_from_rest(trial["acc"], trial["mag"], n_rest)
         rt = truth_round_trip(trial, c_sb)
         axis = "xyz"[int(np.argmax(c_sb[:, 2]))]
+        delay = fluxgate_delay(np.arange(n) / trial["fs"], trial["gyr"], trial["mag"])
+        delays.append(delay.delay_s)
         print(f"\n{name}: {n} rows ({n / trial['fs']:.0f} s), rest rows {n_rest}, tool z = IMU {axis}, "
-              f"F {ref.total_ut:.2f} uT, dip {ref.dip_deg:.2f} deg; truth round trip {rt:.1e}")
+              f"F {ref.total_ut:.2f} uT, dip {ref.dip_deg:.2f} deg; truth round trip {rt:.1e}; "
+              f"magnetometer delay behind the gyros {delay.delay_s * 1e3:.2f} ± {delay.sigma_s * 1e3:.2f} ms")
         if not rt < 1e-9:
             raise AssertionError(f"{name}: frame chain round trip {rt:.3g} > 1e-9")
         trials_info[name] = {"rows": n, "rest_rows": n_rest, "tool_z_imu_axis": axis, "c_sb": c_sb.tolist(),
-                             "reference": ref.as_dict(), "round_trip": rt}
+                             "reference": ref.as_dict(), "round_trip": rt, "mag_delay_s": delay.delay_s}
         if first_trial is None:
             first_trial = (trial, c_sb, ref)
         for m in args.methods:
@@ -431,6 +437,14 @@ def main(argv=None) -> int:
                 got = tuple(averages["all"][m][k] for k in METRICS)
                 print(f"{m}: mean {' / '.join(f'{x:.2f}' for x in got)} vs README (VQF 2.1.2) "
                       f"{' / '.join(f'{x:.2f}' for x in v)}")
+
+    if delays:
+        d = np.array(delays) * 1e3
+        used = (config or {}).get("nearbit", {}).get("kf1", {}).get("mag_delay_s")
+        print(f"magnetometer delay behind the gyros (nearbit.streams.calibration.fluxgate_delay: gyros and "
+              f"magnetometer alone, no truth): median {np.median(d):.2f} ms, range {d.min():.2f}-{d.max():.2f} ms "
+              f"over {len(d)} trials; the settings' kf1.mag_delay_s: "
+              + ("0 (not set)" if used is None else f"{1e3 * used:.2f} ms"))
 
     print(f"\n{'method':<18}{'median lag':>11}{'lags (samples, + = late)':>28}{'samples/s':>12}{'peak MiB':>10}")
     lag_median = {}

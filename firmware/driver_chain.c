@@ -82,6 +82,7 @@ static const fw_cfg_field settings[] = {
     C(kf1.mag_sharpens_inclination, D),
     C(kf1.noise_of_assisted_reading, D),
     C(kf1.gyro_step_weight, D),
+    C(kf1.mag_delay_s, D),
     /* [paper.kf2] */
     C(kf2.accel_sigma_ms2, OR),
     C(kf2.jerk_sigma, R),

@@ -196,7 +196,8 @@ def test_noise_of_assisted_reading_ignores_the_raw_reading(stream, pure, monkeyp
 
 @needs_core
 @pytest.mark.parametrize("change", [{"noise_of_assisted_reading": True}, {"gyro_step_weight": 1.0},
-                                    {"gyro_step_weight": 0.0}], ids=["assisted_noise", "step_1", "step_0"])
+                                    {"gyro_step_weight": 0.0}, {"mag_delay_s": 0.012}, {"mag_delay_s": -0.012}],
+                         ids=["assisted_noise", "step_1", "step_0", "mag_delay", "mag_delay_negative"])
 def test_c_equals_python_with_the_newer_settings(stream, change, monkeypatch):
     s = AttitudeFilterSettings(align_wait_s=1.5, **change)
     args, kw = _case(stream, "dirty")

@@ -42,6 +42,9 @@ def _old_rule(name, value):
     """The name-pattern rules pipeline.py had (its _range_problem, and the gain check M2 made):
     why a number is refused, or None."""
     values = value if isinstance(value, tuple) else (value,)
+    if name == "mag_delay_s":  # newer than the pattern rules: a delay of either sign, at most 0.5 s
+        x = float(value)
+        return None if np.isfinite(x) and -0.5 <= x <= 0.5 else "must be in [-0.5, 0.5]"
     if name == "offset_m":
         return None if all(np.isfinite(float(x)) for x in values) else "must be finite"
     for x in values:

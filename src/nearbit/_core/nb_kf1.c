@@ -349,6 +349,7 @@ void nb_kf1_set_settings(nb_kf1_state *st, const nb_kf1_settings *settings) {
     s->mag_sharpens_inclination = (nb_real)d->mag_sharpens_inclination;
     s->noise_of_assisted_reading = (nb_real)d->noise_of_assisted_reading;
     s->gyro_step_weight = (nb_real)d->gyro_step_weight;
+    s->mag_delay_s = (nb_real)d->mag_delay_s;
 }
 
 /* ------------------------------------------------------------------ propagation */
@@ -368,6 +369,30 @@ static int mean_rate(nb_kf1_state *st, const nb_real gyr[3], nb_real w[3]) {
     if (ok)
         for (i = 0; i < 3; ++i) st->w_prev[i] = gyr[i];
     return ok;
+}
+
+/* _on_time: the fluxgate reading turned forward by its delay (mag_delay_s) through the step's
+ * rate less the gyro bias, Exp(-w d) m (Rodrigues), into out; a non-finite reading as it is */
+static void on_time(const nb_kf1_state *st, const nb_real mag[3], const nb_real w[3], nb_real out[3]) {
+    nb_real vx, vy, vz, th, kx, ky, kz, c, sn, kd;
+    out[0] = mag[0];
+    out[1] = mag[1];
+    out[2] = mag[2];
+    if (!finite3(mag)) return;
+    vx = -(w[0] - st->bias[0]) * st->s.mag_delay_s;
+    vy = -(w[1] - st->bias[1]) * st->s.mag_delay_s;
+    vz = -(w[2] - st->bias[2]) * st->s.mag_delay_s;
+    th = nb_sqrt(vx * vx + vy * vy + vz * vz);
+    if (!(th > 0)) return;
+    kx = vx / th;
+    ky = vy / th;
+    kz = vz / th;
+    c = nb_cos(th);
+    sn = nb_sin(th);
+    kd = (kx * mag[0] + ky * mag[1] + kz * mag[2]) * (NB_R(1.0) - c);
+    out[0] = mag[0] * c + (ky * mag[2] - kz * mag[1]) * sn + kx * kd;
+    out[1] = mag[1] * c + (kz * mag[0] - kx * mag[2]) * sn + ky * kd;
+    out[2] = mag[2] * c + (kx * mag[1] - ky * mag[0]) * sn + kz * kd;
 }
 
 /* _propagate: exact rotation of q and of the attitude error.
@@ -1216,13 +1241,18 @@ void nb_kf1_reopen(nb_kf1_state *st) {
 }
 
 int nb_kf1_update(nb_kf1_state *st, nb_time t, const nb_real gyr[3], const nb_real acc[3],
-                  const nb_real mag[3], const nb_real acc_raw[3], int gap, int mag_trusted) {
+                  const nb_real mag_read[3], const nb_real acc_raw[3], int gap, int mag_trusted) {
     nb_real dt = time_set(st->t_prev) ? since(t, st->t_prev) : NB_R(0.0);
-    nb_real w[3];
+    nb_real w[3], mag_on_time[3];
+    const nb_real *mag = mag_read;
     int gyro_ok;
     st->t_prev = t;
     st->dt = (dt > 0) ? dt : NB_R(1e-3);
     gyro_ok = mean_rate(st, gyr, w);
+    if (st->s.mag_delay_s != 0) {
+        on_time(st, mag_read, w, mag_on_time);
+        mag = mag_on_time;
+    }
     if (!st->aligned) {
         if (!time_set(st->t0)) {
             st->t0 = t;

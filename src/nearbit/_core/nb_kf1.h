@@ -76,6 +76,7 @@ typedef struct {
     double mag_sharpens_inclination;      /* 0: the fluxgates never move inclination */
     double noise_of_assisted_reading;     /* 1: the accelerometer noise is learnt from the reading given */
     double gyro_step_weight;              /* a step turns by w (this sample) + (1 - w) (the previous) */
+    double mag_delay_s;                   /* the fluxgates lag the gyros by this (s): readings turned forward */
 } nb_kf1_settings;
 
 /* The settings' fields, in order, once for every binding that reads them by name:
@@ -86,11 +87,11 @@ typedef struct {
     X(axial_mag_bias_ut) X(rephase_deg) X(align_target_deg) X(align_max_s) X(mag_total_tol_ut) \
     X(mag_dip_tol_deg) X(mag_gate_sigma) X(mag_test_tc_s) X(mag_return_s) X(mag_reacquire_s) \
     X(axial_refit_s) X(axial_bias_min_obs) X(mag_dip_sigma_deg) X(mag_sharpens_inclination) \
-    X(noise_of_assisted_reading) X(gyro_step_weight)
+    X(noise_of_assisted_reading) X(gyro_step_weight) X(mag_delay_s)
 
 #define NB_KF1_SETTINGS_DEFAULT \
     {0.05, 0.2, 1e-4, 0.01, 0.3, 1.0, 2.0, 20.0, 4.0, 10.0, 0.0, 5.0, 9.0, 10.0, 0.3, 0.45, 4.0, 0.5, 1.0, 30.0, 5.0, \
-     0.34, 0.15, 1.0, 0.0, 0.5}
+     0.34, 0.15, 1.0, 0.0, 0.5, 0.0}
 
 /* The settings as the filter uses them: the same fields in nb_real (see nb_kf1_set_settings). */
 typedef struct {
@@ -98,7 +99,7 @@ typedef struct {
         vibration_tc_s, align_s, align_wait_s, gate_sigma, reopen_deg, axial_mag_bias_ut, rephase_deg,
         align_target_deg, align_max_s, mag_total_tol_ut, mag_dip_tol_deg, mag_gate_sigma, mag_test_tc_s,
         mag_return_s, mag_reacquire_s, axial_refit_s, axial_bias_min_obs, mag_dip_sigma_deg,
-        mag_sharpens_inclination, noise_of_assisted_reading, gyro_step_weight;
+        mag_sharpens_inclination, noise_of_assisted_reading, gyro_step_weight, mag_delay_s;
 } nb_kf1_tuning;
 
 /* The filter's whole state. Members mirror the Python attributes of the same names; treat

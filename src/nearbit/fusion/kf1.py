@@ -174,6 +174,14 @@ class AttitudeFilterSettings(Settings):
         "the mean rate over the interval ending at its time (a MEMS IMU's output after its digital filter: VQF "
         "integrates so). The offline method's backward pass uses 1 − w. accel_assist.gyro_step_weight must be "
         "the same")
+    mag_delay_s: float = setting(
+        0.0, unit="s", low=-0.5, high=0.5, meaning="how far the fluxgate readings lag the gyros (the group delay "
+        "of the fluxgates' electronics and filters, measured on the sensor package: "
+        "nearbit.streams.calibration.fluxgate_delay): each reading is turned forward through the gyro by this "
+        "long before it is used, m(t) = Exp(−ω δ) m_read, so that it is the field at its row's time. A rotating "
+        "tool turns the field past its fluxgates at ω, and a reading δ late puts the magnetic toolface ω·δ "
+        "behind (1.8° at 30 rpm for 10 ms) and fails the innovation test under fast rotation. 0: the readings "
+        "are on time (the simulator's, unless its mag.delay_s is set)")
 
 
 def _qmul(p, q):
@@ -341,6 +349,27 @@ class AttitudeEKF:
         if ok:
             self._w_prev = np.array(gyr, float)
         return w, ok
+
+    def _on_time(self, mag, w):
+        """The fluxgate reading turned forward by its delay δ (``mag_delay_s``) through the
+        step's rate less the gyro bias: the body sees a fixed field turn by −ω, so the field at
+        the row's time is Exp(−ω δ) applied to the reading, the field δ earlier (exact for a
+        constant rate; Rodrigues' formula). A tool-fixed offset in the reading is turned too:
+        by ω·δ of it, 0.07 µT of a 2 µT offset at 200 °/s and 10 ms."""
+        if not np.isfinite(mag).all():
+            return mag
+        vx = -(w[0] - self.bias[0]) * self.s.mag_delay_s
+        vy = -(w[1] - self.bias[1]) * self.s.mag_delay_s
+        vz = -(w[2] - self.bias[2]) * self.s.mag_delay_s
+        th = np.sqrt(vx * vx + vy * vy + vz * vz)
+        if not th > 0.0:
+            return mag
+        kx, ky, kz = vx / th, vy / th, vz / th
+        c, sn = np.cos(th), np.sin(th)
+        kd = (kx * mag[0] + ky * mag[1] + kz * mag[2]) * (1.0 - c)
+        return np.array([mag[0] * c + (ky * mag[2] - kz * mag[1]) * sn + kx * kd,
+                         mag[1] * c + (kz * mag[0] - kx * mag[2]) * sn + ky * kd,
+                         mag[2] * c + (kx * mag[1] - ky * mag[0]) * sn + kz * kd])
 
     def _propagate(self, w, dt, gyro_ok, gap):
         wb = w - self.bias
@@ -897,6 +926,8 @@ class AttitudeEKF:
         self._t_prev = t
         self._dt = dt if dt > 0 else 1e-3
         w, gyro_ok = self._mean_rate(np.asarray(gyr, float))
+        if self.s.mag_delay_s != 0.0:
+            mag = self._on_time(np.asarray(mag, float), w)
         if not self.aligned:
             if not np.isfinite(self._t0):
                 self._t0 = t

@@ -347,7 +347,9 @@ def _offline_passes(blocks, reference, s_given, pipe, spill):
     # follows the sample in reversed time: the backward pass weighs the two samples of a step
     # the other way round (1 − w; the trapezoid's 0.5 is its own mirror)
     w_step = s.kf1.gyro_step_weight
-    kf1_b = s.kf1.replace(gyro_step_weight=1.0 - w_step)
+    # a reading δ late in real time is δ early in reversed time (with the gyro negated, the
+    # same turn Exp(−ω δ) needs −δ)
+    kf1_b = s.kf1.replace(gyro_step_weight=1.0 - w_step, mag_delay_s=-s.kf1.mag_delay_s)
     assist_b = s_given.accel_assist.replace(gyro_step_weight=1.0 - w_step)
     if core is None:
         bwd = AttitudeEKF(pipe.m_n, reference.gravity, kf1_b)

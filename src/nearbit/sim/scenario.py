@@ -96,6 +96,7 @@ class MagErrors:
     noise_ut: float = 0.0
     hard_iron_ut: tuple = (0.0, 0.0, 0.0)  # offsets in the tool frame (rotate with the tool)
     axial_ut: float = 0.0  # drill-string magnetisation along z, added to hard_iron z
+    delay_s: float = 0.0  # the readings lag the true field by this (the electronics' group delay)
     soft_iron: tuple = ((1.0, 0.0, 0.0), (0.0, 1.0, 0.0), (0.0, 0.0, 1.0))
     range_ut: Optional[float] = None
     lsb_ut: Optional[float] = None
@@ -236,7 +237,7 @@ RANGES = {
     "noise_ms2": (0.0, math.inf, True), "noise_ut": (0.0, math.inf, True), "noise_dps": (0.0, math.inf, True),
     "range_g": (0.0, math.inf, False), "range_ut": (0.0, math.inf, False), "range_dps": (0.0, math.inf, False),
     "lsb_ms2": (0.0, math.inf, False), "lsb_ut": (0.0, math.inf, False), "lsb_dps": (0.0, math.inf, False),
-    "edge_m": (0.0, math.inf, True), "edge_s": (0.0, math.inf, True), "length_m": (0.0, math.inf, False),
+    "delay_s": (0.0, 1.0, True), "edge_m": (0.0, math.inf, True), "edge_s": (0.0, math.inf, True), "length_m": (0.0, math.inf, False),
 }
 
 

@@ -305,6 +305,11 @@ def simulate(sc: Scenario, duration_s: float | None = None) -> tuple[SensorStrea
         d_n = delta_b = None
         b_b = b_earth @ soft.T + hard
 
+    if sc.mag.delay_s > 0.0 and n > 1:
+        # the fluxgates read the field of delay_s earlier: each component interpolated at t − δ
+        # between the true samples (before the first sample, the first)
+        b_b = np.stack([np.interp(t - sc.mag.delay_s, t, b_b[:, i]) for i in range(3)], axis=1)
+
     w_b = omega_b.copy()
     if sc.gyro.earth_rate:
         lat = np.radians(sc.latitude_deg)

@@ -15,7 +15,9 @@ the connections); each at -O2 and at -Os.
    float64, the configuration block (every chain setting, the reference field, gravity, the
    accelerometer offset) in its header in the order of driver_chain.c's table;
 2. builds the bare-metal harness (firmware/) with ``arm-none-eabi-gcc -mcpu=cortex-m4
-   -mfpu=fpv4-sp-d16 -mfloat-abi=hard OPT -DNB_SINGLE`` with the harness's portable float libm
+   -mfpu=fpv4-sp-d16 -mfloat-abi=hard OPT -DNB_SINGLE -flto`` (TARGET_FLAGS, and at -Os the
+   SIZE_FLAGS; the image is linked with LTO, the same objects once more without it for each
+   file's part) with the harness's portable float libm
    (firmware/fw_math.c, the one checked bit for bit), with newlib's libm, and (chain) with
    -DFW_STAGES, nb_chain_step with its stage hooks reading SysTick (firmware/fw_stages.h); the same harness for
    the host with gcc -O2, in single precision (the same fw_math.c) and in double;
@@ -26,8 +28,8 @@ the connections); each at -O2 and at -Os.
    status bits, NaN positions); the per-stage image's rows equal them too; the host double rows
    equal the package's compiled chain (nearbit._core._chain.Chain, or for kf1 the package's KF1)
    on the same input to 1e-9 (degrees, or relative); the instruction calibration is sane;
-5. prints, per optimisation level: flash (text + rodata + data from the map file: each core,
-   the cores, the whole image), RAM (sizeof(nb_chain_state); the stack high-water mark of the
+5. prints, per optimisation level: flash (text + rodata + data from the map file: each core
+   and the cores from the link without LTO, the whole image from the LTO link), RAM (sizeof(nb_chain_state); the stack high-water mark of the
    step from painting the stack), instructions per sample (mean, 99th percentile, max; the max
    on the rows where M8 tests a window and where KF3 takes a station; per stage), and the
    float-vs-double difference of inc/azi/gtf (max, RMS; degrees) beside the method's median
@@ -65,6 +67,16 @@ ARM_FLAGS = ["-mcpu=cortex-m4", "-mthumb", "-mfpu=fpv4-sp-d16", "-mfloat-abi=har
 COMMON = ["-std=c99", "-Wall", "-Wextra", "-Werror", "-ffp-contract=off", "-ffunction-sections", "-fdata-sections"]
 # the core's float transcendental calls onto the harness's portable libm (firmware/fw_math.h)
 FW_LIBM = ["-include", str(FW / "fw_math.h"), "-DFW_MATH_RENAME"]
+# the target's image is linked with link-time optimisation (the whole program optimised at once:
+# inlining and constant propagation across the files, the code for settings == NULL and other
+# paths the driver never takes dropped); the objects are fat (-ffat-lto-objects: the ordinary
+# code too), so that the same objects linked without LTO give the per-file breakdown.
+# -fno-tree-loop-distribute-patterns: loops stay loops (not calls to newlib's memcpy, memset,
+# strlen: 0.7 KB of library for a few copies)
+TARGET_FLAGS = ["-flto", "-ffat-lto-objects", "-fno-tree-loop-distribute-patterns"]
+# more at -Os: passes that make the code larger for no fewer instructions here (measured: -0.7
+# KB, the instructions a sample the same or fewer)
+SIZE_FLAGS = {"-Os": ["-fno-expensive-optimizations", "-fno-thread-jumps", "-fno-schedule-insns2", "-fno-if-conversion"]}
 GOALS = {"flash_bytes": 32 * 1024, "ram_bytes": 4 * 1024, "insns_per_sample": 20000}
 BUDGET_1KHZ_48MHZ = 48000  # cycles per sample at 1 kHz on a 48 MHz part
 
@@ -224,7 +236,7 @@ def read_stats(path: Path) -> dict:
 def build_target(work: Path, drv: dict, libm: str, opt: str, stages: bool = False) -> Path:
     b = work / f"target{opt}_{libm}{'_stages' if stages else ''}"
     b.mkdir(exist_ok=True)
-    flags = [*ARM_FLAGS, opt]
+    flags = [*ARM_FLAGS, opt, *TARGET_FLAGS, *SIZE_FLAGS.get(opt, [])]
     inc = ["-I", FW, "-I", CORE]
     objs = []
     core_flags = FW_LIBM if libm == "fw" else []
@@ -234,15 +246,21 @@ def build_target(work: Path, drv: dict, libm: str, opt: str, stages: bool = Fals
         marks = ["-DFW_TARGET", "-include", str(FW / "fw_stages.h")] if stages and src == "nb_chain.c" else []
         run([ARM_CC, *flags, *COMMON, "-pedantic", *core_flags, *marks, *inc, "-c", CORE / src, "-o", o])
         objs.append(o)
-    harness = [drv["driver"], "main.c", "io_semihost.c", "startup_m4.c"] + (["fw_math.c"] if libm == "fw" else [])
+    harness = [drv["driver"], "main.c", "io_semihost.c", "startup_m4.c", "fw_rt.c"] + (["fw_math.c"] if libm == "fw"
+                                                                                        else [])
     for src in harness:
         o = b / (Path(src).stem + ".o")
         extra = ((["-DFW_STAGES"] if stages else []) + core_flags) if src == drv["driver"] else []
+        # the run-time ABI's functions are called by code generated after LTO has resolved its
+        # symbols: fw_rt.c is an ordinary object
+        extra += ["-fno-lto"] if src == "fw_rt.c" else []
         run([ARM_CC, *flags, *COMMON, "-DFW_TARGET", *extra, *inc, "-c", FW / src, "-o", o])
         objs.append(o)
     elf = b / "fw.elf"
-    run([ARM_CC, *flags, "-nostartfiles", "-T", FW / "mps2_an386.ld", "-Wl,--gc-sections",
-         f"-Wl,-Map={b / 'fw.map'}", "--specs=nano.specs", *objs, "-lm", "-o", elf])
+    link = [ARM_CC, *flags, "-nostartfiles", "-T", FW / "mps2_an386.ld", "-Wl,--gc-sections", "--specs=nano.specs"]
+    run([*link, f"-Wl,-Map={b / 'fw.map'}", *objs, "-lm", "-o", elf])
+    # the same objects without LTO: what each file contributes (not run)
+    run([*link, "-fno-lto", f"-Wl,-Map={b / 'fw_files.map'}", *objs, "-lm", "-o", b / "fw_files.elf"])
     return elf
 
 
@@ -339,12 +357,17 @@ def object_size(obj: Path) -> int:
 
 
 def flash_figures(elf: Path, drv: dict) -> dict:
+    """The image (LTO: the program is one ltrans object in its map; the libraries' members are
+    named) and, from the same objects linked without LTO, each file's part ("cores", "groups")."""
     sizes = map_sizes(elf.parent / "fw.map")
+    files = map_sizes(elf.parent / "fw_files.map")
     core_objs = [Path(c).stem + ".o" for c in drv["core"]]
-    groups = group_sizes(sizes, set(core_objs))
-    # the double-precision libm and soft-float the chain's init pulls in (newlib's sin, cos, ...)
-    return {"image": sum(sizes.values()), "groups": groups,
-            "cores": {o: sizes.get(o, 0) for o in core_objs},
+    groups = group_sizes(files, set(core_objs))
+    lib = group_sizes({k: v for k, v in sizes.items() if k.startswith("lib")}, set())
+    lib["program"] = sum(v for k, v in sizes.items() if not k.startswith("lib"))  # cores, harness, fw_math
+    del lib["core"], lib["harness"]
+    return {"image": sum(sizes.values()), "groups_lto": lib, "image_without_lto": sum(files.values()),
+            "groups": groups, "cores": {o: files.get(o, 0) for o in core_objs},
             "core_objects": sum(object_size(elf.parent / o) for o in core_objs),
             "libm_members": {k: v for k, v in sizes.items() if k.startswith("libm")},
             "elf_sections": elf_size(elf)}
@@ -556,7 +579,8 @@ def report_chain(f: dict) -> None:
     methods = list(f["cases"])
     kb = lambda b: f"{b:,.0f} ({b / 1024:.1f} KiB)"  # noqa: E731
     print(f"\nfirmware: the whole chain (nb_chain) on QEMU mps2-an386 (Cortex-M4F, {' '.join(ARM_FLAGS)}, "
-          f"-ffp-contract=off, fw_math libm)")
+          f"-ffp-contract=off, {' '.join(TARGET_FLAGS)}, fw_math libm"
+          + "".join(f"; at {o} also {' '.join(v)}" for o, v in SIZE_FLAGS.items() if o in opts) + ")")
     for m, c in f["cases"].items():
         print(f"  {m}: settings PaperSettings{'.nearbit()' if m == 'nearbit' else '()'} (use_kf3 {c['use_kf3']}), "
               f"scenario {c['scenario']} {c['duration_s']:g} s, {c['rows']} rows at {c['rate_hz']:g} Hz; "
@@ -564,14 +588,18 @@ def report_chain(f: dict) -> None:
     rows = [("", [o for o in opts])]
     fl = {o: f["opts"][o]["flash"] for o in opts}
     for obj in fl[opts[0]]["cores"]:
-        rows.append((f"flash: {obj}", [f"{fl[o]['cores'][obj]:,}" for o in opts]))
-    rows.append(("flash: the cores (kept in the image)", [kb(fl[o]["groups"]["core"]) for o in opts]))
-    rows.append(("flash: libm (fw_math + newlib's fmodf) / soft-float / libc",
+        rows.append((f"flash, per file (linked without LTO): {obj}", [f"{fl[o]['cores'][obj]:,}" for o in opts]))
+    rows.append(("  the cores", [kb(fl[o]["groups"]["core"]) for o in opts]))
+    rows.append(("  libm (fw_math) / soft-float / libc",
                  [f"{fl[o]['groups']['libm']:,} / {fl[o]['groups']['soft-float (libgcc)']:,} / "
                   f"{fl[o]['groups']['libc']:,}" for o in opts]))
-    rows.append(("flash: harness (startup, main, semihosting, driver)",
+    rows.append(("  harness (startup, main, semihosting, run-time, driver)",
                  [f"{fl[o]['groups']['harness']:,}" for o in opts]))
-    rows.append(("flash: whole image (goal <= 32 KiB)",
+    rows.append(("  the image without LTO", [kb(fl[o]["image_without_lto"]) for o in opts]))
+    rows.append(("flash, the image (LTO): program / soft-float / libc / libm",
+                 [f"{fl[o]['groups_lto']['program']:,} / {fl[o]['groups_lto']['soft-float (libgcc)']:,} / "
+                  f"{fl[o]['groups_lto']['libc']:,} / {fl[o]['groups_lto']['libm']:,}" for o in opts]))
+    rows.append(("flash: whole image, LTO (goal <= 32 KiB)",
                  [kb(fl[o]["image"]) + " " + _mark(f["opts"][o]["goals"]["flash_bytes"]) for o in opts]))
     r0 = f["opts"][opts[0]]["runs"][methods[0]]
     rows.append(("RAM: sizeof(nb_chain_state) single (double)",
@@ -686,15 +714,16 @@ def run_kf1(a, work: Path, checks) -> dict:
 def report_kf1(f: dict) -> None:
     kb = lambda b: f"{b:,} B ({b / 1024:.1f} KiB)"  # noqa: E731
     g = f["flash_groups"]
-    print(f"\nfirmware: kf1 on QEMU mps2-an386 (Cortex-M4F, {' '.join(ARM_FLAGS)} {f['opt']}), "
+    print(f"\nfirmware: kf1 on QEMU mps2-an386 (Cortex-M4F, {' '.join(ARM_FLAGS)} {f['opt']} {' '.join(TARGET_FLAGS)} "
+          f"{' '.join(SIZE_FLAGS.get(f['opt'], []))}), "
           f"{f['scenario']} {f['rows']} rows at {f['rate_hz']:g} Hz\n")
     rows = [
         ("flash: core object (text+rodata+data)", kb(f["flash_core_object"])),
-        ("flash: core kept in the image", kb(f["flash_core_in_image"])),
+        ("flash: core kept in the image (linked without LTO)", kb(f["flash_core_in_image"])),
         ("flash: libm (fw_math.c) / soft-float (libgcc) / libc", f"{g['libm']:,} / {g['soft-float (libgcc)']:,} / "
                                                                  f"{g['libc']:,} B"),
-        ("flash: harness (startup, main, semihosting, driver)", f"{g['harness']:,} B"),
-        ("flash: whole image", kb(f["flash_image"]) + f"  goal <= 32 KiB: {_mark(f['goals']['flash_bytes'])}"),
+        ("flash: harness (startup, main, semihosting, run-time, driver)", f"{g['harness']:,} B"),
+        ("flash: whole image, LTO", kb(f["flash_image"]) + f"  goal <= 32 KiB: {_mark(f['goals']['flash_bytes'])}"),
         ("RAM: state struct (single / double build)", f"{f['state_bytes_single']:,} / {f['state_bytes_double']:,} B"),
         ("RAM: stack of fw_step (high-water below main)", f"{f['stack_core']:,} B (file calls: {f['stack_io']:,} B; "
                                                           f"main's frame {f['stack_harness_main']:,} B)"),

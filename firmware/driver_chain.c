@@ -29,12 +29,12 @@
 /* ------------------------------------------------------------------ the configuration */
 enum { K_R, K_D, K_I, K_B, K_OR };
 
-typedef struct {
-    uint16_t off;
-    uint8_t kind;
-} fw_cfg_field;
+/* one 16-bit word per field: the member's offset times 8, plus its kind (2 bytes, not 4) */
+typedef uint16_t fw_cfg_field;
+#define FW_CFG_OFF(f) ((unsigned)(f) >> 3)
+#define FW_CFG_KIND(f) ((unsigned)(f) & 7u)
 
-#define C(member, kind) {(uint16_t)offsetof(nb_chain_settings, member), K_##kind}
+#define C(member, kind) (uint16_t)(offsetof(nb_chain_settings, member) * 8u + K_##kind)
 /* the order of the cfg block (the script parses the C(...) lines: keep one per entry) */
 static const fw_cfg_field settings[] = {
     /* [paper.magnetic] */
@@ -119,6 +119,8 @@ static const fw_cfg_field settings[] = {
 #undef C
 
 #define FW_NCFG ((int)(sizeof settings / sizeof settings[0]))
+/* the offsets fit the word's 13 bits */
+typedef char fw_cfg_fits[sizeof(nb_chain_settings) < 8192u ? 1 : -1];
 #define FW_NOUT_ROW 21
 
 #ifdef FW_STAGES
@@ -144,9 +146,9 @@ int fw_init(const double cfg[]) {
      * the defaults in the image */
     for (k = 0; k < sizeof s; ++k) z[k] = 0;
     for (i = 0; i < FW_NCFG; ++i) {
-        char *p = (char *)&s + settings[i].off;
+        char *p = (char *)&s + FW_CFG_OFF(settings[i]);
         const double x = cfg[i];
-        switch (settings[i].kind) {
+        switch (FW_CFG_KIND(settings[i])) {
         case K_R: *(nb_real *)p = (nb_real)x; break;
         case K_D: *(double *)p = x; break;
         case K_I:

@@ -209,3 +209,51 @@ float fw_powf(float x, float y) {
     if (x == 0.0f) return y > 0.0f ? 0.0f : 1.0f / 0.0f;
     return fw_expf(y * fw_logf(x));
 }
+
+/* x - n y with n = trunc(x / y), exactly (fmod has one right answer, so this is newlib's and
+ * glibc's bits): the significands' long division on integers, after musl's fmodf. */
+float fw_fmodf(float x, float y) {
+    fw_bits bx, by;
+    unsigned int ux, uy, sx, i;
+    int ex, ey;
+    bx.f = x;
+    by.f = y;
+    sx = bx.u & 0x80000000u;
+    ux = bx.u & 0x7FFFFFFFu;
+    uy = by.u & 0x7FFFFFFFu;
+    if (uy == 0u || uy > 0x7F800000u || ux >= 0x7F800000u) return (x * y) / (x * y); /* y 0 or NaN, x inf or NaN */
+    if (ux <= uy) return ux == uy ? 0.0f * x : x;                                   /* |x| <= |y| (y inf too) */
+    ex = (int)(ux >> 23);
+    ey = (int)(uy >> 23);
+    /* the significands with their leading one, subnormals normalised */
+    if (ex == 0) {
+        for (i = ux << 9; !(i >> 31); i <<= 1) --ex;
+        ux <<= 1 - ex;
+    } else {
+        ux = (ux & 0x007FFFFFu) | 0x00800000u;
+    }
+    if (ey == 0) {
+        for (i = uy << 9; !(i >> 31); i <<= 1) --ey;
+        uy <<= 1 - ey;
+    } else {
+        uy = (uy & 0x007FFFFFu) | 0x00800000u;
+    }
+    for (; ex > ey; --ex) {
+        if (ux >= uy) {
+            ux -= uy;
+            if (ux == 0u) return 0.0f * x;
+        }
+        ux <<= 1;
+    }
+    if (ux >= uy) {
+        ux -= uy;
+        if (ux == 0u) return 0.0f * x;
+    }
+    for (; !(ux >> 23); ux <<= 1) --ex;
+    if (ex > 0)
+        ux = (ux - 0x00800000u) | ((unsigned int)ex << 23);
+    else
+        ux >>= 1 - ex; /* subnormal: exact (the remainder is below |y|, no bits are lost) */
+    bx.u = ux | sx;
+    return bx.f;
+}

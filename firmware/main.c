@@ -38,46 +38,24 @@ static int fail(const char *why) {
 }
 
 /* ---------------------------------------------------------------- text of the statistics */
-static char text[1024];
+static char text[512];
 static unsigned text_n;
 
 static void put_str(const char *s) {
     while (*s && text_n < sizeof text - 1) text[text_n++] = *s++;
 }
 
-/* v / 10 by shifts and adds (Hacker's Delight divu10): no 64-bit division routine
- * (libgcc's __aeabi_uldivmod, 0.7 KB) in the image for the statistics' text */
-static uint64_t div10(uint64_t v, unsigned *rem) {
-    uint64_t q = (v >> 1) + (v >> 2), r;
-    q += q >> 4;
-    q += q >> 8;
-    q += q >> 16;
-    q += q >> 32;
-    q >>= 3;
-    r = v - q * 10u;
-    if (r > 9u) {
-        q += 1u;
-        r -= 10u;
-    }
-    *rem = (unsigned)r;
-    return q;
-}
-
-static void put_u64(uint64_t v) {
-    char d[24];
+/* "key value\n"; the values are 32-bit (the Cortex-M4's udiv: no 64-bit division routine) */
+static void put_kv(const char *key, uint32_t v) {
+    char d[12];
     int n = 0;
-    do {
-        unsigned r;
-        v = div10(v, &r);
-        d[n++] = (char)('0' + (int)r);
-    } while (v);
-    while (n && text_n < sizeof text - 1) text[text_n++] = d[--n];
-}
-
-static void put_kv(const char *key, uint64_t v) {
     put_str(key);
     put_str(" ");
-    put_u64(v);
+    do {
+        d[n++] = (char)('0' + (int)(v % 10u));
+        v /= 10u;
+    } while (v);
+    while (n && text_n < sizeof text - 1) text[text_n++] = d[--n];
     put_str("\n");
 }
 
@@ -127,7 +105,7 @@ int main(void) {
     uint32_t hdr[4], ohdr[4], n_rows, row_bytes, k, done;
     static double cfg[FW_MAX_CFG];
     int fin, fout, fsteps = -1, fstat;
-    uint64_t total = 0;
+    uint32_t total = 0; /* ticks of all rows (the statistics are 32-bit) */
     uint32_t worst = 0, worst_row = 0;
 #ifdef FW_TARGET
     uint32_t calib_ticks, stack_io, stack_loop, sp_main, t0, t1;
@@ -138,17 +116,17 @@ int main(void) {
     calib_ticks = ticks(t0, t1);
 #endif
     fin = io_open("in.bin", 0);
-    if (fin < 0) return fail("firmware: no in.bin");
+    if (fin < 0) return fail("fw: no in.bin");
     if (io_read(fin, magic, 8) != 8 || !same(magic, "NBFWIN1", 8) || io_read(fin, hdr, 16) != 16)
-        return fail("firmware: in.bin is not an NBFWIN1 file");
+        return fail("fw: in.bin: not NBFWIN1");
     /* hdr: real_size, n_cfg, n_in, n_rows */
-    if (hdr[0] != sizeof(nb_real)) return fail("firmware: in.bin's reals are not this build's nb_real");
-    if ((int)hdr[1] != fw_n_cfg || (int)hdr[2] != fw_n_in) return fail("firmware: in.bin is not this driver's");
+    if (hdr[0] != sizeof(nb_real)) return fail("fw: in.bin: not nb_real");
+    if ((int)hdr[1] != fw_n_cfg || (int)hdr[2] != fw_n_in) return fail("fw: in.bin: not this driver's");
     n_rows = hdr[3];
-    if (io_read(fin, cfg, 8u * hdr[1]) != 8u * hdr[1]) return fail("firmware: in.bin is short");
-    if (fw_init(cfg) != 0) return fail("firmware: the driver refused the configuration");
+    if (io_read(fin, cfg, 8u * hdr[1]) != 8u * hdr[1]) return fail("fw: in.bin: short");
+    if (fw_init(cfg) != 0) return fail("fw: cfg refused");
     fout = io_open("out.bin", 1);
-    if (fout < 0) return fail("firmware: cannot write out.bin");
+    if (fout < 0) return fail("fw: cannot write out.bin");
     ohdr[0] = sizeof(nb_real);
     ohdr[1] = (uint32_t)fw_n_out;
     ohdr[2] = n_rows;
@@ -158,7 +136,7 @@ int main(void) {
     row_bytes = 8u + (uint32_t)fw_n_in * (uint32_t)sizeof(nb_real);
 #ifdef FW_TARGET
     fsteps = io_open("steps.bin", 1);
-    if (fsteps < 0) return fail("firmware: cannot write steps.bin");
+    if (fsteps < 0) return fail("fw: cannot write steps.bin");
     sp_main = (uint32_t)((uintptr_t)&_estack - sp_now());
     /* the stack of the file calls alone, then of the whole loop */
     paint();
@@ -168,7 +146,7 @@ int main(void) {
 #endif
     for (done = 0; done < n_rows;) {
         uint32_t m = n_rows - done < CHUNK ? n_rows - done : CHUNK;
-        if (io_read(fin, inbuf, m * row_bytes) != m * row_bytes) return fail("firmware: in.bin is short");
+        if (io_read(fin, inbuf, m * row_bytes) != m * row_bytes) return fail("fw: in.bin: short");
         for (k = 0; k < m; ++k) {
             nb_time t;
             nb_real in[FW_MAX_IN], out[FW_MAX_OUT];
@@ -217,7 +195,7 @@ int main(void) {
     put_kv("stack_region", (uint32_t)((uintptr_t)&_estack - (uintptr_t)&_sstack));
 #endif
     fstat = io_open("stats.txt", 1);
-    if (fstat < 0) return fail("firmware: cannot write stats.txt");
+    if (fstat < 0) return fail("fw: cannot write stats.txt");
     io_write(fstat, text, text_n);
     io_close(fstat);
     (void)worst_row;

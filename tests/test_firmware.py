@@ -93,7 +93,7 @@ def test_firmware_on_qemu_equals_the_host_single_build(tmp_path):
 @pytest.mark.skipif(GCC is None, reason="no gcc on PATH")
 @pytest.mark.parametrize("single", [False, True], ids=["double", "single"])
 def test_chain_driver_compiles_strict(tmp_path, single):
-    for src in ("driver_chain.c", "main.c", "fw_math.c"):
+    for src in ("driver_chain.c", "main.c", "fw_math.c", "fw_rt.c"):
         r = subprocess.run([GCC, *STRICT, "-ffp-contract=off", *(["-DNB_SINGLE"] if single else []), "-O2", "-I",
                             str(FW), "-I", str(CORE), "-c", str(FW / src), "-o", str(tmp_path / "x.o")],
                            capture_output=True, text=True)
@@ -161,6 +161,38 @@ def test_fw_math_against_the_host_libm(tmp_path):
             assert rel(so.fw_powf(float(d), y), float(d) ** y) < 8 * eps, (d, y)
     assert so.fw_powf(0.0, 3.0) == 0.0 and so.fw_powf(2.0, 0.0) == 1.0 and np.isnan(so.fw_powf(-2.0, 0.5))
     assert f1["expf"](-200.0) == 0.0 and f1["expf"](100.0) == np.inf and np.isnan(f1["logf"](-1.0))
+    # fmodf is exact: the same bits as numpy's (the host libm's), signed zeros, subnormals, NaN cases
+    fmodf = so.fw_fmodf
+    fmodf.restype, fmodf.argtypes = ctypes.c_float, [ctypes.c_float, ctypes.c_float]
+    bits = rng.integers(0, 2**32, size=(3000, 2), dtype=np.uint64).astype(np.uint32).view(np.float32)
+    small = np.float32(rng.uniform(-1e4, 1e4, (1000, 2)))
+    special = np.float32([0.0, -0.0, 1e-45, -1e-45, 1.0, -1.0, 6.2831855, np.inf, -np.inf, np.nan, 3.4e38])
+    pairs = np.concatenate([bits, small, np.array([(a, b) for a in special for b in special], np.float32),
+                            np.column_stack([small[:, 0], np.full(1000, np.float32(2 * np.pi))])])
+    with np.errstate(invalid="ignore"):
+        want = np.fmod(pairs[:, 0], pairs[:, 1])
+    got = np.array([fmodf(float(x), float(y)) for x, y in pairs], np.float32)
+    nan = np.isnan(want)
+    assert np.array_equal(nan, np.isnan(got)) and got[~nan].tobytes() == want[~nan].tobytes()
+
+
+@pytest.mark.skipif(GCC is None, reason="no gcc on PATH")
+def test_fw_rt_int64_to_float_is_correctly_rounded(tmp_path):
+    """The target harness's __aeabi_l2f (firmware/fw_rt.c), built for the host: the host's own
+    int64 -> float conversion (round to nearest, ties to even) bit for bit."""
+    lib = tmp_path / "fw_rt.so"
+    r = subprocess.run([GCC, *STRICT, "-O2", "-shared", "-fPIC", str(FW / "fw_rt.c"), "-o", str(lib)],
+                       capture_output=True, text=True)
+    assert r.returncode == 0, r.stderr
+    l2f = ctypes.CDLL(str(lib)).__aeabi_l2f
+    l2f.restype, l2f.argtypes = ctypes.c_float, [ctypes.c_int64]
+    rng = np.random.default_rng(5)
+    v = rng.integers(-2**63, 2**63 - 1, 4000, dtype=np.int64, endpoint=True) >> rng.integers(0, 64, 4000)
+    ties = np.int64(1) << rng.integers(25, 62, 500)
+    v = np.concatenate([v, ties + (ties >> 24), ties + (ties >> 24) * 3, -(ties + (ties >> 24)),
+                        np.array([0, 1, -1, 2**31 - 1, -2**31, 2**31, 2**63 - 1, -2**63, 2**24 + 1], np.int64)])
+    got = np.array([l2f(int(x)) for x in v], np.float32)
+    assert got.tobytes() == v.astype(np.float32).tobytes()
 
 
 @pytest.mark.skipif(not TOOLS, reason="needs arm-none-eabi-gcc, qemu-system-arm and gcc on PATH")

@@ -6,7 +6,7 @@
  * (benchmarks/firmware.py --driver chain|kf1).
  *
  * Reals are nb_real (float in the firmware build, -DNB_SINGLE; double in the host reference
- * build), times nb_time (double). See firmware/README.md for the file formats.
+ * build), time stamps nb_stamp (double). See firmware/README.md for the file formats.
  */
 #ifndef FW_DRIVER_H
 #define FW_DRIVER_H
@@ -27,6 +27,6 @@ extern const unsigned fw_state_bytes; /* sizeof the stage's state (its whole RAM
 int fw_init(const double cfg[]);
 
 /* One row: time t (s), in[0 .. fw_n_in-1] -> out[0 .. fw_n_out-1]. */
-void fw_step(nb_time t, const nb_real in[], nb_real out[]);
+void fw_step(nb_stamp t, const nb_real in[], nb_real out[]);
 
 #endif /* FW_DRIVER_H */

@@ -180,7 +180,7 @@ static int32_t stations(const nb_chain_state *c) {
     return c->stations.ukf_depth.n_stations + c->stations.ukf_time.n_stations;
 }
 
-void fw_step(nb_time t, const nb_real in[], nb_real out[]) {
+void fw_step(nb_stamp t, const nb_real in[], nb_real out[]) {
     nb_chain_sample s;
     nb_chain_row r;
     const int32_t m8_before = m8_tests(&chain), kf3_before = stations(&chain);

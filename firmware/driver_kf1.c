@@ -27,10 +27,10 @@ int fw_init(const double cfg[]) {
     return 0;
 }
 
-void fw_step(nb_time t, const nb_real in[], nb_real out[]) {
+void fw_step(nb_stamp t, const nb_real in[], nb_real out[]) {
     int i, have;
     if (in[11] != NB_R(0.0)) nb_kf1_reopen(&kf1);
-    have = nb_kf1_update(&kf1, t, in, in + 3, in + 6, NULL, in[9] != NB_R(0.0), in[10] != NB_R(0.0));
+    have = nb_kf1_update(&kf1, nb_time_of(t), in, in + 3, in + 6, NULL, in[9] != NB_R(0.0), in[10] != NB_R(0.0));
     out[0] = (nb_real)nb_kf1_status(&kf1);
     out[1] = (nb_real)have;
     for (i = 0; i < 4; ++i) out[2 + i] = have ? kf1.q[i] : NB_NAN;

@@ -148,7 +148,7 @@ int main(void) {
         uint32_t m = n_rows - done < CHUNK ? n_rows - done : CHUNK;
         if (io_read(fin, inbuf, m * row_bytes) != m * row_bytes) return fail("fw: in.bin: short");
         for (k = 0; k < m; ++k) {
-            nb_time t;
+            nb_stamp t;
             nb_real in[FW_MAX_IN], out[FW_MAX_OUT];
             uint32_t dt = 0;
             copy(&t, inbuf + k * row_bytes, 8);

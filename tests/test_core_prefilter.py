@@ -614,7 +614,7 @@ DRIVER = r"""
 /* stdin: n, then rows t acc[3] mag[3] gyr[3] a_axial md rest; stdout: the state sizes, then per
  * row M3 out[3], M2 (gyro form) out[3], KF2 md rop. Built double and single (NB_SINGLE). */
 #define NMAX 2000
-static nb_time t[NMAX];
+static nb_stamp t[NMAX];
 static nb_real acc[3 * NMAX], mag[3 * NMAX], gyr[3 * NMAX], aax[NMAX], md[NMAX], o3[3 * NMAX], o2[3 * NMAX];
 static nb_real omd[NMAX], orop[NMAX];
 static unsigned char rest[NMAX];

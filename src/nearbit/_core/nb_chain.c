@@ -80,7 +80,7 @@ void nb_chain_init(nb_chain_state *st, const nb_chain_settings *settings) {
     st->gross_acc = (nb_real)(NB_CHAIN_GROSS_ACC_G * s->gravity);
     st->gross_mag = (nb_real)(NB_CHAIN_GROSS_MAG_FACTOR * s->total_ut);
     for (i = 0; i < 4; ++i) st->corr_prev[i] = NB_NAN;
-    st->t_prev = (nb_time)NAN;
+    st->t_prev = NB_TIME_NONE;
     st->have_corr_prev = 0;
     st->md_known_ever = 0;
     st->use_kf3 = s->use_kf3 != 0;
@@ -119,8 +119,9 @@ void nb_chain_step(nb_chain_state *st, const nb_chain_sample *in, nb_chain_row *
     nb_real acc[3], mag[3], gyr[3], mag_c[3], mag_k1[3], acc_c[3], acc_a[3];
     nb_real corr[4], q[4], p3[9], vib[3], a4[4], sig[4];
     nb_real inc1, azi1, gtf1, mtf1, inc3, azi3, gtf, mtf, azi, md_est, rop, md_out, wz, a_ax, vsum, v;
-    const nb_time t = in->t;
+    const nb_time t = nb_time_of(in->t);
     nb_time dt;
+    nb_real dtr;
     uint32_t flags = in->flags, status;
     int i, valid, dead, gap, trusted, reopen, have, k1, no_heading, vertical = 0, along = 0, lag, rest;
 
@@ -155,18 +156,19 @@ void nb_chain_step(nb_chain_state *st, const nb_chain_sample *in, nb_chain_row *
     gap = (flags & NB_FLAG_GAP) != 0;
     wz = gyr[2];
     /* every stage's batch: dt = t - t_prev, 0 on the first row */
-    dt = nb_isfinite(st->t_prev) ? t - st->t_prev : 0.0;
+    dt = nb_time_set(st->t_prev) ? nb_tsub(t, st->t_prev) : NB_TZERO;
+    dtr = nb_tsec(dt);
     NB_STAGE_MARK(0);
 
     /* M8, then no fluxgates for M2 and KF1 while a radial axis is dead */
-    nb_m8_update(&st->m8, t, mag, wz, (nb_real)dt, gap, mag_c);
+    nb_m8_update(&st->m8, t, mag, wz, dtr, gap, mag_c);
     valid = nb_m8_correction(&st->m8, corr);
     dead = nb_m8_dead(&st->m8) != 0;
     for (i = 0; i < 3; ++i) mag_k1[i] = dead ? NB_NAN : mag_c[i];
     NB_STAGE_MARK(1);
     /* M3 (the first row's dt is not used: the tracker starts there), M2 */
     if (st->m3_active)
-        nb_m3_step(&st->m3, acc, gyr, (nb_real)dt, acc_c);
+        nb_m3_step(&st->m3, acc, gyr, dtr, acc_c);
     else
         for (i = 0; i < 3; ++i) acc_c[i] = acc[i];
     NB_STAGE_MARK(2);
@@ -174,7 +176,7 @@ void nb_chain_step(nb_chain_state *st, const nb_chain_sample *in, nb_chain_row *
     {
         nb_real w_m2[3];
         nb_kf1_unbiased_rate(&st->kf1, gyr, w_m2);
-        nb_m2_step(&st->m2, acc_c, mag_k1, w_m2, (nb_real)dt, acc_a);
+        nb_m2_step(&st->m2, acc_c, mag_k1, w_m2, dtr, acc_a);
     }
     NB_STAGE_MARK(3);
 
@@ -269,7 +271,7 @@ void nb_chain_step(nb_chain_state *st, const nb_chain_sample *in, nb_chain_row *
     if (dead) status |= NB_CHAIN_ST_MAG_DEAD_AXIS;
 
     /* _Rows.columns_deg */
-    out->t = t;
+    out->t = in->t;
     out->inc = inc3 * NB_R2D;
     out->azi = azi * NB_R2D;
     out->gtf = gtf * NB_R2D;

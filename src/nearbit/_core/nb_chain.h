@@ -115,7 +115,7 @@ typedef struct {
 
 /* One sample as the reader gives it. */
 typedef struct {
-    nb_time t;      /* s */
+    nb_stamp t;     /* s */
     nb_real acc[3]; /* m/s^2 */
     nb_real mag[3]; /* uT */
     nb_real gyr[3]; /* rad/s */
@@ -125,7 +125,7 @@ typedef struct {
 
 /* One row of the result: PaperPipeline's columns (_Rows.columns_deg) and the status. */
 typedef struct {
-    nb_time t;          /* time_s */
+    nb_stamp t;         /* time_s */
     nb_real inc, azi, gtf, mtf; /* inc_deg, azi_deg, gtf_deg, mtf_deg (NaN: none) */
     nb_real md;         /* md_m (NaN until a depth has been known) */
     nb_real sig[4];     /* inc/azi/gtf/mtf_sigma_deg */

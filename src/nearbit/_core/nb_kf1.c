@@ -20,20 +20,29 @@
 #else
 #define nb_copysign copysign
 #endif
-#define NB_TNAN ((nb_time)NAN) /* a time that is not set */
+#define NB_TNAN NB_TIME_NONE /* a time that is not set */
 /* kf1._ALIGN_SIGMA_MIN_DEG: the alignment's attitude 1 sigma is at least this (deg) */
 #define NB_ALIGN_SIGMA_MIN_DEG NB_R(2.0)
 
-/* isfinite of a time, from its exponent bits (nb_time is double in both builds: no soft-float
- * comparisons on an FPU with single precision only) */
-static int time_set(nb_time t) {
-    union { nb_time d; uint64_t u; } b;
-    b.d = t;
-    return ((b.u >> 52) & 0x7ffu) != 0x7ffu;
-}
+/* a time is set (nb_real.h: not NaN in the double build, not NB_TIME_NONE in the single) */
+#define time_set(t) nb_time_set(t)
 
-/* the difference of two absolute times, formed in nb_time (double) and only then nb_real */
-static nb_real since(nb_time t, nb_time t0) { return (nb_real)(t - t0); }
+/* the difference of two absolute times, formed in nb_time (double, or int64 ticks: exact) and
+ * only then nb_real (NaN if t0 is not set) */
+static nb_real since(nb_time t, nb_time t0) { return nb_tdiff(t, t0); }
+
+/* a counter (int64) as nb_real: through int32 in the single build (a count of rows in one
+ * alignment window, far below 2^31), so that no int64 -> float conversion is linked */
+#ifdef NB_SINGLE
+#define NB_COUNT(n) ((nb_real)(int32_t)(n))
+#define NB_ASUM0 NB_R(0.0)
+/* the mean of an alignment sum: the pivot plus the mean deviation */
+#define ALIGN_MEAN(sum, piv, n) ((piv) + (sum) / NB_COUNT(n))
+#else
+#define NB_COUNT(n) ((nb_real)(n))
+#define NB_ASUM0 0.0
+#define ALIGN_MEAN(sum, piv, n) ((nb_real)((sum) / (double)(n)))
+#endif
 
 /* ------------------------------------------------------------------ scalar helpers */
 static nb_real py_max(nb_real a, nb_real b) { return (b > a) ? b : a; }
@@ -304,13 +313,13 @@ void nb_kf1_init(nb_kf1_state *st, const nb_kf1_settings *settings, const nb_rea
     st->n_gated = 0;
     st->q_rel[0] = NB_R(1.0); st->q_rel[1] = NB_R(0.0); st->q_rel[2] = NB_R(0.0); st->q_rel[3] = NB_R(0.0);
     for (i = 0; i < 3; ++i) {
-        st->sum_b[i] = 0.0;
-        st->sum_ga[i] = 0.0;
+        st->sum_b[i] = NB_ASUM0;
+        st->sum_ga[i] = NB_ASUM0;
         st->w_prev[i] = NAN;
         st->vib[i] = NAN;
     }
     st->n_align = 0;
-    st->sum_gga = 0.0;
+    st->sum_gga = NB_ASUM0;
     st->n_ga = 0;
     st->t0 = NB_TNAN;
     st->t_first = NB_TNAN;
@@ -484,15 +493,15 @@ static void rephase(nb_kf1_state *st, const nb_real mag[3]) {
 /* _reset_field_average: the field's average starts again (the accelerometers' goes on) */
 static void reset_field_average(nb_kf1_state *st) {
     st->n_align = 0;
-    st->sum_b[0] = st->sum_b[1] = st->sum_b[2] = 0.0;
+    st->sum_b[0] = st->sum_b[1] = st->sum_b[2] = NB_ASUM0;
 }
 
 static void reset_alignment(nb_kf1_state *st) {
     int i;
     reset_field_average(st);
-    for (i = 0; i < 3; ++i) st->sum_ga[i] = 0.0;
+    for (i = 0; i < 3; ++i) st->sum_ga[i] = NB_ASUM0;
     st->n_ga = 0;
-    st->sum_gga = 0.0;
+    st->sum_gga = NB_ASUM0;
     st->q_rel[0] = NB_R(1.0); st->q_rel[1] = NB_R(0.0); st->q_rel[2] = NB_R(0.0); st->q_rel[3] = NB_R(0.0);
 }
 
@@ -505,6 +514,35 @@ static void accumulate_alignment(nb_kf1_state *st, const nb_real w[3], nb_real d
     const nb_real *a = (acc_raw == NULL || st->s.noise_of_assisted_reading != NB_R(0.0)) ? acc : acc_raw;
     int i, have_c = 0;
     if (st->n_ga > 0 || st->n_align > 0) rotate_by(st->q_rel, w[0] * dt, w[1] * dt, w[2] * dt);
+#ifdef NB_SINGLE
+    /* the single build: float sums about the window's first de-rotated readings (the pivots):
+     * the spread is summed as squares of the small deviations, with no cancellation of ~g^2,
+     * and the sums of small values lose little to float rounding; no double arithmetic */
+    if (finite3(acc) && finite3(a)) {
+        nb_real y[3], d2 = NB_R(0.0);
+        dcm(st->q_rel, c);
+        have_c = 1;
+        for (i = 0; i < 3; ++i) y[i] = c[i][0] * a[0] + c[i][1] * a[1] + c[i][2] * a[2];
+        if (st->n_ga == 0)
+            for (i = 0; i < 3; ++i) st->piv_a[i] = y[i];
+        for (i = 0; i < 3; ++i) {
+            const nb_real d = y[i] - st->piv_a[i];
+            st->sum_ga[i] += d;
+            d2 += d * d;
+        }
+        st->sum_gga += d2;
+        st->n_ga += 1;
+    }
+    if (finite3(mag)) {
+        if (!have_c) dcm(st->q_rel, c);
+        for (i = 0; i < 3; ++i) {
+            const nb_real y = c[i][0] * mag[0] + c[i][1] * mag[1] + c[i][2] * mag[2];
+            if (st->n_align == 0) st->piv_b[i] = y;
+            st->sum_b[i] += y - st->piv_b[i];
+        }
+        st->n_align += 1;
+    }
+#else
     if (finite3(acc) && finite3(a)) {
         /* the sums in double: a float square of a float reading is exact in double */
         double aa = (double)a[0] * (double)a[0] + (double)a[1] * (double)a[1] + (double)a[2] * (double)a[2];
@@ -519,11 +557,22 @@ static void accumulate_alignment(nb_kf1_state *st, const nb_real w[3], nb_real d
         for (i = 0; i < 3; ++i) st->sum_b[i] += (double)(c[i][0] * mag[0] + c[i][1] * mag[1] + c[i][2] * mag[2]);
         st->n_align += 1;
     }
+#endif
 }
 
 /* the spread of |acc|^2 about the squared mean de-rotated acceleration, floored at 3 x the
  * noise floor fl: var_total of _align_sigma and _start, formed in double (the difference of
  * two ~g^2 whose spread is the vibration variance) and only then nb_real */
+#ifdef NB_SINGLE
+/* the single build: the sums are about the pivot, sum_gg of the squared deviations */
+static nb_real spread(const nb_asum sum_g[3], nb_asum sum_gg, nb_real n, nb_real fl) {
+    nb_real g0[3], v;
+    int i;
+    for (i = 0; i < 3; ++i) g0[i] = sum_g[i] / n;
+    v = sum_gg / n - (g0[0] * g0[0] + g0[1] * g0[1] + g0[2] * g0[2]);
+    return (fl > v) ? fl : v; /* py_max(v, fl) */
+}
+#else
 static nb_real spread(const double sum_g[3], double sum_gg, double n, double fl) {
     double g0[3], v;
     int i;
@@ -531,6 +580,7 @@ static nb_real spread(const double sum_g[3], double sum_gg, double n, double fl)
     v = sum_gg / n - (g0[0] * g0[0] + g0[1] * g0[1] + g0[2] * g0[2]);
     return (nb_real)((fl > v) ? fl : v); /* py_max(v, fl) */
 }
+#endif
 
 /* _field_direction: the reference field's direction in the tool frame, C^T m_n / |m_n|, as the
  * rotation q* m q (no DCM: t = -2 (q_v x m), b = m + q0 t - q_v x t; the Python's C^T m_n to
@@ -549,13 +599,18 @@ static void field_direction(const nb_kf1_state *st, nb_real b[3]) {
 
 /* _align_spread: the accelerometer's spread about its de-rotated mean, (m/s^2)^2 */
 static nb_real align_spread(const nb_kf1_state *st) {
+#ifdef NB_SINGLE
+    const nb_real a = st->s.accel_noise_ms2;
+    return spread(st->sum_ga, st->sum_gga, NB_COUNT(st->n_ga), NB_R(3.0) * a * a);
+#else
     double a = (double)st->s.accel_noise_ms2;
     return spread(st->sum_ga, st->sum_gga, (double)st->n_ga, 3.0 * a * a);
+#endif
 }
 
 /* _align_sigma: 1 sigma (rad) the average pins the attitude to, from the spread var_total */
 static nb_real align_sigma(const nb_kf1_state *st, nb_real var_total) {
-    return nb_sqrt(var_total / NB_R(3.0) / (nb_real)st->n_ga) / st->g;
+    return nb_sqrt(var_total / NB_R(3.0) / NB_COUNT(st->n_ga)) / st->g;
 }
 
 /* _open_heading_toolface: add s2 (rad^2) about the vertical and about the tool axis (its part
@@ -609,8 +664,8 @@ static int finish_alignment(nb_kf1_state *st, nb_time t) {
     nb_real a, F, bn, gnorm;
     int i, j, field_ok = 0;
     for (i = 0; i < 3; ++i) {
-        g0[i] = (nb_real)(st->sum_ga[i] / (double)st->n_ga);
-        b0[i] = (nb_real)(st->sum_b[i] / (double)st->n_align);
+        g0[i] = ALIGN_MEAN(st->sum_ga[i], st->piv_a[i], st->n_ga);
+        b0[i] = ALIGN_MEAN(st->sum_b[i], st->piv_b[i], st->n_align);
     }
     F = nb_sqrt(st->m_n[0] * st->m_n[0] + st->m_n[1] * st->m_n[1] + st->m_n[2] * st->m_n[2]);
     bn = nb_sqrt(b0[0] * b0[0] + b0[1] * b0[1] + b0[2] * b0[2]);
@@ -647,7 +702,7 @@ static int finish_alignment(nb_kf1_state *st, nb_time t) {
 static int finish_gravity_alignment(nb_kf1_state *st) {
     nb_real g0[3], gn[3], ref[3], c0[3][3], c[3][3], gb[3], gnorm;
     int i, j;
-    for (i = 0; i < 3; ++i) g0[i] = (nb_real)(st->sum_ga[i] / (double)st->n_ga);
+    for (i = 0; i < 3; ++i) g0[i] = ALIGN_MEAN(st->sum_ga[i], st->piv_a[i], st->n_ga);
     /* any body vector not along gravity fixes the (arbitrary) rotation about it */
     gnorm = nb_sqrt(g0[0] * g0[0] + g0[1] * g0[1] + g0[2] * g0[2]);
     ref[0] = NB_R(0.0); ref[1] = NB_R(0.0); ref[2] = NB_R(0.0);

@@ -10,15 +10,18 @@
  * cross-check tests (tests/test_core_kf1.py) hold the two together.
  *
  * Plain C99 in nb_real (nb_real.h: double by default, float with -DNB_SINGLE for an FPU with
- * single precision only, e.g. a Cortex-M4F); absolute times are nb_time (double in both
- * builds) and only their differences become nb_real. No heap, no static mutable data: every
+ * single precision only, e.g. a Cortex-M4F); absolute times are nb_time (nb_real.h: double
+ * in the double build, int64 ticks in the single) and only their differences become nb_real. No heap, no static mutable data: every
  * quantity lives in the caller's nb_kf1_state, so any number of filters can run side by side
  * and the state can be copied, saved and restored with memcpy. Only <math.h> is needed (sqrt,
  * sin, cos, atan2, asin, hypot, copysign, fabs; their float forms in the single build).
  * The double build follows the Python reference to rounding; the single build is the same
  * code in float, with these precision measures (each only under NB_SINGLE, so the double
- * build stays bit for bit the reference's): the alignment sums are double in both builds
- * (thousands of squares of ~g^2 whose spread is the vibration variance), 1 - cos(a) is
+ * build stays bit for bit the reference's): the alignment sums (nb_asum: double in the double
+ * build, as the reference's) are in float about the window's first de-rotated reading in the
+ * single build (thousands of ~g^2 whose spread is the vibration variance: about a pivot the
+ * spread is summed directly, with no cancellation of two ~g^2, and no double arithmetic,
+ * which is soft-float on a single-precision FPU), 1 - cos(a) is
  * 2 sin^2(a/2) in the exact rotation of the covariance, and the propagated covariance is
  * symmetrised (the Joseph update already is).
  *
@@ -49,6 +52,14 @@ extern "C" {
  * settings are a configuration record in double in both builds (the Python dataclass's values
  * exactly, the same bytes on host and firmware); nb_kf1_init converts them once into the
  * filter's nb_real copy (nb_kf1_tuning, below). */
+/* the alignment sums: double in the double build (the reference's), float in the single build
+ * (about a pivot, see above) */
+#ifdef NB_SINGLE
+typedef float nb_asum;
+#else
+typedef double nb_asum;
+#endif
+
 typedef struct {
     double gyro_noise_dps;                /* white noise sigma of one gyro sample */
     double gyro_bias_dps;                 /* 1 sigma of the initial gyro bias */
@@ -130,11 +141,15 @@ typedef struct {
     nb_time t_heading_since;   /* heading unknown: since when the field passes QC (NaN) */
     /* alignment accumulators */
     nb_real q_rel[4];          /* current tool frame -> first sample's frame */
-    double sum_b[3];          /* alignment sums (double in both builds): the finite fluxgate */
+    nb_asum sum_b[3];         /* alignment sums (nb_asum, see above): the finite fluxgate */
     int64_t n_align;          /* readings, de-rotated, and their count */
-    double sum_ga[3];         /* the accelerometer reading, de-rotated, and its squares */
-    double sum_gga;
+    nb_asum sum_ga[3];        /* the accelerometer reading, de-rotated, and its squares */
+    nb_asum sum_gga;
     int64_t n_ga;             /* rows with a usable accelerometer */
+#ifdef NB_SINGLE
+    nb_real piv_b[3];         /* the single build's sums are about these: the window's first */
+    nb_real piv_a[3];         /* de-rotated fluxgate and accelerometer readings */
+#endif
     nb_time t0;                /* start of the alignment window (NaN: none yet) */
     nb_time t_first;           /* first sample's time */
     nb_time t_prev;            /* previous sample's time (NaN: none yet) */

@@ -24,11 +24,11 @@ void nb_kf2_init(nb_kf2_state *st, const nb_kf2_settings *settings) {
     st->P[2][2] = NB_R(1e-8);
     st->have_depth = 0;
     st->anchor_md = NB_NAN;
-    st->drill_time = 0.0;
+    st->drill_time = NB_TZERO;
     st->last_md = NB_NAN;
-    st->since_known = 0.0;
+    st->since_known = NB_TZERO;
     for (i = 0; i < 5; ++i) st->fit[i] = NB_R(0.0);
-    st->t_last = (nb_time)NAN;
+    st->t_last = NB_TIME_NONE;
 }
 
 /* A = B C (3 x 3, sums in index order as a plain matrix product) */
@@ -68,7 +68,7 @@ static void depth_tracking(nb_kf2_state *st, nb_real md_known, nb_time dt, int a
     if (!st->have_depth) {
         st->have_depth = 1;
         st->anchor_md = st->last_md = md_known;
-        st->drill_time = st->since_known = 0.0;
+        st->drill_time = st->since_known = NB_TZERO;
         st->fit[0] = st->fit[1] = st->fit[2] = st->fit[3] = st->fit[4] = NB_R(0.0);
         st->x[0] = md_known;
         st->x[1] = NB_R(0.0);
@@ -77,13 +77,13 @@ static void depth_tracking(nb_kf2_state *st, nb_real md_known, nb_time dt, int a
     if (known) {
         /* least-squares slope of the known depths against drilling time since the anchor */
         nb_real *f = st->fit;
-        const nb_real tt = (nb_real)st->drill_time, dd = md_known - st->anchor_md;
+        const nb_real tt = nb_tsec(st->drill_time), dd = md_known - st->anchor_md;
         f[0] += NB_R(1.0);
         f[1] += tt;
         f[2] += dd;
         f[3] += tt * tt;
         f[4] += tt * dd;
-        if (st->drill_time >= (nb_time)st->s.rop_window_s) {
+        if (nb_tge(st->drill_time, st->s.rop_window_s)) {
             const nb_real n = f[0], st_ = f[1], sd = f[2], stt = f[3], std_ = f[4];
             const nb_real den = n * stt - st_ * st_;
             if (den > NB_R(0.0)) {
@@ -91,16 +91,16 @@ static void depth_tracking(nb_kf2_state *st, nb_real md_known, nb_time dt, int a
                 st->x[1] = py_min(py_max(rate, NB_R(0.0)), st->s.max_rop_m_per_h / NB_R(3600.0));
             }
             st->anchor_md = md_known;
-            st->drill_time = 0.0;
+            st->drill_time = NB_TZERO;
             f[0] = NB_R(1.0);
             f[1] = f[2] = f[3] = f[4] = NB_R(0.0);
         }
         st->last_md = md_known;
-        st->since_known = 0.0;
+        st->since_known = NB_TZERO;
     } else if (!at_rest) {
-        st->since_known += (0.0 > dt) ? 0.0 : dt;
+        st->since_known += nb_tmax0(dt);
     }
-    st->x[0] = known ? md_known : st->last_md + st->x[1] * (nb_real)st->since_known;
+    st->x[0] = known ? md_known : st->last_md + st->x[1] * nb_tsec(st->since_known);
     st->x[2] = NB_R(0.0);
     *md = st->x[0];
     *rop = at_rest ? NB_R(0.0) : st->x[1];
@@ -114,11 +114,11 @@ void nb_kf2_step(nb_kf2_state *st, nb_time dt_s, nb_real a_axial, nb_real accel_
     if (at_rest) {
         /* a survey stop: the filter is frozen (no propagation, no acceleration update), so
          * the rate learnt from the depth jump between two stops survives it */
-        dt_s = 0.0;
+        dt_s = NB_TZERO;
     }
     /* the clocks in nb_time (max(dt, 0) as Python's max: a NaN dt is kept) */
-    if (!at_rest) st->drill_time += (0.0 > dt_s) ? 0.0 : dt_s;
-    dt = (nb_real)dt_s;
+    if (!at_rest) st->drill_time += nb_tmax0(dt_s);
+    dt = nb_tsec(dt_s);
     if (nb_isfinite(md_known) || st->have_depth) {
         depth_tracking(st, md_known, dt_s, at_rest, md, rop);
         return;
@@ -179,18 +179,19 @@ void nb_kf2_step(nb_kf2_state *st, nb_time dt_s, nb_real a_axial, nb_real accel_
     *rop = at_rest ? NB_R(0.0) : st->x[1];
 }
 
-void nb_kf2_batch(nb_kf2_state *st, long n, const nb_time *time, const nb_real *a_axial, const nb_real *accel_var,
+void nb_kf2_batch(nb_kf2_state *st, long n, const nb_stamp *time, const nb_real *a_axial, const nb_real *accel_var,
                   nb_real accel_var_all, const nb_real *md_known, const unsigned char *at_rest, nb_real *md,
                   nb_real *rop) {
     long k;
     nb_time prev;
     if (n <= 0) return;
     /* a later chunk continues from the previous chunk's last time, so chunks equal one batch */
-    prev = nb_isfinite(st->t_last) ? st->t_last : time[0];
-    st->t_last = time[n - 1];
+    prev = nb_time_set(st->t_last) ? st->t_last : nb_time_of(time[0]);
+    st->t_last = nb_time_of(time[n - 1]);
     for (k = 0; k < n; ++k) {
-        const nb_time dt = time[k] - prev;
-        prev = time[k];
+        const nb_time tk = nb_time_of(time[k]);
+        const nb_time dt = nb_tsub(tk, prev);
+        prev = tk;
         nb_kf2_step(st, dt, a_axial[k], accel_var ? accel_var[k] : accel_var_all, md_known ? md_known[k] : NB_NAN,
                     at_rest ? at_rest[k] != 0 : 0, md + k, rop + k);
     }

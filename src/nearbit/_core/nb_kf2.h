@@ -84,7 +84,7 @@ void nb_kf2_step(nb_kf2_state *st, nb_time dt, nb_real a_axial, nb_real accel_va
 
 /* DepthFilter.batch over n rows. accel_var: per row, or NULL to use accel_var_all on every
  * row; md_known NULL: none; at_rest NULL: never (else nonzero bytes). Outputs md, rop (n). */
-void nb_kf2_batch(nb_kf2_state *st, long n, const nb_time *time, const nb_real *a_axial, const nb_real *accel_var,
+void nb_kf2_batch(nb_kf2_state *st, long n, const nb_stamp *time, const nb_real *a_axial, const nb_real *accel_var,
                   nb_real accel_var_all, const nb_real *md_known, const unsigned char *at_rest, nb_real *md,
                   nb_real *rop);
 

@@ -432,7 +432,7 @@ void nb_stations_init(nb_stations_state *st, const nb_kf3_settings *settings) {
     st->sum[0] = st->sum[1] = st->sum[2] = NB_R(0.0);
     st->sig_inc = st->sig_azi = NB_NAN;
     st->md_station = NB_NAN;
-    st->t_station = (nb_time)NAN;
+    st->t_station = NB_TIME_NONE;
     st->n = 0;
     st->active = NB_STATIONS_NONE;
     for (i = 0; i < 4; ++i) st->arc.x[i] = NB_NAN; /* no prepared arc */
@@ -485,7 +485,7 @@ static nb_kf3_state *advance(nb_stations_state *st, nb_time t, nb_real md, nb_re
     }
     ukf = st->active == NB_STATIONS_DEPTH ? &st->ukf_depth : &st->ukf_time;
     use_depth = st->active == NB_STATIONS_DEPTH;
-    dt = (nb_real)(t - st->t_station);
+    dt = nb_tdiff(t, st->t_station);
     dmd = (use_depth && have_md && nb_isfinite(st->md_station)) ? md - st->md_station : NB_R(0.0);
     due = dt >= ukf->s.station_spacing_s || (use_depth && dmd >= ukf->s.station_spacing_m);
     if (st->n && (due || ukf->n_stations == 0)) {

@@ -18,7 +18,7 @@ void nb_m2_init(nb_m2_state *st, const nb_m2_settings *settings) {
         st->b_prev[i] = NB_NAN;
         st->w_prev[i] = NB_NAN;
     }
-    st->t_last = (nb_time)NAN;
+    st->t_last = NB_TIME_NONE;
 }
 
 void nb_m2_reset(nb_m2_state *st) {
@@ -120,19 +120,21 @@ void nb_m2_step(nb_m2_state *st, const nb_real acc[3], const nb_real mag[3], con
 }
 
 int nb_m2_batch(nb_m2_state *st, long n, const nb_real *acc, const nb_real *mag, const nb_real *gyr,
-                const nb_time *time, nb_real *out) {
+                const nb_stamp *time, nb_real *out) {
     long i;
     nb_time t_prev;
     if ((st->s.form == NB_M2_GYRO && (gyr == 0 || time == 0)) || (gyr != 0 && time == 0)) return -1;
     t_prev = st->t_last;
     for (i = 0; i < n; ++i) {
         nb_real dt;
+        nb_time ti;
         if (gyr == 0) {
             nb_m2_step(st, acc + 3 * i, mag + 3 * i, 0, NB_R(0.0), out + 3 * i);
             continue;
         }
-        dt = nb_isfinite(t_prev) ? (nb_real)(time[i] - t_prev) : NB_R(0.0);
-        t_prev = time[i];
+        ti = nb_time_of(time[i]);
+        dt = nb_time_set(t_prev) ? nb_tdiff(ti, t_prev) : NB_R(0.0);
+        t_prev = ti;
         nb_m2_step(st, acc + 3 * i, mag + 3 * i, gyr + 3 * i, dt, out + 3 * i);
     }
     st->t_last = t_prev;

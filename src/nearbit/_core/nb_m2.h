@@ -87,7 +87,7 @@ void nb_m2_step(nb_m2_state *st, const nb_real acc[3], const nb_real mag[3], con
  * no gyro (then time is not used). Returns 0, or -1 without touching anything when the gyro
  * form lacks gyr or time, or when gyr is given without time. */
 int nb_m2_batch(nb_m2_state *st, long n, const nb_real *acc, const nb_real *mag, const nb_real *gyr,
-                const nb_time *time, nb_real *out);
+                const nb_stamp *time, nb_real *out);
 
 #ifdef __cplusplus
 }

@@ -9,7 +9,7 @@ void nb_m3_init(nb_m3_state *st, const nb_m3_settings *settings) {
     st->s = settings ? *settings : d;
     st->omega = NB_NAN;
     st->omega_dot = NB_R(0.0);
-    st->t_last = (nb_time)NAN;
+    st->t_last = NB_TIME_NONE;
 }
 
 int nb_m3_active(const nb_m3_state *st) {
@@ -45,7 +45,7 @@ void nb_m3_step(nb_m3_state *st, const nb_real acc[3], const nb_real gyr[3], nb_
     out[2] = acc[2];
 }
 
-void nb_m3_batch(nb_m3_state *st, long n, const nb_time *time, const nb_real *acc, const nb_real *gyr,
+void nb_m3_batch(nb_m3_state *st, long n, const nb_stamp *time, const nb_real *acc, const nb_real *gyr,
                  nb_real *out) {
     long k;
     nb_time prev;
@@ -53,14 +53,15 @@ void nb_m3_batch(nb_m3_state *st, long n, const nb_time *time, const nb_real *ac
         for (k = 0; k < 3 * n; ++k) out[k] = acc[k];
     if (!nb_m3_active(st) || n <= 0) return;
     /* a later chunk continues from the previous chunk's last time, so chunks equal one batch */
-    if (nb_isfinite(st->t_last))
+    if (nb_time_set(st->t_last))
         prev = st->t_last;
     else
-        prev = time[0] - (n > 1 ? time[1] - time[0] : 1.0);
-    st->t_last = time[n - 1];
+        prev = nb_time_of(time[0] - (n > 1 ? time[1] - time[0] : 1.0));
+    st->t_last = nb_time_of(time[n - 1]);
     for (k = 0; k < n; ++k) {
-        const nb_real dt = (nb_real)(time[k] - prev);
-        prev = time[k];
+        const nb_time tk = nb_time_of(time[k]);
+        const nb_real dt = nb_tdiff(tk, prev);
+        prev = tk;
         nb_m3_step(st, acc + 3 * k, gyr + 3 * k, dt, out + 3 * k);
     }
 }

@@ -65,7 +65,7 @@ int nb_m3_active(const nb_m3_state *st);
 void nb_m3_step(nb_m3_state *st, const nb_real acc[3], const nb_real gyr[3], nb_real dt, nb_real out[3]);
 
 /* RotationCompensator.batch over n rows (acc, gyr, out: n x 3 row-major; out may be acc). */
-void nb_m3_batch(nb_m3_state *st, long n, const nb_time *time, const nb_real *acc, const nb_real *gyr,
+void nb_m3_batch(nb_m3_state *st, long n, const nb_stamp *time, const nb_real *acc, const nb_real *gyr,
                  nb_real *out);
 
 #ifdef __cplusplus

@@ -19,8 +19,8 @@ void nb_m8_init(nb_m8_state *st, const nb_m8_settings *settings, nb_real total_f
     st->corr[1] = NB_R(0.0);
     st->corr[2] = NB_R(1.0);
     st->corr[3] = NB_R(1.0);
-    st->corr_time = (nb_time)NAN;
-    st->t_last = (nb_time)NAN;
+    st->corr_time = NB_TIME_NONE;
+    st->t_last = NB_TIME_NONE;
     st->count = 0;
     st->n_avg = 0;
     st->valid = 0;

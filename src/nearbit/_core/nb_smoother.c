@@ -20,19 +20,20 @@ void nb_smoother_pass_init(nb_smoother_pass *st, const nb_m2_settings *m2, const
     nb_kf1_init(&st->kf1, kf1, field_ned_ut, gravity);
 }
 
-int nb_smoother_pass_step(nb_smoother_pass *st, nb_time t, const nb_real acc_c[3], const nb_real mag_c[3],
+int nb_smoother_pass_step(nb_smoother_pass *st, nb_stamp t, const nb_real acc_c[3], const nb_real mag_c[3],
                           const nb_real gyr[3], int gap, int reopen, nb_real q[4], nb_real P[9]) {
     nb_real acc_a[3], w_m2[3];
     int i, j, have;
     /* assist_and_attitude: dt = t - t_prev (0 while there is none), t_prev carried; M2 by the
      * rate less KF1's gyro bias so far */
-    const nb_real dt = nb_isfinite(st->m2.t_last) ? (nb_real)(t - st->m2.t_last) : NB_R(0.0);
-    st->m2.t_last = t;
+    const nb_time tt = nb_time_of(t);
+    const nb_real dt = nb_time_set(st->m2.t_last) ? nb_tdiff(tt, st->m2.t_last) : NB_R(0.0);
+    st->m2.t_last = tt;
     nb_kf1_unbiased_rate(&st->kf1, gyr, w_m2);
     nb_m2_step(&st->m2, acc_c, mag_c, w_m2, dt, acc_a);
     /* AttitudeEKF.batch: reopen before the row's update; mag_trusted not given (trusted) */
     if (reopen) nb_kf1_reopen(&st->kf1);
-    have = nb_kf1_update(&st->kf1, t, gyr, acc_a, mag_c, acc_c, gap, 1);
+    have = nb_kf1_update(&st->kf1, tt, gyr, acc_a, mag_c, acc_c, gap, 1);
     if (have) {
         /* the filter's attitude covariance: the passes fuse by it */
         nb_kf1_get_q(&st->kf1, q);

@@ -26,7 +26,7 @@
  *
  * Units: angles rad inside, the row's outputs in degrees (np.degrees: x * (180 / pi));
  * covariances rad^2 (body-frame attitude error, q_true = q (x) Exp(dtheta)); field uT,
- * gravity and accelerometers m/s^2, gyro rad/s, time s (nb_time, double in both builds).
+ * gravity and accelerometers m/s^2, gyro rad/s, time s (nb_stamp, double in both builds).
  *
  * No heap, no static mutable data; every state is the caller's (copy it with memcpy). Only
  * <math.h>; computes in nb_real (double, or float with -DNB_SINGLE, see nb_real.h).
@@ -81,7 +81,7 @@ void nb_smoother_pass_init(nb_smoother_pass *st, const nb_m2_settings *m2, const
  * offline passes give KF1 no mag_trusted). Returns 1 when an estimate exists; q (4) and
  * P (3x3 row-major, the attitude block of KF1's covariance) are then set, else NaN. The
  * row's KF1 status: nb_kf1_status(&st->kf1). */
-int nb_smoother_pass_step(nb_smoother_pass *st, nb_time t, const nb_real acc_c[3], const nb_real mag_c[3],
+int nb_smoother_pass_step(nb_smoother_pass *st, nb_stamp t, const nb_real acc_c[3], const nb_real mag_c[3],
                           const nb_real gyr[3], int gap, int reopen, nb_real q[4], nb_real P[9]);
 
 /* ------------------------------------------------------------------ the fused row */

@@ -138,6 +138,33 @@ const unsigned fw_state_bytes = (unsigned)sizeof(nb_chain_state);
 
 static nb_chain_state chain; /* the harness's one instance (a firmware has it statically) */
 
+/* The configuration values are doubles; on the target every test and conversion of them is
+ * made on their bits or after NB_RD (nb_real.h), so that no double arithmetic (soft-float on a
+ * single-precision FPU) is linked. */
+static uint64_t bits_of(double x) {
+    union { double d; uint64_t u; } b;
+    b.d = x;
+    return b.u;
+}
+
+/* x == x */
+static int not_nan(double x) { return (bits_of(x) << 1) <= (UINT64_C(0x7ff) << 53); }
+
+/* (int32_t)x (toward zero) if |x| <= 2147483647, else 0 */
+static int to_int32(double x, int32_t *out) {
+    const uint64_t u = bits_of(x);
+    const int e = (int)((u >> 52) & 0x7ffu) - 1023;
+    uint32_t v;
+    if (e < 0) { /* |x| < 1, also zero and subnormal (NaN and infinities have e = 1024) */
+        *out = 0;
+        return 1;
+    }
+    if (e > 30) return 0; /* |x| >= 2^31 */
+    v = (uint32_t)(((u & ((UINT64_C(1) << 52) - 1u)) | (UINT64_C(1) << 52)) >> (52 - e));
+    *out = (u >> 63) ? -(int32_t)v : (int32_t)v;
+    return 1;
+}
+
 int fw_init(const double cfg[]) {
     nb_chain_settings s;
     char *z = (char *)&s;
@@ -150,20 +177,20 @@ int fw_init(const double cfg[]) {
         char *p = (char *)&s + FW_CFG_OFF(settings[i]);
         const double x = cfg[i];
         switch (FW_CFG_KIND(settings[i])) {
-        case K_R: *(nb_real *)p = (nb_real)x; break;
+        case K_R: *(nb_real *)p = NB_RD(x); break;
         case K_D: *(double *)p = x; break;
         case K_I:
-            if (!(x >= -2147483647.0 && x <= 2147483647.0)) return 1;
-            *(int32_t *)p = (int32_t)x;
+            if (!to_int32(x, (int32_t *)p)) return 1;
             break;
-        case K_B: *(int32_t *)p = x != 0.0; break;
+        case K_B: *(int32_t *)p = (bits_of(x) << 1) != 0u; /* x != 0.0 */ break;
         default: /* K_OR: kf2.accel_sigma_ms2 */
-            s.kf2.have_accel_sigma = x == x;
-            *(nb_real *)p = x == x ? (nb_real)x : NB_R(0.0);
+            s.kf2.have_accel_sigma = not_nan(x);
+            *(nb_real *)p = not_nan(x) ? NB_RD(x) : NB_R(0.0);
             break;
         }
     }
-    if (!nb_m2_settings_valid(&s.m2) || !(s.total_ut > 0.0) || !(s.gravity > 0.0) || s.dip_deg != s.dip_deg)
+    if (!nb_m2_settings_valid(&s.m2) || !(NB_RD(s.total_ut) > NB_R(0.0)) || !(NB_RD(s.gravity) > NB_R(0.0)) ||
+        !not_nan(s.dip_deg))
         return 1;
     nb_chain_init(&chain, &s);
     return 0;

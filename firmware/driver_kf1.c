@@ -22,8 +22,8 @@ static nb_kf1_state kf1; /* the harness's one instance (a firmware has it static
 int fw_init(const double cfg[]) {
     nb_real f[3];
     int i;
-    for (i = 0; i < 3; ++i) f[i] = (nb_real)cfg[i];
-    nb_kf1_init(&kf1, NULL, f, (nb_real)cfg[3]);
+    for (i = 0; i < 3; ++i) f[i] = NB_RD(cfg[i]);
+    nb_kf1_init(&kf1, NULL, f, NB_RD(cfg[3]));
     return 0;
 }
 

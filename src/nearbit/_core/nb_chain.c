@@ -23,18 +23,26 @@ void nb_chain_init(nb_chain_state *st, const nb_chain_settings *settings) {
     nb_m3_settings m3 = s->m3;
     nb_kf1_settings kf1 = s->kf1;
     nb_real m_n[3];
+#ifdef NB_SINGLE
+    nb_real dip_sigma_deg;
+#endif
     int i;
 
-    st->total = (nb_real)s->total_ut;
-    st->g = (nb_real)s->gravity;
+    st->total = NB_RD(s->total_ut);
+    st->g = NB_RD(s->gravity);
     nb_m8_init(&st->m8, &s->m8, st->total);
-    m3.offset_m[0] = (nb_real)s->accel_offset_m[0];
-    m3.offset_m[1] = (nb_real)s->accel_offset_m[1];
+    m3.offset_m[0] = NB_RD(s->accel_offset_m[0]);
+    m3.offset_m[1] = NB_RD(s->accel_offset_m[1]);
     nb_m3_init(&st->m3, &m3);
     nb_m2_init(&st->m2, &s->m2);
     /* PaperPipeline.__init__: the reference's dip sigma (if it says one), and the triads'
      * misalignment on top: hypot(dip sigma, mag_misalignment_deg) */
+#ifdef NB_SINGLE
+    const nb_real dip_sigma = nb_isfinite(NB_RD(s->dip_sigma_deg)) ? NB_RD(s->dip_sigma_deg)
+                                                                     : NB_RD(kf1.mag_dip_sigma_deg);
+#else
     if (isfinite(s->dip_sigma_deg)) kf1.mag_dip_sigma_deg = s->dip_sigma_deg;
+#endif
     /* ReferenceField.ned_ut: F (cos t cos d, cos t sin d, sin t), t, d = radians(dip, decl).
      * The double build computes these in double, as the reference does. The single build
      * computes them once in float: double cos, sin and hypot would link a double libm (about
@@ -42,15 +50,18 @@ void nb_chain_init(nb_chain_state *st, const nb_chain_settings *settings) {
      * call anyway: sin x = cos(pi/2 - x), absolute error up to about 1e-7 (the float pi/2 is
      * pi/2 + 4.4e-8: sin 0 comes out -4.4e-8), i.e. a few 1e-6 uT of the field, the float
      * rounding of its components; and the hypot of two sigmas in degrees as sqrt(a^2 + b^2)
-     * (no overflow to guard against). */
+     * (no overflow to guard against). Every double setting is first rounded to float
+     * (NB_RD, integer operations: no double arithmetic in the single build, which would be
+     * soft-float), the arithmetic on them in float; KF1's dip sigma is set in its tuning after
+     * nb_kf1_init (its settings record is double). */
 #ifdef NB_SINGLE
     {
-        const nb_real a = (nb_real)kf1.mag_dip_sigma_deg, b = (nb_real)s->mag_misalignment_deg;
-        const nb_real total = (nb_real)s->total_ut;
-        const nb_real dip = (nb_real)s->dip_deg * (NB_PI / NB_R(180.0));
-        const nb_real dec = (nb_real)s->declination_deg * (NB_PI / NB_R(180.0));
+        const nb_real a = dip_sigma, b = NB_RD(s->mag_misalignment_deg);
+        const nb_real total = NB_RD(s->total_ut);
+        const nb_real dip = NB_RD(s->dip_deg) * (NB_PI / NB_R(180.0));
+        const nb_real dec = NB_RD(s->declination_deg) * (NB_PI / NB_R(180.0));
         const nb_real cos_dip = nb_cos(dip);
-        kf1.mag_dip_sigma_deg = (double)nb_sqrt(a * a + b * b);
+        dip_sigma_deg = nb_sqrt(a * a + b * b);
         m_n[0] = total * (cos_dip * nb_cos(dec));
         m_n[1] = total * (cos_dip * nb_cos(NB_PI / NB_R(2.0) - dec));
         m_n[2] = total * nb_cos(NB_PI / NB_R(2.0) - dip);
@@ -69,16 +80,29 @@ void nb_chain_init(nb_chain_state *st, const nb_chain_settings *settings) {
 #endif
     for (i = 0; i < 3; ++i) st->m_n[i] = m_n[i];
     nb_kf1_init(&st->kf1, &kf1, m_n, st->g);
+#ifdef NB_SINGLE
+    st->kf1.s.mag_dip_sigma_deg = dip_sigma_deg;
+#endif
     nb_kf2_init(&st->kf2, &s->kf2);
     nb_stations_init(&st->stations, &s->kf3);
-    nb_toolface_init(&st->toolface, &s->toolface, (nb_real)s->dip_deg);
+    nb_toolface_init(&st->toolface, &s->toolface, NB_RD(s->dip_deg));
+#ifdef NB_SINGLE
+    {
+        const nb_real rv = NB_RD(s->rest_vibration_g) * st->g;
+        st->tilt_floor = NB_RD(s->accel_bias_ms2) / st->g;
+        st->rest_var3 = NB_R(3.0) * (rv * rv);
+        st->gross_acc = (nb_real)NB_CHAIN_GROSS_ACC_G * st->g;
+        st->gross_mag = (nb_real)NB_CHAIN_GROSS_MAG_FACTOR * st->total;
+    }
+#else
     st->tilt_floor = (nb_real)(s->accel_bias_ms2 / s->gravity);
-    st->rest_rpm = (nb_real)s->rest_rpm;
     st->rest_var3 = (nb_real)(3.0 * ((s->rest_vibration_g * s->gravity) * (s->rest_vibration_g * s->gravity)));
-    st->reopen_thr = (nb_real)s->reopen_correction_ut;
-    st->min_rpm = s->m8.min_rpm;
     st->gross_acc = (nb_real)(NB_CHAIN_GROSS_ACC_G * s->gravity);
     st->gross_mag = (nb_real)(NB_CHAIN_GROSS_MAG_FACTOR * s->total_ut);
+#endif
+    st->rest_rpm = NB_RD(s->rest_rpm);
+    st->reopen_thr = NB_RD(s->reopen_correction_ut);
+    st->min_rpm = s->m8.min_rpm;
     for (i = 0; i < 4; ++i) st->corr_prev[i] = NB_NAN;
     st->t_prev = NB_TIME_NONE;
     st->have_corr_prev = 0;

@@ -53,10 +53,12 @@ void nb_m3_batch(nb_m3_state *st, long n, const nb_stamp *time, const nb_real *a
         for (k = 0; k < 3 * n; ++k) out[k] = acc[k];
     if (!nb_m3_active(st) || n <= 0) return;
     /* a later chunk continues from the previous chunk's last time, so chunks equal one batch */
-    if (nb_time_set(st->t_last))
+    if (nb_time_set(st->t_last)) {
         prev = st->t_last;
-    else
-        prev = nb_time_of(time[0] - (n > 1 ? time[1] - time[0] : 1.0));
+    } else {
+        const nb_time t0 = nb_time_of(time[0]);
+        prev = nb_tsub(t0, n > 1 ? nb_tsub(nb_time_of(time[1]), t0) : NB_TIME_ONE);
+    }
     st->t_last = nb_time_of(time[n - 1]);
     for (k = 0; k < n; ++k) {
         const nb_time tk = nb_time_of(time[k]);

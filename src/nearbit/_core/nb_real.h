@@ -110,6 +110,50 @@ static inline nb_time nb_time_of(nb_stamp s) {
     return (b.u >> 63) ? -v : v;
 }
 
+/* a double (a setting of a configuration record, double in both builds) as float, rounded to
+ * the nearest (ties to even) as the cast (float)x, from its bits: the cast would link libgcc's
+ * soft-float conversion */
+static inline float nb_real_of_double(double x) {
+    union { double d; uint64_t u; } b;
+    union { float f; uint32_t u; } r;
+    uint64_t m, rem, half;
+    uint32_t sign;
+    int e, shift;
+    b.d = x;
+    sign = (uint32_t)(b.u >> 32) & 0x80000000u;
+    e = (int)((b.u >> 52) & 0x7ffu);
+    m = b.u & ((UINT64_C(1) << 52) - 1u);
+    if (e == 0x7ff) { /* infinity, NaN (quiet) */
+        r.u = sign | 0x7f800000u | (m != 0u ? 0x400000u : 0u);
+        return r.f;
+    }
+    if (e == 0) { /* zero, double subnormal: below the float's least subnormal */
+        r.u = sign;
+        return r.f;
+    }
+    e -= 1023 - 127; /* the float's biased exponent */
+    if (e >= 0xff) { /* beyond the float's range */
+        r.u = sign | 0x7f800000u;
+        return r.f;
+    }
+    m |= UINT64_C(1) << 52;
+    shift = e > 0 ? 29 : 29 + 1 - e; /* to 24 bits, or fewer for a float subnormal */
+    if (shift > 54) {
+        r.u = sign;
+        return r.f;
+    }
+    rem = m & ((UINT64_C(1) << shift) - 1u);
+    half = UINT64_C(1) << (shift - 1);
+    m >>= shift;
+    /* a normal float: the exponent above the implicit bit (the carry of a rounding up goes
+     * into the exponent, as it should, up to infinity) */
+    r.u = sign | (e > 0 ? ((uint32_t)(e - 1) << 23) : 0u);
+    r.u += (uint32_t)m;
+    if (rem > half || (rem == half && (m & 1u))) r.u += 1u;
+    return r.f;
+}
+#define NB_RD(x) nb_real_of_double(x)
+
 /* a - b in ticks (NB_TIME_NONE if either is) */
 static inline nb_time nb_tsub(nb_time a, nb_time b) {
     return (a == NB_TIME_NONE || b == NB_TIME_NONE) ? NB_TIME_NONE : a - b;
@@ -133,11 +177,14 @@ static inline nb_real nb_tsec(nb_time d) {
 typedef double nb_time;
 #define NB_TIME_NONE ((nb_time)NAN)
 #define NB_TZERO 0.0
+#define NB_TIME_ONE 1.0
 #define nb_time_set(t) isfinite(t)
 #define nb_time_of(s) ((nb_time)(s))
 #define nb_tsub(a, b) ((a) - (b))
 #define nb_tsec(d) ((nb_real)(d))
 #define nb_tge(d, x) ((d) >= (nb_time)(x))
+/* a double setting as nb_real */
+#define NB_RD(x) ((nb_real)(x))
 /* max(d, 0) as Python's max (a NaN d is kept) */
 #define nb_tmax0(d) ((0.0 > (d)) ? 0.0 : (d))
 #endif

@@ -327,38 +327,27 @@ void nb_kf1_init(nb_kf1_state *st, const nb_kf1_settings *settings, const nb_rea
     st->dt = NB_R(1e-3);
 }
 
+/* the number of settings, and the layouts nb_kf1_set_settings relies on */
+#define NB_KF1_ONE(name) +1
+#define NB_KF1_NSET (0 NB_KF1_SETTINGS_FIELDS(NB_KF1_ONE))
+typedef char nb_kf1_settings_unpadded[sizeof(nb_kf1_settings) == NB_KF1_NSET * sizeof(double) ? 1 : -1];
+typedef char nb_kf1_tuning_unpadded[sizeof(nb_kf1_tuning) == NB_KF1_NSET * sizeof(nb_real) ? 1 : -1];
+
 void nb_kf1_set_settings(nb_kf1_state *st, const nb_kf1_settings *settings) {
     static const nb_kf1_settings defaults = NB_KF1_SETTINGS_DEFAULT;
     const nb_kf1_settings *d = settings ? settings : &defaults;
     nb_kf1_tuning *s = &st->s;
-    /* one rounding of each value to nb_real (none in the double build) */
-    s->gyro_noise_dps = NB_RD(d->gyro_noise_dps);
-    s->gyro_bias_dps = NB_RD(d->gyro_bias_dps);
-    s->gyro_bias_walk_dps_per_sqrt_s = NB_RD(d->gyro_bias_walk_dps_per_sqrt_s);
-    s->accel_noise_ms2 = NB_RD(d->accel_noise_ms2);
-    s->mag_noise_ut = NB_RD(d->mag_noise_ut);
-    s->vibration_tc_s = NB_RD(d->vibration_tc_s);
-    s->align_s = NB_RD(d->align_s);
-    s->align_wait_s = NB_RD(d->align_wait_s);
-    s->gate_sigma = NB_RD(d->gate_sigma);
-    s->reopen_deg = NB_RD(d->reopen_deg);
-    s->axial_mag_bias_ut = NB_RD(d->axial_mag_bias_ut);
-    s->rephase_deg = NB_RD(d->rephase_deg);
-    s->align_target_deg = NB_RD(d->align_target_deg);
-    s->align_max_s = NB_RD(d->align_max_s);
-    s->mag_total_tol_ut = NB_RD(d->mag_total_tol_ut);
-    s->mag_dip_tol_deg = NB_RD(d->mag_dip_tol_deg);
-    s->mag_gate_sigma = NB_RD(d->mag_gate_sigma);
-    s->mag_test_tc_s = NB_RD(d->mag_test_tc_s);
-    s->mag_return_s = NB_RD(d->mag_return_s);
-    s->mag_reacquire_s = NB_RD(d->mag_reacquire_s);
-    s->axial_refit_s = NB_RD(d->axial_refit_s);
-    s->axial_bias_min_obs = NB_RD(d->axial_bias_min_obs);
-    s->mag_dip_sigma_deg = NB_RD(d->mag_dip_sigma_deg);
-    s->mag_sharpens_inclination = NB_RD(d->mag_sharpens_inclination);
-    s->noise_of_assisted_reading = NB_RD(d->noise_of_assisted_reading);
-    s->gyro_step_weight = NB_RD(d->gyro_step_weight);
-    s->mag_delay_s = NB_RD(d->mag_delay_s);
+    /* one rounding of each value to nb_real (none in the double build), field by field in
+     * their common order: the record and the tuning are arrays of their one type each in
+     * effect (the typedefs above check that neither has padding; nb_kf1.h declares the
+     * fields in the same order in both), so field i is at i * sizeof of its type in both; one
+     * loop, not 27 conversions */
+    const char *from = (const char *)d;
+    char *to = (char *)s;
+    int i;
+    for (i = 0; i < NB_KF1_NSET; ++i)
+        *(nb_real *)(to + (unsigned)i * sizeof(nb_real)) =
+            NB_RD(*(const double *)(from + (unsigned)i * sizeof(double)));
 }
 
 /* ------------------------------------------------------------------ propagation */

@@ -104,7 +104,8 @@ typedef struct {
     {0.05, 0.2, 1e-4, 0.01, 0.3, 1.0, 2.0, 20.0, 4.0, 10.0, 0.0, 5.0, 9.0, 10.0, 0.3, 0.45, 4.0, 0.5, 1.0, 30.0, 5.0, \
      0.34, 0.15, 1.0, 0.0, 0.5, 0.0}
 
-/* The settings as the filter uses them: the same fields in nb_real (see nb_kf1_set_settings). */
+/* The settings as the filter uses them: the same fields in nb_real, in the same order (nb_kf1_set_settings
+ * converts them in one loop over that order). */
 typedef struct {
     nb_real gyro_noise_dps, gyro_bias_dps, gyro_bias_walk_dps_per_sqrt_s, accel_noise_ms2, mag_noise_ut,
         vibration_tc_s, align_s, align_wait_s, gate_sigma, reopen_deg, axial_mag_bias_ut, rephase_deg,

@@ -110,46 +110,36 @@ static inline nb_time nb_time_of(nb_stamp s) {
     return (b.u >> 63) ? -v : v;
 }
 
-/* a double (a setting of a configuration record, double in both builds) as float, rounded to
- * the nearest (ties to even) as the cast (float)x, from its bits: the cast would link libgcc's
- * soft-float conversion */
+/* a double (a setting of a configuration record, double in both builds) as float, from its
+ * bits in 32-bit words (the cast would link libgcc's soft-float conversion): rounded to the
+ * nearest, ties to even, as the cast, over the float's normal range, infinities and NaN
+ * (quiet); beyond it +-infinity, as the cast; below it (|x| < 2^-126, 1.2e-38, no setting's
+ * value) +-0, where the cast would give a float subnormal */
 static inline float nb_real_of_double(double x) {
     union { double d; uint64_t u; } b;
     union { float f; uint32_t u; } r;
-    uint64_t m, rem, half;
-    uint32_t sign;
-    int e, shift;
+    uint32_t hi, lo, rem;
+    int e;
     b.d = x;
-    sign = (uint32_t)(b.u >> 32) & 0x80000000u;
-    e = (int)((b.u >> 52) & 0x7ffu);
-    m = b.u & ((UINT64_C(1) << 52) - 1u);
-    if (e == 0x7ff) { /* infinity, NaN (quiet) */
-        r.u = sign | 0x7f800000u | (m != 0u ? 0x400000u : 0u);
-        return r.f;
-    }
-    if (e == 0) { /* zero, double subnormal: below the float's least subnormal */
-        r.u = sign;
+    hi = (uint32_t)(b.u >> 32);
+    lo = (uint32_t)b.u;
+    r.u = hi & 0x80000000u;
+    e = (int)((hi >> 20) & 0x7ffu);
+    if (e == 0x7ff) { /* infinity, NaN */
+        r.u |= 0x7f800000u | ((hi & 0xfffffu) != 0u || lo != 0u ? 0x400000u : 0u);
         return r.f;
     }
     e -= 1023 - 127; /* the float's biased exponent */
-    if (e >= 0xff) { /* beyond the float's range */
-        r.u = sign | 0x7f800000u;
+    if (e >= 0xff) {
+        r.u |= 0x7f800000u;
         return r.f;
     }
-    m |= UINT64_C(1) << 52;
-    shift = e > 0 ? 29 : 29 + 1 - e; /* to 24 bits, or fewer for a float subnormal */
-    if (shift > 54) {
-        r.u = sign;
-        return r.f;
-    }
-    rem = m & ((UINT64_C(1) << shift) - 1u);
-    half = UINT64_C(1) << (shift - 1);
-    m >>= shift;
-    /* a normal float: the exponent above the implicit bit (the carry of a rounding up goes
-     * into the exponent, as it should, up to infinity) */
-    r.u = sign | (e > 0 ? ((uint32_t)(e - 1) << 23) : 0u);
-    r.u += (uint32_t)m;
-    if (rem > half || (rem == half && (m & 1u))) r.u += 1u;
+    if (e <= 0) return r.f;
+    /* 23 bits of mantissa (20 of hi, 3 of lo), the 29 below rounded; a carry out of the
+     * mantissa goes into the exponent, as it should, up to infinity */
+    r.u |= ((uint32_t)e << 23) | ((hi & 0xfffffu) << 3) | (lo >> 29);
+    rem = lo & 0x1fffffffu;
+    if (rem > 0x10000000u || (rem == 0x10000000u && (r.u & 1u))) r.u += 1u;
     return r.f;
 }
 #define NB_RD(x) nb_real_of_double(x)

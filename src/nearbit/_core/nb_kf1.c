@@ -45,6 +45,9 @@ static nb_real since(nb_time t, nb_time t0) { return nb_tdiff(t, t0); }
 #endif
 
 /* ------------------------------------------------------------------ scalar helpers */
+/* a . b, summed left to right */
+static nb_real dot3(const nb_real a[3], const nb_real b[3]) { return a[0] * b[0] + a[1] * b[1] + a[2] * b[2]; }
+
 static nb_real py_max(nb_real a, nb_real b) { return (b > a) ? b : a; }
 static nb_real py_min(nb_real a, nb_real b) { return (b < a) ? b : a; }
 static nb_real np_maximum(nb_real a, nb_real b) {
@@ -110,7 +113,7 @@ static void qmul(const nb_real p[4], const nb_real q[4], nb_real r[4]) {
 
 /* _qnorm: unit quaternion with q0 >= 0, into out */
 static void qnorm(const nb_real q[4], nb_real out[4]) {
-    nb_real n = nb_sqrt(q[0] * q[0] + q[1] * q[1] + q[2] * q[2] + q[3] * q[3]);
+    nb_real n = nb_sqrt(dot3(q, q) + q[3] * q[3]);
     int i;
     if (q[0] >= NB_R(0.0)) {
         for (i = 0; i < 4; ++i) out[i] = q[i] / n;
@@ -282,7 +285,7 @@ static void quat_from_dcm(nb_real c[3][3], nb_real q[4]) {
         q[3] = NB_R(0.25) * s;
         break;
     }
-    n = nb_sqrt(q[0] * q[0] + q[1] * q[1] + q[2] * q[2] + q[3] * q[3]);
+    n = nb_sqrt(dot3(q, q) + q[3] * q[3]);
     for (i = 0; i < 4; ++i) q[i] /= n;
     if (q[0] < NB_R(0.0))
         for (i = 0; i < 4; ++i) q[i] = -q[i];
@@ -420,7 +423,7 @@ static void propagate(nb_kf1_state *st, const nb_real w[3], nb_real dt, int gyro
     }
     for (i = 0; i < 3; ++i)
         for (j = 0; j < 3; ++j)
-            st->P[i][j] = M[i][0] * r[j][0] + M[i][1] * r[j][1] + M[i][2] * r[j][2] + M[i][3 + j] * ndt;
+            st->P[i][j] = dot3(M[i], r[j]) + M[i][3 + j] * ndt;
     for (i = 0; i < 3; ++i)
         for (j = 3; j < NX; ++j) st->P[i][j] = st->P[j][i] = M[i][j];
 #ifdef NB_SINGLE
@@ -461,7 +464,7 @@ static void rephase(nb_kf1_state *st, const nb_real mag[3]) {
         hm[i] = NB_R(0.0);
         for (j = 0; j < 3; ++j) hm[i] += c[j][i] * st->m_n[j];
     }
-    fl = NB_R(0.1) * nb_sqrt(st->m_n[0] * st->m_n[0] + st->m_n[1] * st->m_n[1] + st->m_n[2] * st->m_n[2]);
+    fl = NB_R(0.1) * norm3(st->m_n);
     if (nb_sqrt(hm[0] * hm[0] + hm[1] * hm[1]) < fl || nb_sqrt(mag[0] * mag[0] + mag[1] * mag[1]) < fl) return;
     d = nb_atan2(hm[1], hm[0]) - nb_atan2(mag[1], mag[0]);
     r[0] = nb_cos(NB_R(0.5) * d);
@@ -511,7 +514,7 @@ static void accumulate_alignment(nb_kf1_state *st, const nb_real w[3], nb_real d
         nb_real y[3], d2 = NB_R(0.0);
         dcm(st->q_rel, c);
         have_c = 1;
-        for (i = 0; i < 3; ++i) y[i] = c[i][0] * a[0] + c[i][1] * a[1] + c[i][2] * a[2];
+        for (i = 0; i < 3; ++i) y[i] = dot3(c[i], a);
         if (st->n_ga == 0)
             for (i = 0; i < 3; ++i) st->piv_a[i] = y[i];
         for (i = 0; i < 3; ++i) {
@@ -525,7 +528,7 @@ static void accumulate_alignment(nb_kf1_state *st, const nb_real w[3], nb_real d
     if (finite3(mag)) {
         if (!have_c) dcm(st->q_rel, c);
         for (i = 0; i < 3; ++i) {
-            const nb_real y = c[i][0] * mag[0] + c[i][1] * mag[1] + c[i][2] * mag[2];
+            const nb_real y = dot3(c[i], mag);
             if (st->n_align == 0) st->piv_b[i] = y;
             st->sum_b[i] += y - st->piv_b[i];
         }
@@ -537,13 +540,13 @@ static void accumulate_alignment(nb_kf1_state *st, const nb_real w[3], nb_real d
         double aa = (double)a[0] * (double)a[0] + (double)a[1] * (double)a[1] + (double)a[2] * (double)a[2];
         dcm(st->q_rel, c);
         have_c = 1;
-        for (i = 0; i < 3; ++i) st->sum_ga[i] += (double)(c[i][0] * a[0] + c[i][1] * a[1] + c[i][2] * a[2]);
+        for (i = 0; i < 3; ++i) st->sum_ga[i] += (double)dot3(c[i], a);
         st->sum_gga += aa;
         st->n_ga += 1;
     }
     if (finite3(mag)) {
         if (!have_c) dcm(st->q_rel, c);
-        for (i = 0; i < 3; ++i) st->sum_b[i] += (double)(c[i][0] * mag[0] + c[i][1] * mag[1] + c[i][2] * mag[2]);
+        for (i = 0; i < 3; ++i) st->sum_b[i] += (double)dot3(c[i], mag);
         st->n_align += 1;
     }
 #endif
@@ -558,7 +561,7 @@ static nb_real spread(const nb_asum sum_g[3], nb_asum sum_gg, nb_real n, nb_real
     nb_real g0[3], v;
     int i;
     for (i = 0; i < 3; ++i) g0[i] = sum_g[i] / n;
-    v = sum_gg / n - (g0[0] * g0[0] + g0[1] * g0[1] + g0[2] * g0[2]);
+    v = sum_gg / n - dot3(g0, g0);
     return (fl > v) ? fl : v; /* py_max(v, fl) */
 }
 #else
@@ -566,7 +569,7 @@ static nb_real spread(const double sum_g[3], double sum_gg, double n, double fl)
     double g0[3], v;
     int i;
     for (i = 0; i < 3; ++i) g0[i] = sum_g[i] / n;
-    v = sum_gg / n - (g0[0] * g0[0] + g0[1] * g0[1] + g0[2] * g0[2]);
+    v = sum_gg / n - dot3(g0, g0);
     return (nb_real)((fl > v) ? fl : v); /* py_max(v, fl) */
 }
 #endif
@@ -576,7 +579,7 @@ static nb_real spread(const double sum_g[3], double sum_gg, double n, double fl)
  * rounding) */
 static void field_direction(const nb_kf1_state *st, nb_real b[3]) {
     const nb_real *m = st->m_n, *q = st->q;
-    const nb_real F = nb_sqrt(m[0] * m[0] + m[1] * m[1] + m[2] * m[2]);
+    const nb_real F = norm3(m);
     nb_real t[3];
     t[0] = NB_R(-2.0) * (q[2] * m[2] - q[3] * m[1]);
     t[1] = NB_R(-2.0) * (q[3] * m[0] - q[1] * m[2]);
@@ -656,9 +659,9 @@ static int finish_alignment(nb_kf1_state *st, nb_time t) {
         g0[i] = ALIGN_MEAN(st->sum_ga[i], st->piv_a[i], st->n_ga);
         b0[i] = ALIGN_MEAN(st->sum_b[i], st->piv_b[i], st->n_align);
     }
-    F = nb_sqrt(st->m_n[0] * st->m_n[0] + st->m_n[1] * st->m_n[1] + st->m_n[2] * st->m_n[2]);
-    bn = nb_sqrt(b0[0] * b0[0] + b0[1] * b0[1] + b0[2] * b0[2]);
-    gnorm = nb_sqrt(g0[0] * g0[0] + g0[1] * g0[1] + g0[2] * g0[2]);
+    F = norm3(st->m_n);
+    bn = norm3(b0);
+    gnorm = norm3(g0);
     if (bn > NB_R(0.0) && gnorm > NB_R(0.0)) {
         /* the total field only: the dip would read the averaged gravity's tilt (see Python) */
         nb_real tol_b = s->mag_total_tol_ut + NB_R(2.0) * nb_fabs(b0[2] / bn) * s->axial_mag_bias_ut;
@@ -693,7 +696,7 @@ static int finish_gravity_alignment(nb_kf1_state *st) {
     int i, j;
     for (i = 0; i < 3; ++i) g0[i] = ALIGN_MEAN(st->sum_ga[i], st->piv_a[i], st->n_ga);
     /* any body vector not along gravity fixes the (arbitrary) rotation about it */
-    gnorm = nb_sqrt(g0[0] * g0[0] + g0[1] * g0[1] + g0[2] * g0[2]);
+    gnorm = norm3(g0);
     ref[0] = NB_R(0.0); ref[1] = NB_R(0.0); ref[2] = NB_R(0.0);
     if (nb_fabs(g0[0]) < NB_R(0.9) * gnorm) ref[0] = NB_R(1.0); else ref[1] = NB_R(1.0);
     gn[0] = NB_R(0.0); gn[1] = NB_R(0.0); gn[2] = st->g;
@@ -935,7 +938,7 @@ static int accel_update(nb_kf1_state *st, const nb_real acc[3], const nb_real ac
  * receives the reference's horizontal intensity hypot(m_n[0], m_n[1]) */
 static void field_nav(const nb_kf1_state *st, nb_real m_eff[3], nb_real dm[3], nb_real *hxy) {
     const nb_real *m = st->m_n;
-    nb_real F = nb_sqrt(m[0] * m[0] + m[1] * m[1] + m[2] * m[2]);
+    nb_real F = norm3(m);
     nb_real h = nb_hypot(m[0], m[1]);
     nb_real cd = NB_R(1.0), sd = NB_R(0.0), dip, c, s;
     if (h > 0) {
@@ -1010,13 +1013,13 @@ static int acquire_heading(nb_kf1_state *st, nb_time t, const nb_real mag[3]) {
     int good = 0, i, j, k;
     dcm(st->q, c);
     for (i = 0; i < 3; ++i) gb[i] = c[2][i];
-    F = nb_sqrt(st->m_n[0] * st->m_n[0] + st->m_n[1] * st->m_n[1] + st->m_n[2] * st->m_n[2]);
+    F = norm3(st->m_n);
     mc[0] = mag[0];
     mc[1] = mag[1];
     mc[2] = mag[2] - st->mag_bias_z;
-    nb = nb_sqrt(mc[0] * mc[0] + mc[1] * mc[1] + mc[2] * mc[2]);
+    nb = norm3(mc);
     if (nb > NB_R(0.0)) {
-        sin_dip = py_min(NB_R(1.0), py_max(-NB_R(1.0), (mc[0] * gb[0] + mc[1] * gb[1] + mc[2] * gb[2]) / nb));
+        sin_dip = py_min(NB_R(1.0), py_max(-NB_R(1.0), dot3(mc, gb) / nb));
         for (i = 0; i < 3; ++i) mh[i] = mc[i] / nb;
         cos_dip = py_max(nb_sqrt(NB_R(1.0) - sin_dip * sin_dip), NB_R(1e-3));
         sig_tilt = dip_sigma_of_tilt(st, mh, gb, cos_dip);
@@ -1096,7 +1099,7 @@ static nb_real axial_step(const nb_kf1_state *st, const nb_real avg[3], nb_real 
         nb_real w[NM];
         for (i = 0; i < 3; ++i) w[i] = v[i];
         solve_vec(Sc, w);
-        d2 = v[0] * w[0] + v[1] * w[1] + v[2] * w[2];
+        d2 = dot3(v, w);
     }
     return (d2 <= s->mag_gate_sigma * s->mag_gate_sigma) ? db : NAN;
 }
@@ -1115,7 +1118,7 @@ static int mag_check(nb_kf1_state *st, nb_time t, const nb_real mag[3], nb_real 
     if (!time_set(st->t_inno_good)) st->t_inno_good = t; /* a (re)start */
     dcm(st->q, c);
     for (i = 0; i < 3; ++i) gb[i] = c[2][i];
-    F = nb_sqrt(st->m_n[0] * st->m_n[0] + st->m_n[1] * st->m_n[1] + st->m_n[2] * st->m_n[2]);
+    F = norm3(st->m_n);
     mc[0] = mag[0];
     mc[1] = mag[1];
     mc[2] = mag[2] - st->mag_bias_z;
@@ -1129,9 +1132,9 @@ static int mag_check(nb_kf1_state *st, nb_time t, const nb_real mag[3], nb_real 
         for (i = 0; i < 3; ++i) avg[i] += lam * (mc[i] - avg[i]);
     }
     st->mag_avg_bz = st->mag_bias_z;
-    nb = nb_sqrt(avg[0] * avg[0] + avg[1] * avg[1] + avg[2] * avg[2]);
+    nb = norm3(avg);
     for (i = 0; i < 3; ++i) mh[i] = avg[i] / nb;
-    sin_dip = py_min(NB_R(1.0), py_max(-NB_R(1.0), mh[0] * gb[0] + mh[1] * gb[1] + mh[2] * gb[2]));
+    sin_dip = py_min(NB_R(1.0), py_max(-NB_R(1.0), dot3(mh, gb)));
     res[0] = nb - F;
     res[1] = nb_asin(sin_dip) - nb_asin(st->m_n[2] / F);
     cos_dip = py_max(nb_sqrt(NB_R(1.0) - sin_dip * sin_dip), NB_R(1e-3));
@@ -1152,7 +1155,7 @@ static int mag_check(nb_kf1_state *st, nb_time t, const nb_real mag[3], nb_real 
     }
     for (i = 0; i < 3; ++i) nu[i] = sol[i] = mag[i] - hm[i];
     solve_vec(Sw, sol);
-    d2 = nu[0] * sol[0] + nu[1] * sol[1] + nu[2] * sol[2];
+    d2 = dot3(nu, sol);
     inno_ok = d2 <= s->mag_gate_sigma * s->mag_gate_sigma;
     if (!qc_ok) st->t_qc_bad = t;
     if (inno_ok) st->t_inno_good = t;
@@ -1223,8 +1226,8 @@ static void mag_update(nb_kf1_state *st, const nb_real mag[3], nb_real c[3][3], 
     if (st->s.mag_sharpens_inclination != NB_R(0.0)) {
         rotate_by(st->q, dx[0], dx[1], dx[2]);
     } else {
-        nb_real a = dx[0] * gb[0] + dx[1] * gb[1] + dx[2] * gb[2];
-        nb_real b = dx[0] * u2[0] + dx[1] * u2[1] + dx[2] * u2[2];
+        nb_real a = dot3(dx, gb);
+        nb_real b = dot3(dx, u2);
         nb_real alpha = (si > NB_R(1e-9)) ? b / si : NB_R(0.0);         /* about the tool axis */
         nb_real beta = (si > NB_R(1e-9)) ? a - b * ci / si : a;   /* about the vertical */
         nb_real e[4], r[4];

@@ -21,7 +21,11 @@ void nb_chain_init(nb_chain_state *st, const nb_chain_settings *settings) {
     static const nb_chain_settings defaults = NB_CHAIN_SETTINGS_DEFAULT;
     const nb_chain_settings *s = settings ? settings : &defaults;
     nb_m3_settings m3 = s->m3;
+#ifdef NB_SINGLE
+    const nb_kf1_settings *kf1 = &s->kf1; /* read only: the dip sigma goes into KF1's tuning */
+#else
     nb_kf1_settings kf1 = s->kf1;
+#endif
     nb_real m_n[3];
 #ifdef NB_SINGLE
     nb_real dip_sigma_deg;
@@ -39,7 +43,7 @@ void nb_chain_init(nb_chain_state *st, const nb_chain_settings *settings) {
      * misalignment on top: hypot(dip sigma, mag_misalignment_deg) */
 #ifdef NB_SINGLE
     const nb_real dip_sigma = nb_isfinite(NB_RD(s->dip_sigma_deg)) ? NB_RD(s->dip_sigma_deg)
-                                                                     : NB_RD(kf1.mag_dip_sigma_deg);
+                                                                     : NB_RD(kf1->mag_dip_sigma_deg);
 #else
     if (isfinite(s->dip_sigma_deg)) kf1.mag_dip_sigma_deg = s->dip_sigma_deg;
 #endif
@@ -79,9 +83,11 @@ void nb_chain_init(nb_chain_state *st, const nb_chain_settings *settings) {
     }
 #endif
     for (i = 0; i < 3; ++i) st->m_n[i] = m_n[i];
-    nb_kf1_init(&st->kf1, &kf1, m_n, st->g);
 #ifdef NB_SINGLE
+    nb_kf1_init(&st->kf1, kf1, m_n, st->g);
     st->kf1.s.mag_dip_sigma_deg = dip_sigma_deg;
+#else
+    nb_kf1_init(&st->kf1, &kf1, m_n, st->g);
 #endif
     nb_kf2_init(&st->kf2, &s->kf2);
     nb_stations_init(&st->stations, &s->kf3);

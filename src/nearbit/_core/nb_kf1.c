@@ -240,6 +240,9 @@ static void triad(const nb_real fb[3], const nb_real gb[3], const nb_real fn[3],
         }
 }
 
+/* the next axis, cyclically */
+static const unsigned char next3[3] = {1, 2, 0};
+
 /* conventions.rotations.quat_from_dcm: Shepperd's method, then quat_normalize */
 static void quat_from_dcm(nb_real c[3][3], nb_real q[4]) {
     nb_real tr = c[0][0] + c[1][1] + c[2][2];
@@ -255,35 +258,25 @@ static void quat_from_dcm(nb_real c[3][3], nb_real q[4]) {
             if (isnan(diag[i])) { k = i; break; }
             if (diag[i] > diag[k]) k = i;
         }
-    switch (k) {
-    case 0:
+    /* the four cases as one for the largest diagonal element a = k - 1 (b, e the next axes,
+     * cyclically): the same operations as the four written out (x - y is x + (-y) exactly,
+     * and the pair sums are commutative) */
+    if (k == 0) {
         s = nb_sqrt(np_maximum(NB_R(1.0) + tr, NB_R(0.0))) * NB_R(2.0);
         q[0] = NB_R(0.25) * s;
-        q[1] = (c[2][1] - c[1][2]) / s;
-        q[2] = (c[0][2] - c[2][0]) / s;
-        q[3] = (c[1][0] - c[0][1]) / s;
-        break;
-    case 1:
-        s = nb_sqrt(np_maximum(NB_R(1.0) + c[0][0] - c[1][1] - c[2][2], NB_R(0.0))) * NB_R(2.0);
-        q[0] = (c[2][1] - c[1][2]) / s;
-        q[1] = NB_R(0.25) * s;
-        q[2] = (c[0][1] + c[1][0]) / s;
-        q[3] = (c[0][2] + c[2][0]) / s;
-        break;
-    case 2:
-        s = nb_sqrt(np_maximum(NB_R(1.0) - c[0][0] + c[1][1] - c[2][2], NB_R(0.0))) * NB_R(2.0);
-        q[0] = (c[0][2] - c[2][0]) / s;
-        q[1] = (c[0][1] + c[1][0]) / s;
-        q[2] = NB_R(0.25) * s;
-        q[3] = (c[1][2] + c[2][1]) / s;
-        break;
-    default:
-        s = nb_sqrt(np_maximum(NB_R(1.0) - c[0][0] - c[1][1] + c[2][2], NB_R(0.0))) * NB_R(2.0);
-        q[0] = (c[1][0] - c[0][1]) / s;
-        q[1] = (c[0][2] + c[2][0]) / s;
-        q[2] = (c[1][2] + c[2][1]) / s;
-        q[3] = NB_R(0.25) * s;
-        break;
+        for (i = 0; i < 3; ++i) {
+            const int b = next3[i], e = next3[b];
+            q[1 + i] = (c[e][b] - c[b][e]) / s;
+        }
+    } else {
+        const int a = k - 1, b = next3[a], e = next3[b];
+        nb_real d[3];
+        for (i = 0; i < 3; ++i) d[i] = (i == a) ? c[i][i] : -c[i][i];
+        s = nb_sqrt(np_maximum(NB_R(1.0) + d[0] + d[1] + d[2], NB_R(0.0))) * NB_R(2.0);
+        q[0] = (c[e][b] - c[b][e]) / s;
+        q[1 + a] = NB_R(0.25) * s;
+        q[1 + b] = (c[a][b] + c[b][a]) / s;
+        q[1 + e] = (c[a][e] + c[e][a]) / s;
     }
     n = nb_sqrt(dot3(q, q) + q[3] * q[3]);
     for (i = 0; i < 4; ++i) q[i] /= n;

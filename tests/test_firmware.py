@@ -70,6 +70,47 @@ def test_script_refuses_cleanly_without_the_toolchain(monkeypatch, capsys):
     assert "missing tools" in capsys.readouterr().out
 
 
+@pytest.mark.skipif(GCC is None, reason="no gcc on PATH")
+def test_single_build_time_and_settings_without_double_arithmetic(tmp_path):
+    """nb_real.h's single build: nb_real_of_double is the cast (float)x bit for bit over the
+    float's normal range, infinities and NaN (and 0 below it); time stamps become int64 ticks
+    (nb_time_of) whose differences (nb_tsec) are a 0.01 s step as well as a float holds it, also
+    after ten days, and a difference with an unset time is NaN."""
+    src = tmp_path / "t.c"
+    src.write_text(r'''
+#include <stdio.h>
+#include "nb_real.h"
+int main(void) {
+    double x;
+    while (scanf("%la", &x) == 1) {
+        const nb_time a = nb_time_of(x), b = nb_time_of(x + 0.01);
+        printf("%a %a %a\n", (double)nb_real_of_double(x), (double)nb_tsec(nb_tsub(b, a)),
+               (double)nb_tdiff(a, NB_TIME_NONE));
+    }
+    return 0;
+}
+''')
+    exe = tmp_path / "t"
+    r = subprocess.run([GCC, *STRICT, *SINGLE, "-O2", "-I", str(CORE), str(src), "-o", str(exe), "-lm"],
+                       capture_output=True, text=True)
+    assert r.returncode == 0, r.stderr
+    rng = np.random.default_rng(11)
+    x = np.concatenate([rng.uniform(0.0, 10 * 86400.0, 3000), rng.normal(0.0, 1.0, 500) * 10.0 ** rng.integers(-37, 38, 500),
+                        np.array([0.0, -0.0, 1.0, 1e-40, np.inf, -np.inf, np.nan, 3.4028235677973366e38, 1.7e9])])
+    out = subprocess.run([str(exe)], input="\n".join(float(v).hex() for v in x), capture_output=True, text=True,
+                         check=True).stdout.split()
+    got = np.array([float.fromhex(v) for v in out]).reshape(-1, 3)
+    want = x.astype(np.float32).astype(np.float64)
+    normal = ~(np.abs(x) < 2.0 ** -126) | (x == 0)
+    nan = np.isnan(want)
+    assert np.array_equal(got[normal & ~nan, 0], want[normal & ~nan]) and np.isnan(got[nan, 0]).all()
+    assert (got[~normal, 0] == 0).all()
+    finite = np.isfinite(x) & (np.abs(x) < 2.0 ** 34)
+    step = (x[finite] + 0.01) - x[finite]  # the step the stamps hold, in double
+    assert np.abs(got[finite, 1] - step).max() <= 2 * 2.0 ** -28 + 2.0 ** -30  # two ticks' rounding, a float ulp
+    assert np.isnan(got[:, 2]).all()
+
+
 @pytest.mark.skipif(not TOOLS, reason="needs arm-none-eabi-gcc, qemu-system-arm and gcc on PATH")
 def test_firmware_on_qemu_equals_the_host_single_build(tmp_path):
     fw = _script()

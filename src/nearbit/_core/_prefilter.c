@@ -338,7 +338,7 @@ static PyObject *m3_batch(M3Object *self, PyObject *args) {
     }
     self->busy = 1;
     Py_BEGIN_ALLOW_THREADS
-    nb_m3_batch(&self->st, (long)n, (const nb_time *)bt.v.buf, (const nb_real *)ba.v.buf, (const nb_real *)bg.v.buf,
+    nb_m3_batch(&self->st, (long)n, (const nb_stamp *)bt.v.buf, (const nb_real *)ba.v.buf, (const nb_real *)bg.v.buf,
                 (nb_real *)bo.v.buf);
     Py_END_ALLOW_THREADS
     self->busy = 0;
@@ -549,7 +549,7 @@ static PyObject *m2_batch(M2Object *self, PyObject *args, PyObject *kwargs) {
     self->busy = 1;
     Py_BEGIN_ALLOW_THREADS
     rc = nb_m2_batch(&self->st, (long)n, (const nb_real *)ba.v.buf, (const nb_real *)bm.v.buf,
-                     bg.held ? (const nb_real *)bg.v.buf : NULL, bt.held ? (const nb_time *)bt.v.buf : NULL,
+                     bg.held ? (const nb_real *)bg.v.buf : NULL, bt.held ? (const nb_stamp *)bt.v.buf : NULL,
                      (nb_real *)bo.v.buf);
     Py_END_ALLOW_THREADS
     self->busy = 0;
@@ -750,7 +750,7 @@ static PyObject *kf2_batch(KF2Object *self, PyObject *args, PyObject *kwargs) {
     if (buf_out(&bmd, n, 0) < 0 || buf_out(&brop, n, 0) < 0) goto done;
     self->busy = 1;
     Py_BEGIN_ALLOW_THREADS
-    nb_kf2_batch(&self->st, (long)n, (const nb_time *)bt.v.buf, (const nb_real *)ba.v.buf,
+    nb_kf2_batch(&self->st, (long)n, (const nb_stamp *)bt.v.buf, (const nb_real *)ba.v.buf,
                  bv.held ? (const nb_real *)bv.v.buf : NULL, var_all, bm.held ? (const nb_real *)bm.v.buf : NULL,
                  br.held ? (const unsigned char *)br.v.buf : NULL, (nb_real *)bmd.v.buf, (nb_real *)brop.v.buf);
     Py_END_ALLOW_THREADS

@@ -30,8 +30,8 @@
  * Python classes operation by operation, and tests/test_core_chain.py holds the chain to the
  * Python pipeline (1e-9 in degrees or relative, identical statuses) in the double build.
  *
- * Plain C99 in nb_real (double, or float with -DNB_SINGLE; times nb_time = double), no heap, no
- * static mutable data: the whole chain is the caller's nb_chain_state (copy it with memcpy).
+ * Plain C99 in nb_real (double, or float with -DNB_SINGLE; time stamps nb_stamp = double,
+ * inside nb_time: nb_real.h), no heap, no static mutable data: the whole chain is the caller's nb_chain_state (copy it with memcpy).
  * Units: accelerometer m/s^2, fluxgate uT, gyro rad/s, time s, depth m; the row's angles and
  * sigmas in degrees, the rate of penetration in m/h.
  */

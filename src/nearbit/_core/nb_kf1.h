@@ -11,9 +11,10 @@
  *
  * Plain C99 in nb_real (nb_real.h: double by default, float with -DNB_SINGLE for an FPU with
  * single precision only, e.g. a Cortex-M4F); absolute times are nb_time (nb_real.h: double
- * in the double build, int64 ticks in the single) and only their differences become nb_real. No heap, no static mutable data: every
- * quantity lives in the caller's nb_kf1_state, so any number of filters can run side by side
- * and the state can be copied, saved and restored with memcpy. Only <math.h> is needed (sqrt,
+ * in the double build, int64 ticks in the single) and only their differences become nb_real.
+ * No heap, no static mutable data: every quantity lives in the caller's nb_kf1_state, so any
+ * number of filters can run side by side and the state can be copied, saved and restored
+ * with memcpy. Only <math.h> is needed (sqrt,
  * sin, cos, atan2, asin, hypot, copysign, fabs; their float forms in the single build).
  * The double build follows the Python reference to rounding; the single build is the same
  * code in float, with these precision measures (each only under NB_SINGLE, so the double

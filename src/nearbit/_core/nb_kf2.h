@@ -27,12 +27,14 @@
  *     set to t after every sample so a later batch continues;
  *   - batch path (nb_kf2_batch, DepthFilter.batch): dt[k] = time[k] - time[k-1], the first
  *     row's from st->t_last when finite, else 0; st->t_last ends at time[n-1].
- * dt is an nb_time (a difference of two nb_time stamps): the drilling-time clocks add it up
- * in double in both builds; the filter arithmetic uses it as nb_real.
+ * dt is an nb_time (a difference of two nb_time times, nb_real.h): the drilling-time clocks
+ * add it up as nb_time (double in the double build, exact int64 ticks in the single build);
+ * the filter arithmetic uses it as nb_real (nb_tsec).
  *
  * Plain C99 in nb_real (nb_real.h), no heap, no static mutable data; the state is the
- * caller's and can be copied with memcpy. The drilling-time clocks are nb_time (double in
- * both builds: they accumulate sample steps over hours).
+ * caller's and can be copied with memcpy. The drilling-time clocks are nb_time (double, or
+ * int64 ticks in the single build: they accumulate sample steps over hours, which a float
+ * could not). The batch path takes its times as nb_stamp (double seconds in both builds).
  */
 #ifndef NB_KF2_H
 #define NB_KF2_H
@@ -75,8 +77,8 @@ typedef struct {
 /* Start a filter (settings NULL: the defaults). */
 void nb_kf2_init(nb_kf2_state *st, const nb_kf2_settings *settings);
 
-/* One sample (DepthFilter.update): dt s (nb_time: the drilling-time clocks add it up in
- * double in both builds, so the rate windows close on the same rows), a_axial m/s^2 (NaN: none), accel_var (m/s^2)^2 (used
+/* One sample (DepthFilter.update): dt s (nb_time: the drilling-time clocks add it up as
+ * nb_time, so the rate windows close on the same rows as the reference's), a_axial m/s^2 (NaN: none), accel_var (m/s^2)^2 (used
  * without accel_sigma), md_known m (NaN: none), at_rest (a survey stop). Writes the depth
  * (m) and the rate of penetration (m/s; 0 at rest). */
 void nb_kf2_step(nb_kf2_state *st, nb_time dt, nb_real a_axial, nb_real accel_var, nb_real md_known, int at_rest,

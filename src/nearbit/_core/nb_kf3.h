@@ -30,7 +30,7 @@
  * Python per-sample StationDriver.update and its batch could differ, this core follows batch
  * (its rows are what the pipeline's batch path produces).
  *
- * Plain C99 in nb_real (double, or float with -DNB_SINGLE; absolute times nb_time = double),
+ * Plain C99 in nb_real (double, or float with -DNB_SINGLE; absolute times nb_time, nb_real.h),
  * no heap, no static mutable data: every quantity lives in the caller's structs, which can be
  * copied, saved and restored with memcpy. Only <math.h>.
  *

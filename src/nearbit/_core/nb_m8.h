@@ -28,7 +28,7 @@
  * The Python class is the reference; this core follows it operation by operation and
  * tests/test_core_m8.py holds the two together (1e-9 in the double build).
  *
- * Plain C99 in nb_real (double, or float with -DNB_SINGLE; times nb_time = double), no heap,
+ * Plain C99 in nb_real (double, or float with -DNB_SINGLE; times nb_time, nb_real.h), no heap,
  * no static mutable data: the whole state is the caller's nb_m8_state (copy it with memcpy).
  * Units: fluxgate uT, gyro rad/s, time s.
  */

@@ -22,15 +22,15 @@ static nb_kf1_state kf1; /* the harness's one instance (a firmware has it static
 int fw_init(const double cfg[]) {
     nb_real f[3];
     int i;
-    for (i = 0; i < 3; ++i) f[i] = (nb_real)cfg[i];
-    nb_kf1_init(&kf1, NULL, f, (nb_real)cfg[3]);
+    for (i = 0; i < 3; ++i) f[i] = NB_RD(cfg[i]);
+    nb_kf1_init(&kf1, NULL, f, NB_RD(cfg[3]));
     return 0;
 }
 
-void fw_step(nb_time t, const nb_real in[], nb_real out[]) {
+void fw_step(nb_stamp t, const nb_real in[], nb_real out[]) {
     int i, have;
     if (in[11] != NB_R(0.0)) nb_kf1_reopen(&kf1);
-    have = nb_kf1_update(&kf1, t, in, in + 3, in + 6, NULL, in[9] != NB_R(0.0), in[10] != NB_R(0.0));
+    have = nb_kf1_update(&kf1, nb_time_of(t), in, in + 3, in + 6, NULL, in[9] != NB_R(0.0), in[10] != NB_R(0.0));
     out[0] = (nb_real)nb_kf1_status(&kf1);
     out[1] = (nb_real)have;
     for (i = 0; i < 4; ++i) out[2 + i] = have ? kf1.q[i] : NB_NAN;

@@ -30,8 +30,8 @@
  * Python classes operation by operation, and tests/test_core_chain.py holds the chain to the
  * Python pipeline (1e-9 in degrees or relative, identical statuses) in the double build.
  *
- * Plain C99 in nb_real (double, or float with -DNB_SINGLE; times nb_time = double), no heap, no
- * static mutable data: the whole chain is the caller's nb_chain_state (copy it with memcpy).
+ * Plain C99 in nb_real (double, or float with -DNB_SINGLE; time stamps nb_stamp = double,
+ * inside nb_time: nb_real.h), no heap, no static mutable data: the whole chain is the caller's nb_chain_state (copy it with memcpy).
  * Units: accelerometer m/s^2, fluxgate uT, gyro rad/s, time s, depth m; the row's angles and
  * sigmas in degrees, the rate of penetration in m/h.
  */
@@ -115,7 +115,7 @@ typedef struct {
 
 /* One sample as the reader gives it. */
 typedef struct {
-    nb_time t;      /* s */
+    nb_stamp t;     /* s */
     nb_real acc[3]; /* m/s^2 */
     nb_real mag[3]; /* uT */
     nb_real gyr[3]; /* rad/s */
@@ -125,7 +125,7 @@ typedef struct {
 
 /* One row of the result: PaperPipeline's columns (_Rows.columns_deg) and the status. */
 typedef struct {
-    nb_time t;          /* time_s */
+    nb_stamp t;         /* time_s */
     nb_real inc, azi, gtf, mtf; /* inc_deg, azi_deg, gtf_deg, mtf_deg (NaN: none) */
     nb_real md;         /* md_m (NaN until a depth has been known) */
     nb_real sig[4];     /* inc/azi/gtf/mtf_sigma_deg */

@@ -20,22 +20,34 @@
 #else
 #define nb_copysign copysign
 #endif
-#define NB_TNAN ((nb_time)NAN) /* a time that is not set */
+#define NB_TNAN NB_TIME_NONE /* a time that is not set */
 /* kf1._ALIGN_SIGMA_MIN_DEG: the alignment's attitude 1 sigma is at least this (deg) */
 #define NB_ALIGN_SIGMA_MIN_DEG NB_R(2.0)
 
-/* isfinite of a time, from its exponent bits (nb_time is double in both builds: no soft-float
- * comparisons on an FPU with single precision only) */
-static int time_set(nb_time t) {
-    union { nb_time d; uint64_t u; } b;
-    b.d = t;
-    return ((b.u >> 52) & 0x7ffu) != 0x7ffu;
-}
+/* a time is set (nb_real.h: not NaN in the double build, not NB_TIME_NONE in the single) */
+#define time_set(t) nb_time_set(t)
 
-/* the difference of two absolute times, formed in nb_time (double) and only then nb_real */
-static nb_real since(nb_time t, nb_time t0) { return (nb_real)(t - t0); }
+/* the difference of two absolute times, formed in nb_time (double, or int64 ticks: exact) and
+ * only then nb_real (NaN if t0 is not set) */
+static nb_real since(nb_time t, nb_time t0) { return nb_tdiff(t, t0); }
+
+/* a counter (int64) as nb_real: through int32 in the single build (a count of rows in one
+ * alignment window, far below 2^31), so that no int64 -> float conversion is linked */
+#ifdef NB_SINGLE
+#define NB_COUNT(n) ((nb_real)(int32_t)(n))
+#define NB_ASUM0 NB_R(0.0)
+/* the mean of an alignment sum: the pivot plus the mean deviation */
+#define ALIGN_MEAN(sum, piv, n) ((piv) + (sum) / NB_COUNT(n))
+#else
+#define NB_COUNT(n) ((nb_real)(n))
+#define NB_ASUM0 0.0
+#define ALIGN_MEAN(sum, piv, n) ((nb_real)((sum) / (double)(n)))
+#endif
 
 /* ------------------------------------------------------------------ scalar helpers */
+/* a . b, summed left to right */
+static nb_real dot3(const nb_real a[3], const nb_real b[3]) { return a[0] * b[0] + a[1] * b[1] + a[2] * b[2]; }
+
 static nb_real py_max(nb_real a, nb_real b) { return (b > a) ? b : a; }
 static nb_real py_min(nb_real a, nb_real b) { return (b < a) ? b : a; }
 static nb_real np_maximum(nb_real a, nb_real b) {
@@ -101,7 +113,7 @@ static void qmul(const nb_real p[4], const nb_real q[4], nb_real r[4]) {
 
 /* _qnorm: unit quaternion with q0 >= 0, into out */
 static void qnorm(const nb_real q[4], nb_real out[4]) {
-    nb_real n = nb_sqrt(q[0] * q[0] + q[1] * q[1] + q[2] * q[2] + q[3] * q[3]);
+    nb_real n = nb_sqrt(dot3(q, q) + q[3] * q[3]);
     int i;
     if (q[0] >= NB_R(0.0)) {
         for (i = 0; i < 4; ++i) out[i] = q[i] / n;
@@ -228,6 +240,9 @@ static void triad(const nb_real fb[3], const nb_real gb[3], const nb_real fn[3],
         }
 }
 
+/* the next axis, cyclically */
+static const unsigned char next3[3] = {1, 2, 0};
+
 /* conventions.rotations.quat_from_dcm: Shepperd's method, then quat_normalize */
 static void quat_from_dcm(nb_real c[3][3], nb_real q[4]) {
     nb_real tr = c[0][0] + c[1][1] + c[2][2];
@@ -243,37 +258,27 @@ static void quat_from_dcm(nb_real c[3][3], nb_real q[4]) {
             if (isnan(diag[i])) { k = i; break; }
             if (diag[i] > diag[k]) k = i;
         }
-    switch (k) {
-    case 0:
+    /* the four cases as one for the largest diagonal element a = k - 1 (b, e the next axes,
+     * cyclically): the same operations as the four written out (x - y is x + (-y) exactly,
+     * and the pair sums are commutative) */
+    if (k == 0) {
         s = nb_sqrt(np_maximum(NB_R(1.0) + tr, NB_R(0.0))) * NB_R(2.0);
         q[0] = NB_R(0.25) * s;
-        q[1] = (c[2][1] - c[1][2]) / s;
-        q[2] = (c[0][2] - c[2][0]) / s;
-        q[3] = (c[1][0] - c[0][1]) / s;
-        break;
-    case 1:
-        s = nb_sqrt(np_maximum(NB_R(1.0) + c[0][0] - c[1][1] - c[2][2], NB_R(0.0))) * NB_R(2.0);
-        q[0] = (c[2][1] - c[1][2]) / s;
-        q[1] = NB_R(0.25) * s;
-        q[2] = (c[0][1] + c[1][0]) / s;
-        q[3] = (c[0][2] + c[2][0]) / s;
-        break;
-    case 2:
-        s = nb_sqrt(np_maximum(NB_R(1.0) - c[0][0] + c[1][1] - c[2][2], NB_R(0.0))) * NB_R(2.0);
-        q[0] = (c[0][2] - c[2][0]) / s;
-        q[1] = (c[0][1] + c[1][0]) / s;
-        q[2] = NB_R(0.25) * s;
-        q[3] = (c[1][2] + c[2][1]) / s;
-        break;
-    default:
-        s = nb_sqrt(np_maximum(NB_R(1.0) - c[0][0] - c[1][1] + c[2][2], NB_R(0.0))) * NB_R(2.0);
-        q[0] = (c[1][0] - c[0][1]) / s;
-        q[1] = (c[0][2] + c[2][0]) / s;
-        q[2] = (c[1][2] + c[2][1]) / s;
-        q[3] = NB_R(0.25) * s;
-        break;
+        for (i = 0; i < 3; ++i) {
+            const int b = next3[i], e = next3[b];
+            q[1 + i] = (c[e][b] - c[b][e]) / s;
+        }
+    } else {
+        const int a = k - 1, b = next3[a], e = next3[b];
+        nb_real d[3];
+        for (i = 0; i < 3; ++i) d[i] = (i == a) ? c[i][i] : -c[i][i];
+        s = nb_sqrt(np_maximum(NB_R(1.0) + d[0] + d[1] + d[2], NB_R(0.0))) * NB_R(2.0);
+        q[0] = (c[e][b] - c[b][e]) / s;
+        q[1 + a] = NB_R(0.25) * s;
+        q[1 + b] = (c[a][b] + c[b][a]) / s;
+        q[1 + e] = (c[a][e] + c[e][a]) / s;
     }
-    n = nb_sqrt(q[0] * q[0] + q[1] * q[1] + q[2] * q[2] + q[3] * q[3]);
+    n = nb_sqrt(dot3(q, q) + q[3] * q[3]);
     for (i = 0; i < 4; ++i) q[i] /= n;
     if (q[0] < NB_R(0.0))
         for (i = 0; i < 4; ++i) q[i] = -q[i];
@@ -304,13 +309,13 @@ void nb_kf1_init(nb_kf1_state *st, const nb_kf1_settings *settings, const nb_rea
     st->n_gated = 0;
     st->q_rel[0] = NB_R(1.0); st->q_rel[1] = NB_R(0.0); st->q_rel[2] = NB_R(0.0); st->q_rel[3] = NB_R(0.0);
     for (i = 0; i < 3; ++i) {
-        st->sum_b[i] = 0.0;
-        st->sum_ga[i] = 0.0;
+        st->sum_b[i] = NB_ASUM0;
+        st->sum_ga[i] = NB_ASUM0;
         st->w_prev[i] = NAN;
         st->vib[i] = NAN;
     }
     st->n_align = 0;
-    st->sum_gga = 0.0;
+    st->sum_gga = NB_ASUM0;
     st->n_ga = 0;
     st->t0 = NB_TNAN;
     st->t_first = NB_TNAN;
@@ -318,38 +323,27 @@ void nb_kf1_init(nb_kf1_state *st, const nb_kf1_settings *settings, const nb_rea
     st->dt = NB_R(1e-3);
 }
 
+/* the number of settings, and the layouts nb_kf1_set_settings relies on */
+#define NB_KF1_ONE(name) +1
+#define NB_KF1_NSET (0 NB_KF1_SETTINGS_FIELDS(NB_KF1_ONE))
+typedef char nb_kf1_settings_unpadded[sizeof(nb_kf1_settings) == NB_KF1_NSET * sizeof(double) ? 1 : -1];
+typedef char nb_kf1_tuning_unpadded[sizeof(nb_kf1_tuning) == NB_KF1_NSET * sizeof(nb_real) ? 1 : -1];
+
 void nb_kf1_set_settings(nb_kf1_state *st, const nb_kf1_settings *settings) {
     static const nb_kf1_settings defaults = NB_KF1_SETTINGS_DEFAULT;
     const nb_kf1_settings *d = settings ? settings : &defaults;
     nb_kf1_tuning *s = &st->s;
-    /* one rounding of each value to nb_real (none in the double build) */
-    s->gyro_noise_dps = (nb_real)d->gyro_noise_dps;
-    s->gyro_bias_dps = (nb_real)d->gyro_bias_dps;
-    s->gyro_bias_walk_dps_per_sqrt_s = (nb_real)d->gyro_bias_walk_dps_per_sqrt_s;
-    s->accel_noise_ms2 = (nb_real)d->accel_noise_ms2;
-    s->mag_noise_ut = (nb_real)d->mag_noise_ut;
-    s->vibration_tc_s = (nb_real)d->vibration_tc_s;
-    s->align_s = (nb_real)d->align_s;
-    s->align_wait_s = (nb_real)d->align_wait_s;
-    s->gate_sigma = (nb_real)d->gate_sigma;
-    s->reopen_deg = (nb_real)d->reopen_deg;
-    s->axial_mag_bias_ut = (nb_real)d->axial_mag_bias_ut;
-    s->rephase_deg = (nb_real)d->rephase_deg;
-    s->align_target_deg = (nb_real)d->align_target_deg;
-    s->align_max_s = (nb_real)d->align_max_s;
-    s->mag_total_tol_ut = (nb_real)d->mag_total_tol_ut;
-    s->mag_dip_tol_deg = (nb_real)d->mag_dip_tol_deg;
-    s->mag_gate_sigma = (nb_real)d->mag_gate_sigma;
-    s->mag_test_tc_s = (nb_real)d->mag_test_tc_s;
-    s->mag_return_s = (nb_real)d->mag_return_s;
-    s->mag_reacquire_s = (nb_real)d->mag_reacquire_s;
-    s->axial_refit_s = (nb_real)d->axial_refit_s;
-    s->axial_bias_min_obs = (nb_real)d->axial_bias_min_obs;
-    s->mag_dip_sigma_deg = (nb_real)d->mag_dip_sigma_deg;
-    s->mag_sharpens_inclination = (nb_real)d->mag_sharpens_inclination;
-    s->noise_of_assisted_reading = (nb_real)d->noise_of_assisted_reading;
-    s->gyro_step_weight = (nb_real)d->gyro_step_weight;
-    s->mag_delay_s = (nb_real)d->mag_delay_s;
+    /* one rounding of each value to nb_real (none in the double build), field by field in
+     * their common order: the record and the tuning are arrays of their one type each in
+     * effect (the typedefs above check that neither has padding; nb_kf1.h declares the
+     * fields in the same order in both), so field i is at i * sizeof of its type in both; one
+     * loop, not 27 conversions */
+    const char *from = (const char *)d;
+    char *to = (char *)s;
+    int i;
+    for (i = 0; i < NB_KF1_NSET; ++i)
+        *(nb_real *)(to + (unsigned)i * sizeof(nb_real)) =
+            NB_RD(*(const double *)(from + (unsigned)i * sizeof(double)));
 }
 
 /* ------------------------------------------------------------------ propagation */
@@ -422,7 +416,7 @@ static void propagate(nb_kf1_state *st, const nb_real w[3], nb_real dt, int gyro
     }
     for (i = 0; i < 3; ++i)
         for (j = 0; j < 3; ++j)
-            st->P[i][j] = M[i][0] * r[j][0] + M[i][1] * r[j][1] + M[i][2] * r[j][2] + M[i][3 + j] * ndt;
+            st->P[i][j] = dot3(M[i], r[j]) + M[i][3 + j] * ndt;
     for (i = 0; i < 3; ++i)
         for (j = 3; j < NX; ++j) st->P[i][j] = st->P[j][i] = M[i][j];
 #ifdef NB_SINGLE
@@ -463,7 +457,7 @@ static void rephase(nb_kf1_state *st, const nb_real mag[3]) {
         hm[i] = NB_R(0.0);
         for (j = 0; j < 3; ++j) hm[i] += c[j][i] * st->m_n[j];
     }
-    fl = NB_R(0.1) * nb_sqrt(st->m_n[0] * st->m_n[0] + st->m_n[1] * st->m_n[1] + st->m_n[2] * st->m_n[2]);
+    fl = NB_R(0.1) * norm3(st->m_n);
     if (nb_sqrt(hm[0] * hm[0] + hm[1] * hm[1]) < fl || nb_sqrt(mag[0] * mag[0] + mag[1] * mag[1]) < fl) return;
     d = nb_atan2(hm[1], hm[0]) - nb_atan2(mag[1], mag[0]);
     r[0] = nb_cos(NB_R(0.5) * d);
@@ -484,15 +478,15 @@ static void rephase(nb_kf1_state *st, const nb_real mag[3]) {
 /* _reset_field_average: the field's average starts again (the accelerometers' goes on) */
 static void reset_field_average(nb_kf1_state *st) {
     st->n_align = 0;
-    st->sum_b[0] = st->sum_b[1] = st->sum_b[2] = 0.0;
+    st->sum_b[0] = st->sum_b[1] = st->sum_b[2] = NB_ASUM0;
 }
 
 static void reset_alignment(nb_kf1_state *st) {
     int i;
     reset_field_average(st);
-    for (i = 0; i < 3; ++i) st->sum_ga[i] = 0.0;
+    for (i = 0; i < 3; ++i) st->sum_ga[i] = NB_ASUM0;
     st->n_ga = 0;
-    st->sum_gga = 0.0;
+    st->sum_gga = NB_ASUM0;
     st->q_rel[0] = NB_R(1.0); st->q_rel[1] = NB_R(0.0); st->q_rel[2] = NB_R(0.0); st->q_rel[3] = NB_R(0.0);
 }
 
@@ -505,39 +499,80 @@ static void accumulate_alignment(nb_kf1_state *st, const nb_real w[3], nb_real d
     const nb_real *a = (acc_raw == NULL || st->s.noise_of_assisted_reading != NB_R(0.0)) ? acc : acc_raw;
     int i, have_c = 0;
     if (st->n_ga > 0 || st->n_align > 0) rotate_by(st->q_rel, w[0] * dt, w[1] * dt, w[2] * dt);
+#ifdef NB_SINGLE
+    /* the single build: float sums about the window's first de-rotated readings (the pivots):
+     * the spread is summed as squares of the small deviations, with no cancellation of ~g^2,
+     * and the sums of small values lose little to float rounding; no double arithmetic */
+    if (finite3(acc) && finite3(a)) {
+        nb_real y[3], d2 = NB_R(0.0);
+        dcm(st->q_rel, c);
+        have_c = 1;
+        for (i = 0; i < 3; ++i) y[i] = dot3(c[i], a);
+        if (st->n_ga == 0)
+            for (i = 0; i < 3; ++i) st->piv_a[i] = y[i];
+        for (i = 0; i < 3; ++i) {
+            const nb_real d = y[i] - st->piv_a[i];
+            st->sum_ga[i] += d;
+            d2 += d * d;
+        }
+        st->sum_gga += d2;
+        st->n_ga += 1;
+    }
+    if (finite3(mag)) {
+        if (!have_c) dcm(st->q_rel, c);
+        for (i = 0; i < 3; ++i) {
+            const nb_real y = dot3(c[i], mag);
+            if (st->n_align == 0) st->piv_b[i] = y;
+            st->sum_b[i] += y - st->piv_b[i];
+        }
+        st->n_align += 1;
+    }
+#else
     if (finite3(acc) && finite3(a)) {
         /* the sums in double: a float square of a float reading is exact in double */
         double aa = (double)a[0] * (double)a[0] + (double)a[1] * (double)a[1] + (double)a[2] * (double)a[2];
         dcm(st->q_rel, c);
         have_c = 1;
-        for (i = 0; i < 3; ++i) st->sum_ga[i] += (double)(c[i][0] * a[0] + c[i][1] * a[1] + c[i][2] * a[2]);
+        for (i = 0; i < 3; ++i) st->sum_ga[i] += (double)dot3(c[i], a);
         st->sum_gga += aa;
         st->n_ga += 1;
     }
     if (finite3(mag)) {
         if (!have_c) dcm(st->q_rel, c);
-        for (i = 0; i < 3; ++i) st->sum_b[i] += (double)(c[i][0] * mag[0] + c[i][1] * mag[1] + c[i][2] * mag[2]);
+        for (i = 0; i < 3; ++i) st->sum_b[i] += (double)dot3(c[i], mag);
         st->n_align += 1;
     }
+#endif
 }
 
 /* the spread of |acc|^2 about the squared mean de-rotated acceleration, floored at 3 x the
  * noise floor fl: var_total of _align_sigma and _start, formed in double (the difference of
  * two ~g^2 whose spread is the vibration variance) and only then nb_real */
+#ifdef NB_SINGLE
+/* the single build: the sums are about the pivot, sum_gg of the squared deviations */
+static nb_real spread(const nb_asum sum_g[3], nb_asum sum_gg, nb_real n, nb_real fl) {
+    nb_real g0[3], v;
+    int i;
+    for (i = 0; i < 3; ++i) g0[i] = sum_g[i] / n;
+    v = sum_gg / n - dot3(g0, g0);
+    return (fl > v) ? fl : v; /* py_max(v, fl) */
+}
+#else
 static nb_real spread(const double sum_g[3], double sum_gg, double n, double fl) {
     double g0[3], v;
     int i;
     for (i = 0; i < 3; ++i) g0[i] = sum_g[i] / n;
-    v = sum_gg / n - (g0[0] * g0[0] + g0[1] * g0[1] + g0[2] * g0[2]);
+    v = sum_gg / n - dot3(g0, g0);
     return (nb_real)((fl > v) ? fl : v); /* py_max(v, fl) */
 }
+#endif
 
 /* _field_direction: the reference field's direction in the tool frame, C^T m_n / |m_n|, as the
  * rotation q* m q (no DCM: t = -2 (q_v x m), b = m + q0 t - q_v x t; the Python's C^T m_n to
  * rounding) */
 static void field_direction(const nb_kf1_state *st, nb_real b[3]) {
     const nb_real *m = st->m_n, *q = st->q;
-    const nb_real F = nb_sqrt(m[0] * m[0] + m[1] * m[1] + m[2] * m[2]);
+    const nb_real F = norm3(m);
     nb_real t[3];
     t[0] = NB_R(-2.0) * (q[2] * m[2] - q[3] * m[1]);
     t[1] = NB_R(-2.0) * (q[3] * m[0] - q[1] * m[2]);
@@ -549,13 +584,18 @@ static void field_direction(const nb_kf1_state *st, nb_real b[3]) {
 
 /* _align_spread: the accelerometer's spread about its de-rotated mean, (m/s^2)^2 */
 static nb_real align_spread(const nb_kf1_state *st) {
+#ifdef NB_SINGLE
+    const nb_real a = st->s.accel_noise_ms2;
+    return spread(st->sum_ga, st->sum_gga, NB_COUNT(st->n_ga), NB_R(3.0) * a * a);
+#else
     double a = (double)st->s.accel_noise_ms2;
     return spread(st->sum_ga, st->sum_gga, (double)st->n_ga, 3.0 * a * a);
+#endif
 }
 
 /* _align_sigma: 1 sigma (rad) the average pins the attitude to, from the spread var_total */
 static nb_real align_sigma(const nb_kf1_state *st, nb_real var_total) {
-    return nb_sqrt(var_total / NB_R(3.0) / (nb_real)st->n_ga) / st->g;
+    return nb_sqrt(var_total / NB_R(3.0) / NB_COUNT(st->n_ga)) / st->g;
 }
 
 /* _open_heading_toolface: add s2 (rad^2) about the vertical and about the tool axis (its part
@@ -609,12 +649,12 @@ static int finish_alignment(nb_kf1_state *st, nb_time t) {
     nb_real a, F, bn, gnorm;
     int i, j, field_ok = 0;
     for (i = 0; i < 3; ++i) {
-        g0[i] = (nb_real)(st->sum_ga[i] / (double)st->n_ga);
-        b0[i] = (nb_real)(st->sum_b[i] / (double)st->n_align);
+        g0[i] = ALIGN_MEAN(st->sum_ga[i], st->piv_a[i], st->n_ga);
+        b0[i] = ALIGN_MEAN(st->sum_b[i], st->piv_b[i], st->n_align);
     }
-    F = nb_sqrt(st->m_n[0] * st->m_n[0] + st->m_n[1] * st->m_n[1] + st->m_n[2] * st->m_n[2]);
-    bn = nb_sqrt(b0[0] * b0[0] + b0[1] * b0[1] + b0[2] * b0[2]);
-    gnorm = nb_sqrt(g0[0] * g0[0] + g0[1] * g0[1] + g0[2] * g0[2]);
+    F = norm3(st->m_n);
+    bn = norm3(b0);
+    gnorm = norm3(g0);
     if (bn > NB_R(0.0) && gnorm > NB_R(0.0)) {
         /* the total field only: the dip would read the averaged gravity's tilt (see Python) */
         nb_real tol_b = s->mag_total_tol_ut + NB_R(2.0) * nb_fabs(b0[2] / bn) * s->axial_mag_bias_ut;
@@ -647,9 +687,9 @@ static int finish_alignment(nb_kf1_state *st, nb_time t) {
 static int finish_gravity_alignment(nb_kf1_state *st) {
     nb_real g0[3], gn[3], ref[3], c0[3][3], c[3][3], gb[3], gnorm;
     int i, j;
-    for (i = 0; i < 3; ++i) g0[i] = (nb_real)(st->sum_ga[i] / (double)st->n_ga);
+    for (i = 0; i < 3; ++i) g0[i] = ALIGN_MEAN(st->sum_ga[i], st->piv_a[i], st->n_ga);
     /* any body vector not along gravity fixes the (arbitrary) rotation about it */
-    gnorm = nb_sqrt(g0[0] * g0[0] + g0[1] * g0[1] + g0[2] * g0[2]);
+    gnorm = norm3(g0);
     ref[0] = NB_R(0.0); ref[1] = NB_R(0.0); ref[2] = NB_R(0.0);
     if (nb_fabs(g0[0]) < NB_R(0.9) * gnorm) ref[0] = NB_R(1.0); else ref[1] = NB_R(1.0);
     gn[0] = NB_R(0.0); gn[1] = NB_R(0.0); gn[2] = st->g;
@@ -891,7 +931,7 @@ static int accel_update(nb_kf1_state *st, const nb_real acc[3], const nb_real ac
  * receives the reference's horizontal intensity hypot(m_n[0], m_n[1]) */
 static void field_nav(const nb_kf1_state *st, nb_real m_eff[3], nb_real dm[3], nb_real *hxy) {
     const nb_real *m = st->m_n;
-    nb_real F = nb_sqrt(m[0] * m[0] + m[1] * m[1] + m[2] * m[2]);
+    nb_real F = norm3(m);
     nb_real h = nb_hypot(m[0], m[1]);
     nb_real cd = NB_R(1.0), sd = NB_R(0.0), dip, c, s;
     if (h > 0) {
@@ -966,13 +1006,13 @@ static int acquire_heading(nb_kf1_state *st, nb_time t, const nb_real mag[3]) {
     int good = 0, i, j, k;
     dcm(st->q, c);
     for (i = 0; i < 3; ++i) gb[i] = c[2][i];
-    F = nb_sqrt(st->m_n[0] * st->m_n[0] + st->m_n[1] * st->m_n[1] + st->m_n[2] * st->m_n[2]);
+    F = norm3(st->m_n);
     mc[0] = mag[0];
     mc[1] = mag[1];
     mc[2] = mag[2] - st->mag_bias_z;
-    nb = nb_sqrt(mc[0] * mc[0] + mc[1] * mc[1] + mc[2] * mc[2]);
+    nb = norm3(mc);
     if (nb > NB_R(0.0)) {
-        sin_dip = py_min(NB_R(1.0), py_max(-NB_R(1.0), (mc[0] * gb[0] + mc[1] * gb[1] + mc[2] * gb[2]) / nb));
+        sin_dip = py_min(NB_R(1.0), py_max(-NB_R(1.0), dot3(mc, gb) / nb));
         for (i = 0; i < 3; ++i) mh[i] = mc[i] / nb;
         cos_dip = py_max(nb_sqrt(NB_R(1.0) - sin_dip * sin_dip), NB_R(1e-3));
         sig_tilt = dip_sigma_of_tilt(st, mh, gb, cos_dip);
@@ -1052,7 +1092,7 @@ static nb_real axial_step(const nb_kf1_state *st, const nb_real avg[3], nb_real 
         nb_real w[NM];
         for (i = 0; i < 3; ++i) w[i] = v[i];
         solve_vec(Sc, w);
-        d2 = v[0] * w[0] + v[1] * w[1] + v[2] * w[2];
+        d2 = dot3(v, w);
     }
     return (d2 <= s->mag_gate_sigma * s->mag_gate_sigma) ? db : NAN;
 }
@@ -1071,7 +1111,7 @@ static int mag_check(nb_kf1_state *st, nb_time t, const nb_real mag[3], nb_real 
     if (!time_set(st->t_inno_good)) st->t_inno_good = t; /* a (re)start */
     dcm(st->q, c);
     for (i = 0; i < 3; ++i) gb[i] = c[2][i];
-    F = nb_sqrt(st->m_n[0] * st->m_n[0] + st->m_n[1] * st->m_n[1] + st->m_n[2] * st->m_n[2]);
+    F = norm3(st->m_n);
     mc[0] = mag[0];
     mc[1] = mag[1];
     mc[2] = mag[2] - st->mag_bias_z;
@@ -1085,9 +1125,9 @@ static int mag_check(nb_kf1_state *st, nb_time t, const nb_real mag[3], nb_real 
         for (i = 0; i < 3; ++i) avg[i] += lam * (mc[i] - avg[i]);
     }
     st->mag_avg_bz = st->mag_bias_z;
-    nb = nb_sqrt(avg[0] * avg[0] + avg[1] * avg[1] + avg[2] * avg[2]);
+    nb = norm3(avg);
     for (i = 0; i < 3; ++i) mh[i] = avg[i] / nb;
-    sin_dip = py_min(NB_R(1.0), py_max(-NB_R(1.0), mh[0] * gb[0] + mh[1] * gb[1] + mh[2] * gb[2]));
+    sin_dip = py_min(NB_R(1.0), py_max(-NB_R(1.0), dot3(mh, gb)));
     res[0] = nb - F;
     res[1] = nb_asin(sin_dip) - nb_asin(st->m_n[2] / F);
     cos_dip = py_max(nb_sqrt(NB_R(1.0) - sin_dip * sin_dip), NB_R(1e-3));
@@ -1108,7 +1148,7 @@ static int mag_check(nb_kf1_state *st, nb_time t, const nb_real mag[3], nb_real 
     }
     for (i = 0; i < 3; ++i) nu[i] = sol[i] = mag[i] - hm[i];
     solve_vec(Sw, sol);
-    d2 = nu[0] * sol[0] + nu[1] * sol[1] + nu[2] * sol[2];
+    d2 = dot3(nu, sol);
     inno_ok = d2 <= s->mag_gate_sigma * s->mag_gate_sigma;
     if (!qc_ok) st->t_qc_bad = t;
     if (inno_ok) st->t_inno_good = t;
@@ -1179,8 +1219,8 @@ static void mag_update(nb_kf1_state *st, const nb_real mag[3], nb_real c[3][3], 
     if (st->s.mag_sharpens_inclination != NB_R(0.0)) {
         rotate_by(st->q, dx[0], dx[1], dx[2]);
     } else {
-        nb_real a = dx[0] * gb[0] + dx[1] * gb[1] + dx[2] * gb[2];
-        nb_real b = dx[0] * u2[0] + dx[1] * u2[1] + dx[2] * u2[2];
+        nb_real a = dot3(dx, gb);
+        nb_real b = dot3(dx, u2);
         nb_real alpha = (si > NB_R(1e-9)) ? b / si : NB_R(0.0);         /* about the tool axis */
         nb_real beta = (si > NB_R(1e-9)) ? a - b * ci / si : a;   /* about the vertical */
         nb_real e[4], r[4];

@@ -119,3 +119,29 @@ def test_settings_errors_come_before_any_row():
         api.process_blocks([stream], method="nearbit-offline", reference=stream.reference,
                            config={"nearbit": {"kf1": {"no_such_setting": 1.0}}})
     assert isinstance(PaperSettings.nearbit(), PaperSettings)
+
+
+@pytest.mark.parametrize("memory_bytes", [1 << 30, 0], ids=["memory", "disk"])
+def test_spill_keeps_symmetric_covariances_as_six_entries_exactly(memory_bytes):
+    from nearbit.fusion.smoother import _Spill
+
+    rng = np.random.default_rng(3)
+    a = rng.normal(size=(50, 3, 3))
+    sym = a @ a.transpose(0, 2, 1)
+    sym[7] = np.nan
+    asym = sym.copy()
+    asym[3, 0, 1] = np.nextafter(asym[3, 1, 0], np.inf)
+    spill = _Spill(memory_bytes)
+    try:
+        spill.put(0, "p_f", sym)
+        spill.put(1, "p_f", asym)
+        spill.put(0, "q_f", sym)  # not a covariance of the passes: kept as it is
+        held = spill.mem if spill.dir is None else {k: np.load(spill._file(k)) for k in [(0, "p_f"), (1, "p_f")]}
+        assert held[(0, "p_f")].shape == (50, 6) and held[(1, "p_f")].shape == (50, 3, 3)
+        for k, want in ((0, sym), (1, asym)):
+            got = spill.get(k, "p_f")
+            assert got.shape == (50, 3, 3) and got.flags["C_CONTIGUOUS"]
+            np.testing.assert_array_equal(got, want)
+        np.testing.assert_array_equal(spill.get(0, "q_f"), sym)
+    finally:
+        spill.close()

@@ -94,9 +94,17 @@ def concat_results(pieces) -> SurveyResult:
     )
 
 
-#: per-row state the passes hand on is kept in memory up to this many bytes (about 150,000
-#: rows), then spilled to a temporary folder: the memory method's peak stays flat
-SPILL_MEMORY_BYTES = 48 << 20
+#: per-row state the passes hand on is kept in memory up to this many bytes (about 370,000
+#: rows, an hour at 100 Hz: 254 B a row), then spilled to a temporary folder: the memory
+#: method's peak stays flat (`nearbit process` on an hour: 3.4 s with 48 MiB, which spilled, and
+#: 2.4 s held; the peak then about 260 MiB)
+SPILL_MEMORY_BYTES = 96 << 20
+
+#: the passes' attitude covariances: symmetric, so kept as their 6 distinct entries (exact:
+#: a block is packed only when it is symmetric to the bit, and unpacked the same)
+_SYMMETRIC = frozenset({"p_f", "p_b"})
+_UPPER = (np.array([0, 0, 0, 1, 1, 2]), np.array([0, 1, 2, 1, 2, 2]))
+_FULL = np.array([[0, 1, 2], [1, 3, 4], [2, 4, 5]])
 
 
 class _Spill:
@@ -120,6 +128,9 @@ class _Spill:
 
     def _put(self, k, name, arr):
         arr = np.ascontiguousarray(arr)
+        if name in _SYMMETRIC and arr.ndim == 3 and arr.shape[1:] == (3, 3):
+            if np.array_equal(arr, arr.transpose(0, 2, 1), equal_nan=True):
+                arr = np.ascontiguousarray(arr[:, _UPPER[0], _UPPER[1]])
         if self.dir is None and self.held + arr.nbytes > self.limit:
             import tempfile
 
@@ -136,9 +147,10 @@ class _Spill:
 
     def get(self, k, name):
         with self.lock:
-            if self.dir is None:
-                return self.mem[(k, name)]
-            return np.load(self._file((k, name)))
+            arr = self.mem[(k, name)] if self.dir is None else np.load(self._file((k, name)))
+        if name in _SYMMETRIC and arr.ndim == 2 and arr.shape[1] == 6:
+            arr = np.ascontiguousarray(arr[:, _FULL])
+        return arr
 
     def _file(self, key):
         from pathlib import Path

@@ -224,12 +224,17 @@ def read_output(path: Path):
     return out.reshape(int(n), int(n_out))
 
 
+#: stats.bin's values in order (firmware/main.c): the host writes the first three
+STAT_KEYS = ["rows", "real_bytes", "state_bytes", "calib_insns", "calib_ticks", "ticks_total", "ticks_max",
+             "row_max", "stack_at_main", "stack_io", "stack_loop", "stack_region"]
+
+
 def read_stats(path: Path) -> dict:
-    out = {}
-    for line in path.read_text().splitlines():
-        k, v = line.split(" ", 1)
-        out[k] = int(v) if v.isdigit() else v
-    return out
+    v = np.frombuffer(path.read_bytes(), "<u4")
+    n = int(v[0])
+    if n > len(STAT_KEYS) or len(v) != 1 + n:
+        raise ValueError(f"{path}: not a stats.bin")
+    return {k: int(x) for k, x in zip(STAT_KEYS, v[1:])}
 
 
 # ------------------------------------------------------------------ builds
@@ -288,7 +293,7 @@ def run_host(exe: Path, input_file: Path, d: Path):
     d.mkdir(exist_ok=True)
     shutil.copy(input_file, d / "in.bin")
     run([exe], cwd=d)
-    return read_output(d / "out.bin"), read_stats(d / "stats.txt")
+    return read_output(d / "out.bin"), read_stats(d / "stats.bin")
 
 
 def run_qemu(elf: Path, input_file: Path, d: Path):
@@ -298,7 +303,7 @@ def run_qemu(elf: Path, input_file: Path, d: Path):
          "-semihosting-config", "enable=on,target=native", "-icount", "shift=0", "-kernel", elf], cwd=d,
         timeout=900)
     steps = np.frombuffer((d / "steps.bin").read_bytes(), "<u4")
-    st = read_stats(d / "stats.txt")
+    st = read_stats(d / "stats.bin")
     ratio = st["calib_insns"] / max(st["calib_ticks"], 1)
     return read_output(d / "out.bin"), st, steps.astype(float) * ratio
 

@@ -4,7 +4,7 @@
  * also measures, per row, the instructions of fw_step (SysTick around the call, QEMU run with
  * -icount shift=0 so that virtual time counts instructions; the tick-to-instruction ratio is
  * calibrated on a loop of known length) into steps.bin, and the stack high-water mark (the
- * stack region painted before the run and scanned after) into stats.txt.
+ * stack region painted before the run and scanned after) into stats.bin.
  * The same file builds for the host (io_host.c): the rows must be the target's bit for bit.
  * File formats: firmware/README.md.
  */
@@ -37,27 +37,12 @@ static int fail(const char *why) {
     return 2;
 }
 
-/* ---------------------------------------------------------------- text of the statistics */
-static char text[512];
-static unsigned text_n;
-
-static void put_str(const char *s) {
-    while (*s && text_n < sizeof text - 1) text[text_n++] = *s++;
-}
-
-/* "key value\n"; the values are 32-bit (the Cortex-M4's udiv: no 64-bit division routine) */
-static void put_kv(const char *key, uint32_t v) {
-    char d[12];
-    int n = 0;
-    put_str(key);
-    put_str(" ");
-    do {
-        d[n++] = (char)('0' + (int)(v % 10u));
-        v /= 10u;
-    } while (v);
-    while (n && text_n < sizeof text - 1) text[text_n++] = d[--n];
-    put_str("\n");
-}
+/* ---------------------------------------------------------------- the statistics */
+/* stats.bin: u32 n, then n u32 values in the order of STAT_KEYS in benchmarks/firmware.py
+ * (rows, real_bytes, state_bytes; on the target also calib_insns, calib_ticks, ticks_total,
+ * ticks_max, row_max, stack_at_main, stack_io, stack_loop, stack_region) */
+#define N_STATS 12
+static uint32_t fw_stats[1 + N_STATS];
 
 /* ---------------------------------------------------------------- target measurements */
 #ifdef FW_TARGET
@@ -176,27 +161,26 @@ int main(void) {
     io_close(fin);
     io_close(fout);
     if (fsteps >= 0) io_close(fsteps);
-    put_str("driver ");
-    put_str(fw_name);
-    put_str("\n");
-    put_kv("rows", n_rows);
-    put_kv("real_bytes", sizeof(nb_real));
-    put_kv("state_bytes", fw_state_bytes);
+    fw_stats[1] = n_rows;
+    fw_stats[2] = sizeof(nb_real);
+    fw_stats[3] = (uint32_t)fw_state_bytes;
+    fw_stats[0] = 3;
 #ifdef FW_TARGET
     stack_loop = high_water();
-    put_kv("calib_insns", 2000000u);
-    put_kv("calib_ticks", calib_ticks);
-    put_kv("ticks_total", total);
-    put_kv("ticks_max", worst);
-    put_kv("row_max", worst_row);
-    put_kv("stack_at_main", sp_main);
-    put_kv("stack_io", stack_io);
-    put_kv("stack_loop", stack_loop);
-    put_kv("stack_region", (uint32_t)((uintptr_t)&_estack - (uintptr_t)&_sstack));
+    fw_stats[4] = 2000000u;
+    fw_stats[5] = calib_ticks;
+    fw_stats[6] = total;
+    fw_stats[7] = worst;
+    fw_stats[8] = worst_row;
+    fw_stats[9] = sp_main;
+    fw_stats[10] = stack_io;
+    fw_stats[11] = stack_loop;
+    fw_stats[12] = (uint32_t)((uintptr_t)&_estack - (uintptr_t)&_sstack);
+    fw_stats[0] = N_STATS;
 #endif
-    fstat = io_open("stats.txt", 1);
-    if (fstat < 0) return fail("fw: cannot write stats.txt");
-    io_write(fstat, text, text_n);
+    fstat = io_open("stats.bin", 1);
+    if (fstat < 0) return fail("fw: cannot write stats.bin");
+    io_write(fstat, fw_stats, 4u * (1u + fw_stats[0]));
     io_close(fstat);
     (void)worst_row;
     return 0;

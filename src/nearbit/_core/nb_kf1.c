@@ -997,12 +997,30 @@ static nb_real dip_sigma_of_tilt(const nb_kf1_state *st, const nb_real mh[3], co
     return nb_sqrt(py_max(xpx, NB_R(0.0))) / cos_dip;
 }
 
+/* the field test of acquire_heading and mag_check: a reading of norm nb and direction mh
+ * (sd: its direction's dot product with gb, before the clamp) against the reference's total
+ * field F and dip, both tolerances widened by the axial bias's and the tilt's sigma; 1 when it
+ * passes; *sig_tilt receives the dip's sigma from the tilt */
+static int field_qc(const nb_kf1_state *st, const nb_real gb[3], const nb_real mh[3], nb_real nb, nb_real F,
+                    nb_real sd, nb_real *sig_tilt) {
+    const nb_kf1_tuning *s = &st->s;
+    nb_real sin_dip = py_min(NB_R(1.0), py_max(-NB_R(1.0), sd));
+    nb_real cos_dip = py_max(nb_sqrt(NB_R(1.0) - sin_dip * sin_dip), NB_R(1e-3));
+    nb_real ddip_db = nb_fabs(gb[2] - sin_dip * mh[2]) / nb / cos_dip; /* rad/uT */
+    nb_real sig_bz = nb_sqrt(py_max(st->P[6][6], NB_R(0.0)));
+    nb_real tol_b, tol_d;
+    *sig_tilt = dip_sigma_of_tilt(st, mh, gb, cos_dip);
+    tol_b = s->mag_total_tol_ut + NB_R(2.0) * nb_fabs(mh[2]) * sig_bz;
+    tol_d = s->mag_dip_tol_deg * NB_DEG + NB_R(2.0) * (*sig_tilt + ddip_db * sig_bz);
+    return nb_fabs(nb - F) <= tol_b && nb_fabs(nb_asin(sin_dip) - nb_asin(st->m_n[2] / F)) <= tol_d;
+}
+
 /* _acquire_heading: heading unknown; once the field has passed QC (total field, dip against the
  * filter's gravity) on every sample for mag_return_s, solve the heading from it; 1 when done */
 static int acquire_heading(nb_kf1_state *st, nb_time t, const nb_real mag[3]) {
     const nb_kf1_tuning *s = &st->s;
     nb_real c[3][3], gb[3], mc[3], mh[3], m_eff[3], dm[3], hxy, proj[3][3], T[3][NX];
-    nb_real F, nb, sin_dip, cos_dip, sig_tilt, sig_bz, ddip_db;
+    nb_real F, nb, sig_tilt;
     int good = 0, i, j, k;
     dcm(st->q, c);
     for (i = 0; i < 3; ++i) gb[i] = c[2][i];
@@ -1012,15 +1030,8 @@ static int acquire_heading(nb_kf1_state *st, nb_time t, const nb_real mag[3]) {
     mc[2] = mag[2] - st->mag_bias_z;
     nb = norm3(mc);
     if (nb > NB_R(0.0)) {
-        sin_dip = py_min(NB_R(1.0), py_max(-NB_R(1.0), dot3(mc, gb) / nb));
         for (i = 0; i < 3; ++i) mh[i] = mc[i] / nb;
-        cos_dip = py_max(nb_sqrt(NB_R(1.0) - sin_dip * sin_dip), NB_R(1e-3));
-        sig_tilt = dip_sigma_of_tilt(st, mh, gb, cos_dip);
-        sig_bz = nb_sqrt(py_max(st->P[6][6], NB_R(0.0)));
-        ddip_db = nb_fabs(gb[2] - sin_dip * mh[2]) / nb / cos_dip; /* rad/uT */
-        good = nb_fabs(nb - F) <= s->mag_total_tol_ut + NB_R(2.0) * nb_fabs(mc[2] / nb) * sig_bz &&
-               nb_fabs(nb_asin(sin_dip) - nb_asin(st->m_n[2] / F)) <=
-                   s->mag_dip_tol_deg * NB_DEG + NB_R(2.0) * (sig_tilt + ddip_db * sig_bz);
+        good = field_qc(st, gb, mh, nb, F, dot3(mc, gb) / nb, &sig_tilt);
     }
     if (!good) {
         st->t_heading_since = NB_TNAN;
@@ -1103,8 +1114,8 @@ static nb_real axial_step(const nb_kf1_state *st, const nb_real avg[3], nb_real 
 static int mag_check(nb_kf1_state *st, nb_time t, const nb_real mag[3], nb_real c[3][3], nb_real hm[3],
                      nb_real H[NM][NX], nb_real HP[NM][NX], nb_real S[NM][NM], nb_real *hxy, int *lin) {
     const nb_kf1_tuning *s = &st->s;
-    nb_real gb[3], mc[3], mh[3], res[2], m_eff[3], Sw[NM][NM], nu[NM], sol[NM];
-    nb_real F, nb, sin_dip, lam, cos_dip, sig_bz, sig_tilt, ddip_db, tol_b, tol_d, d2, db;
+    nb_real gb[3], mc[3], mh[3], m_eff[3], Sw[NM][NM], nu[NM], sol[NM];
+    nb_real F, nb, lam, sig_tilt, d2, db;
     nb_real *avg = st->mag_avg;
     int qc_ok, inno_ok, i, j;
     *lin = 0;
@@ -1127,16 +1138,7 @@ static int mag_check(nb_kf1_state *st, nb_time t, const nb_real mag[3], nb_real 
     st->mag_avg_bz = st->mag_bias_z;
     nb = norm3(avg);
     for (i = 0; i < 3; ++i) mh[i] = avg[i] / nb;
-    sin_dip = py_min(NB_R(1.0), py_max(-NB_R(1.0), dot3(mh, gb)));
-    res[0] = nb - F;
-    res[1] = nb_asin(sin_dip) - nb_asin(st->m_n[2] / F);
-    cos_dip = py_max(nb_sqrt(NB_R(1.0) - sin_dip * sin_dip), NB_R(1e-3));
-    ddip_db = nb_fabs(gb[2] - sin_dip * mh[2]) / nb / cos_dip; /* rad/uT */
-    sig_bz = nb_sqrt(py_max(st->P[6][6], NB_R(0.0)));
-    sig_tilt = dip_sigma_of_tilt(st, mh, gb, cos_dip);
-    tol_b = s->mag_total_tol_ut + NB_R(2.0) * nb_fabs(mh[2]) * sig_bz;
-    tol_d = s->mag_dip_tol_deg * NB_DEG + NB_R(2.0) * (sig_tilt + ddip_db * sig_bz);
-    qc_ok = nb_fabs(res[0]) <= tol_b && nb_fabs(res[1]) <= tol_d;
+    qc_ok = field_qc(st, gb, mh, nb, F, dot3(mh, gb), &sig_tilt);
     mag_model(st, c, hm, H, m_eff, hxy);
     {
         nb_real r2 = s->mag_noise_ut * s->mag_noise_ut, R3[NM];

@@ -598,23 +598,28 @@ static nb_real align_sigma(const nb_kf1_state *st, nb_real var_total) {
     return nb_sqrt(var_total / NB_R(3.0) / NB_COUNT(st->n_ga)) / st->g;
 }
 
+/* P[0:3, 0:3] += s2 v v^T (each term s2 (v[i] v[j])) */
+static void add_outer(nb_real P[][NX], nb_real s2, const nb_real v[3]) {
+    int i, j;
+    for (i = 0; i < 3; ++i)
+        for (j = 0; j < 3; ++j) P[i][j] += s2 * (v[i] * v[j]);
+}
+
 /* _open_heading_toolface: add s2 (rad^2) about the vertical and about the tool axis (its part
  * orthogonal to the vertical): the two rotations that leave inclination */
 static void open_heading_toolface(nb_kf1_state *st, nb_real s2) {
     nb_real c[3][3], gb[3], ci, si, u2[3];
-    int i, j;
+    int i;
     dcm(st->q, c);
     for (i = 0; i < 3; ++i) gb[i] = c[2][i];
     ci = gb[2];
     si = nb_sqrt(py_max(NB_R(1.0) - ci * ci, NB_R(0.0)));
-    for (i = 0; i < 3; ++i)
-        for (j = 0; j < 3; ++j) st->P[i][j] += s2 * (gb[i] * gb[j]);
+    add_outer(st->P, s2, gb);
     if (si > NB_R(1e-9)) {
         u2[0] = (NB_R(0.0) - ci * gb[0]) / si;
         u2[1] = (NB_R(0.0) - ci * gb[1]) / si;
         u2[2] = (NB_R(1.0) - ci * gb[2]) / si;
-        for (i = 0; i < 3; ++i)
-            for (j = 0; j < 3; ++j) st->P[i][j] += s2 * (u2[i] * u2[j]);
+        add_outer(st->P, s2, u2);
     }
 }
 
@@ -686,7 +691,7 @@ static int finish_alignment(nb_kf1_state *st, nb_time t) {
  * arbitrary heading with its sigma opened to 180 degrees */
 static int finish_gravity_alignment(nb_kf1_state *st) {
     nb_real g0[3], gn[3], ref[3], c0[3][3], c[3][3], gb[3], gnorm;
-    int i, j;
+    int i;
     for (i = 0; i < 3; ++i) g0[i] = ALIGN_MEAN(st->sum_ga[i], st->piv_a[i], st->n_ga);
     /* any body vector not along gravity fixes the (arbitrary) rotation about it */
     gnorm = norm3(g0);
@@ -697,8 +702,7 @@ static int finish_gravity_alignment(nb_kf1_state *st) {
     start(st, c0);
     dcm(st->q, c);
     for (i = 0; i < 3; ++i) gb[i] = c[2][i];
-    for (i = 0; i < 3; ++i)
-        for (j = 0; j < 3; ++j) st->P[i][j] += (NB_PI * NB_PI) * (gb[i] * gb[j]);
+    add_outer(st->P, NB_PI * NB_PI, gb);
     st->heading_known = 0;
     st->t_heading_since = NB_TNAN;
     return NB_KF1_NO_HEADING;
@@ -884,6 +888,15 @@ static void kalman(nb_kf1_state *st, nb_real Hs[NM][NX], const nb_real Rs[NM], c
     }
 }
 
+/* the correction dx of an update to the gyro bias, the axial bias and the dip error (the
+ * attitude's is the caller's) */
+static void correct_biases(nb_kf1_state *st, const nb_real dx[NX]) {
+    int i;
+    for (i = 0; i < 3; ++i) st->bias[i] += dx[3 + i];
+    st->mag_bias_z += dx[6];
+    st->dip_error += dx[7];
+}
+
 /* _accel_update: 0 when the sample is a shock (only the vibration estimate learns) */
 static int accel_update(nb_kf1_state *st, const nb_real acc[3], const nb_real acc_raw[3]) {
     nb_real c[3][3], hg[3], H[NM][NX], Rd[NM], z[NM], dx[NX];
@@ -921,9 +934,7 @@ static int accel_update(nb_kf1_state *st, const nb_real acc[3], const nb_real ac
     }
     kalman(st, H, Rd, z, cols_acc, 3, nons_acc, 5, NULL, 1, NULL, NULL, dx);
     rotate_by(st->q, dx[0], dx[1], dx[2]);
-    for (i = 0; i < 3; ++i) st->bias[i] += dx[3 + i];
-    st->mag_bias_z += dx[6];
-    st->dip_error += dx[7];
+    correct_biases(st, dx);
     return 1;
 }
 
@@ -971,7 +982,7 @@ static void mag_model(const nb_kf1_state *st, nb_real c[3][3], nb_real hm[3], nb
 /* _reacquire_heading: TRIAD with gravity exact, the fluxgates fixing the heading */
 static void reacquire_heading(nb_kf1_state *st, const nb_real mc[3], const nb_real m_eff[3]) {
     nb_real c[3][3], gbody[3], gn[3], cn[3][3], gb[3], q0[4], a;
-    int i, j;
+    int i;
     dcm(st->q, c);
     for (i = 0; i < 3; ++i) gbody[i] = c[2][i] * st->g;
     gn[0] = NB_R(0.0); gn[1] = NB_R(0.0); gn[2] = st->g;
@@ -981,8 +992,7 @@ static void reacquire_heading(nb_kf1_state *st, const nb_real mc[3], const nb_re
     dcm(st->q, c);
     for (i = 0; i < 3; ++i) gb[i] = c[2][i];
     a = st->s.reopen_deg * NB_DEG;
-    for (i = 0; i < 3; ++i)
-        for (j = 0; j < 3; ++j) st->P[i][j] += (a * a) * (gb[i] * gb[j]);
+    add_outer(st->P, a * a, gb);
     st->n_reacquired += 1;
 }
 
@@ -1233,9 +1243,7 @@ static void mag_update(nb_kf1_state *st, const nb_real mag[3], nb_real c[3][3], 
         qnorm(st->q, r);
         for (i = 0; i < 4; ++i) st->q[i] = r[i];
     }
-    for (i = 0; i < 3; ++i) st->bias[i] += dx[3 + i];
-    st->mag_bias_z += dx[6];
-    st->dip_error += dx[7];
+    correct_biases(st, dx);
 }
 
 /* _measure: the fluxgates' update if they pass mag_check, then the accelerometers'; the status */

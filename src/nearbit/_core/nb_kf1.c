@@ -598,23 +598,28 @@ static nb_real align_sigma(const nb_kf1_state *st, nb_real var_total) {
     return nb_sqrt(var_total / NB_R(3.0) / NB_COUNT(st->n_ga)) / st->g;
 }
 
+/* P[0:3, 0:3] += s2 v v^T (each term s2 (v[i] v[j])) */
+static void add_outer(nb_real P[][NX], nb_real s2, const nb_real v[3]) {
+    int i, j;
+    for (i = 0; i < 3; ++i)
+        for (j = 0; j < 3; ++j) P[i][j] += s2 * (v[i] * v[j]);
+}
+
 /* _open_heading_toolface: add s2 (rad^2) about the vertical and about the tool axis (its part
  * orthogonal to the vertical): the two rotations that leave inclination */
 static void open_heading_toolface(nb_kf1_state *st, nb_real s2) {
     nb_real c[3][3], gb[3], ci, si, u2[3];
-    int i, j;
+    int i;
     dcm(st->q, c);
     for (i = 0; i < 3; ++i) gb[i] = c[2][i];
     ci = gb[2];
     si = nb_sqrt(py_max(NB_R(1.0) - ci * ci, NB_R(0.0)));
-    for (i = 0; i < 3; ++i)
-        for (j = 0; j < 3; ++j) st->P[i][j] += s2 * (gb[i] * gb[j]);
+    add_outer(st->P, s2, gb);
     if (si > NB_R(1e-9)) {
         u2[0] = (NB_R(0.0) - ci * gb[0]) / si;
         u2[1] = (NB_R(0.0) - ci * gb[1]) / si;
         u2[2] = (NB_R(1.0) - ci * gb[2]) / si;
-        for (i = 0; i < 3; ++i)
-            for (j = 0; j < 3; ++j) st->P[i][j] += s2 * (u2[i] * u2[j]);
+        add_outer(st->P, s2, u2);
     }
 }
 
@@ -686,7 +691,7 @@ static int finish_alignment(nb_kf1_state *st, nb_time t) {
  * arbitrary heading with its sigma opened to 180 degrees */
 static int finish_gravity_alignment(nb_kf1_state *st) {
     nb_real g0[3], gn[3], ref[3], c0[3][3], c[3][3], gb[3], gnorm;
-    int i, j;
+    int i;
     for (i = 0; i < 3; ++i) g0[i] = ALIGN_MEAN(st->sum_ga[i], st->piv_a[i], st->n_ga);
     /* any body vector not along gravity fixes the (arbitrary) rotation about it */
     gnorm = norm3(g0);
@@ -697,8 +702,7 @@ static int finish_gravity_alignment(nb_kf1_state *st) {
     start(st, c0);
     dcm(st->q, c);
     for (i = 0; i < 3; ++i) gb[i] = c[2][i];
-    for (i = 0; i < 3; ++i)
-        for (j = 0; j < 3; ++j) st->P[i][j] += (NB_PI * NB_PI) * (gb[i] * gb[j]);
+    add_outer(st->P, NB_PI * NB_PI, gb);
     st->heading_known = 0;
     st->t_heading_since = NB_TNAN;
     return NB_KF1_NO_HEADING;
@@ -884,6 +888,15 @@ static void kalman(nb_kf1_state *st, nb_real Hs[NM][NX], const nb_real Rs[NM], c
     }
 }
 
+/* the correction dx of an update to the gyro bias, the axial bias and the dip error (the
+ * attitude's is the caller's) */
+static void correct_biases(nb_kf1_state *st, const nb_real dx[NX]) {
+    int i;
+    for (i = 0; i < 3; ++i) st->bias[i] += dx[3 + i];
+    st->mag_bias_z += dx[6];
+    st->dip_error += dx[7];
+}
+
 /* _accel_update: 0 when the sample is a shock (only the vibration estimate learns) */
 static int accel_update(nb_kf1_state *st, const nb_real acc[3], const nb_real acc_raw[3]) {
     nb_real c[3][3], hg[3], H[NM][NX], Rd[NM], z[NM], dx[NX];
@@ -921,9 +934,7 @@ static int accel_update(nb_kf1_state *st, const nb_real acc[3], const nb_real ac
     }
     kalman(st, H, Rd, z, cols_acc, 3, nons_acc, 5, NULL, 1, NULL, NULL, dx);
     rotate_by(st->q, dx[0], dx[1], dx[2]);
-    for (i = 0; i < 3; ++i) st->bias[i] += dx[3 + i];
-    st->mag_bias_z += dx[6];
-    st->dip_error += dx[7];
+    correct_biases(st, dx);
     return 1;
 }
 
@@ -971,7 +982,7 @@ static void mag_model(const nb_kf1_state *st, nb_real c[3][3], nb_real hm[3], nb
 /* _reacquire_heading: TRIAD with gravity exact, the fluxgates fixing the heading */
 static void reacquire_heading(nb_kf1_state *st, const nb_real mc[3], const nb_real m_eff[3]) {
     nb_real c[3][3], gbody[3], gn[3], cn[3][3], gb[3], q0[4], a;
-    int i, j;
+    int i;
     dcm(st->q, c);
     for (i = 0; i < 3; ++i) gbody[i] = c[2][i] * st->g;
     gn[0] = NB_R(0.0); gn[1] = NB_R(0.0); gn[2] = st->g;
@@ -981,8 +992,7 @@ static void reacquire_heading(nb_kf1_state *st, const nb_real mc[3], const nb_re
     dcm(st->q, c);
     for (i = 0; i < 3; ++i) gb[i] = c[2][i];
     a = st->s.reopen_deg * NB_DEG;
-    for (i = 0; i < 3; ++i)
-        for (j = 0; j < 3; ++j) st->P[i][j] += (a * a) * (gb[i] * gb[j]);
+    add_outer(st->P, a * a, gb);
     st->n_reacquired += 1;
 }
 
@@ -997,12 +1007,30 @@ static nb_real dip_sigma_of_tilt(const nb_kf1_state *st, const nb_real mh[3], co
     return nb_sqrt(py_max(xpx, NB_R(0.0))) / cos_dip;
 }
 
+/* the field test of acquire_heading and mag_check: a reading of norm nb and direction mh
+ * (sd: its direction's dot product with gb, before the clamp) against the reference's total
+ * field F and dip, both tolerances widened by the axial bias's and the tilt's sigma; 1 when it
+ * passes; *sig_tilt receives the dip's sigma from the tilt */
+static int field_qc(const nb_kf1_state *st, const nb_real gb[3], const nb_real mh[3], nb_real nb, nb_real F,
+                    nb_real sd, nb_real *sig_tilt) {
+    const nb_kf1_tuning *s = &st->s;
+    nb_real sin_dip = py_min(NB_R(1.0), py_max(-NB_R(1.0), sd));
+    nb_real cos_dip = py_max(nb_sqrt(NB_R(1.0) - sin_dip * sin_dip), NB_R(1e-3));
+    nb_real ddip_db = nb_fabs(gb[2] - sin_dip * mh[2]) / nb / cos_dip; /* rad/uT */
+    nb_real sig_bz = nb_sqrt(py_max(st->P[6][6], NB_R(0.0)));
+    nb_real tol_b, tol_d;
+    *sig_tilt = dip_sigma_of_tilt(st, mh, gb, cos_dip);
+    tol_b = s->mag_total_tol_ut + NB_R(2.0) * nb_fabs(mh[2]) * sig_bz;
+    tol_d = s->mag_dip_tol_deg * NB_DEG + NB_R(2.0) * (*sig_tilt + ddip_db * sig_bz);
+    return nb_fabs(nb - F) <= tol_b && nb_fabs(nb_asin(sin_dip) - nb_asin(st->m_n[2] / F)) <= tol_d;
+}
+
 /* _acquire_heading: heading unknown; once the field has passed QC (total field, dip against the
  * filter's gravity) on every sample for mag_return_s, solve the heading from it; 1 when done */
 static int acquire_heading(nb_kf1_state *st, nb_time t, const nb_real mag[3]) {
     const nb_kf1_tuning *s = &st->s;
     nb_real c[3][3], gb[3], mc[3], mh[3], m_eff[3], dm[3], hxy, proj[3][3], T[3][NX];
-    nb_real F, nb, sin_dip, cos_dip, sig_tilt, sig_bz, ddip_db;
+    nb_real F, nb, sig_tilt;
     int good = 0, i, j, k;
     dcm(st->q, c);
     for (i = 0; i < 3; ++i) gb[i] = c[2][i];
@@ -1012,15 +1040,8 @@ static int acquire_heading(nb_kf1_state *st, nb_time t, const nb_real mag[3]) {
     mc[2] = mag[2] - st->mag_bias_z;
     nb = norm3(mc);
     if (nb > NB_R(0.0)) {
-        sin_dip = py_min(NB_R(1.0), py_max(-NB_R(1.0), dot3(mc, gb) / nb));
         for (i = 0; i < 3; ++i) mh[i] = mc[i] / nb;
-        cos_dip = py_max(nb_sqrt(NB_R(1.0) - sin_dip * sin_dip), NB_R(1e-3));
-        sig_tilt = dip_sigma_of_tilt(st, mh, gb, cos_dip);
-        sig_bz = nb_sqrt(py_max(st->P[6][6], NB_R(0.0)));
-        ddip_db = nb_fabs(gb[2] - sin_dip * mh[2]) / nb / cos_dip; /* rad/uT */
-        good = nb_fabs(nb - F) <= s->mag_total_tol_ut + NB_R(2.0) * nb_fabs(mc[2] / nb) * sig_bz &&
-               nb_fabs(nb_asin(sin_dip) - nb_asin(st->m_n[2] / F)) <=
-                   s->mag_dip_tol_deg * NB_DEG + NB_R(2.0) * (sig_tilt + ddip_db * sig_bz);
+        good = field_qc(st, gb, mh, nb, F, dot3(mc, gb) / nb, &sig_tilt);
     }
     if (!good) {
         st->t_heading_since = NB_TNAN;
@@ -1103,8 +1124,8 @@ static nb_real axial_step(const nb_kf1_state *st, const nb_real avg[3], nb_real 
 static int mag_check(nb_kf1_state *st, nb_time t, const nb_real mag[3], nb_real c[3][3], nb_real hm[3],
                      nb_real H[NM][NX], nb_real HP[NM][NX], nb_real S[NM][NM], nb_real *hxy, int *lin) {
     const nb_kf1_tuning *s = &st->s;
-    nb_real gb[3], mc[3], mh[3], res[2], m_eff[3], Sw[NM][NM], nu[NM], sol[NM];
-    nb_real F, nb, sin_dip, lam, cos_dip, sig_bz, sig_tilt, ddip_db, tol_b, tol_d, d2, db;
+    nb_real gb[3], mc[3], mh[3], m_eff[3], Sw[NM][NM], nu[NM], sol[NM];
+    nb_real F, nb, lam, sig_tilt, d2, db;
     nb_real *avg = st->mag_avg;
     int qc_ok, inno_ok, i, j;
     *lin = 0;
@@ -1127,16 +1148,7 @@ static int mag_check(nb_kf1_state *st, nb_time t, const nb_real mag[3], nb_real 
     st->mag_avg_bz = st->mag_bias_z;
     nb = norm3(avg);
     for (i = 0; i < 3; ++i) mh[i] = avg[i] / nb;
-    sin_dip = py_min(NB_R(1.0), py_max(-NB_R(1.0), dot3(mh, gb)));
-    res[0] = nb - F;
-    res[1] = nb_asin(sin_dip) - nb_asin(st->m_n[2] / F);
-    cos_dip = py_max(nb_sqrt(NB_R(1.0) - sin_dip * sin_dip), NB_R(1e-3));
-    ddip_db = nb_fabs(gb[2] - sin_dip * mh[2]) / nb / cos_dip; /* rad/uT */
-    sig_bz = nb_sqrt(py_max(st->P[6][6], NB_R(0.0)));
-    sig_tilt = dip_sigma_of_tilt(st, mh, gb, cos_dip);
-    tol_b = s->mag_total_tol_ut + NB_R(2.0) * nb_fabs(mh[2]) * sig_bz;
-    tol_d = s->mag_dip_tol_deg * NB_DEG + NB_R(2.0) * (sig_tilt + ddip_db * sig_bz);
-    qc_ok = nb_fabs(res[0]) <= tol_b && nb_fabs(res[1]) <= tol_d;
+    qc_ok = field_qc(st, gb, mh, nb, F, dot3(mh, gb), &sig_tilt);
     mag_model(st, c, hm, H, m_eff, hxy);
     {
         nb_real r2 = s->mag_noise_ut * s->mag_noise_ut, R3[NM];
@@ -1231,9 +1243,7 @@ static void mag_update(nb_kf1_state *st, const nb_real mag[3], nb_real c[3][3], 
         qnorm(st->q, r);
         for (i = 0; i < 4; ++i) st->q[i] = r[i];
     }
-    for (i = 0; i < 3; ++i) st->bias[i] += dx[3 + i];
-    st->mag_bias_z += dx[6];
-    st->dip_error += dx[7];
+    correct_biases(st, dx);
 }
 
 /* _measure: the fluxgates' update if they pass mag_check, then the accelerometers'; the status */

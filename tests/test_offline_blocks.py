@@ -122,7 +122,7 @@ def test_settings_errors_come_before_any_row():
 
 
 @pytest.mark.parametrize("memory_bytes", [1 << 30, 0], ids=["memory", "disk"])
-def test_spill_keeps_symmetric_covariances_as_six_entries_exactly(memory_bytes):
+def test_spill_writes_symmetric_covariances_as_six_entries_exactly(memory_bytes):
     from nearbit.fusion.smoother import _Spill
 
     rng = np.random.default_rng(3)
@@ -136,8 +136,12 @@ def test_spill_keeps_symmetric_covariances_as_six_entries_exactly(memory_bytes):
         spill.put(0, "p_f", sym)
         spill.put(1, "p_f", asym)
         spill.put(0, "q_f", sym)  # not a covariance of the passes: kept as it is
-        held = spill.mem if spill.dir is None else {k: np.load(spill._file(k)) for k in [(0, "p_f"), (1, "p_f")]}
-        assert held[(0, "p_f")].shape == (50, 6) and held[(1, "p_f")].shape == (50, 3, 3)
+        if spill.dir is None:  # in memory as given
+            assert spill.mem[(0, "p_f")].shape == (50, 3, 3)
+        else:  # on disk the symmetric block as its 6 entries, the other as it is
+            assert np.load(spill._file((0, "p_f"))).shape == (50, 6)
+            assert np.load(spill._file((1, "p_f"))).shape == (50, 3, 3)
+            assert np.load(spill._file((0, "q_f"))).shape == (50, 3, 3)
         for k, want in ((0, sym), (1, asym)):
             got = spill.get(k, "p_f")
             assert got.shape == (50, 3, 3) and got.flags["C_CONTIGUOUS"]

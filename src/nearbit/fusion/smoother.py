@@ -94,17 +94,32 @@ def concat_results(pieces) -> SurveyResult:
     )
 
 
-#: per-row state the passes hand on is kept in memory up to this many bytes (about 370,000
-#: rows, an hour at 100 Hz: 254 B a row), then spilled to a temporary folder: the memory
-#: method's peak stays flat (`nearbit process` on an hour: 3.4 s with 48 MiB, which spilled, and
-#: 2.4 s held; the peak then about 260 MiB)
-SPILL_MEMORY_BYTES = 96 << 20
+#: per-row state the passes hand on is kept in memory up to this many bytes (about 150,000
+#: rows), then spilled to a temporary folder: the memory method's peak stays flat
+SPILL_MEMORY_BYTES = 48 << 20
 
-#: the passes' attitude covariances: symmetric, so kept as their 6 distinct entries (exact:
-#: a block is packed only when it is symmetric to the bit, and unpacked the same)
+#: the passes' attitude covariances are symmetric: on disk they are written as their 6 distinct
+#: entries (exact: a block is packed only when it is symmetric to the bit, and unpacked the
+#: same), 27 % fewer bytes spilled; in memory they stay as they are (a packed copy is one more
+#: fresh allocation, which costs more than it saves)
 _SYMMETRIC = frozenset({"p_f", "p_b"})
-_UPPER = (np.array([0, 0, 0, 1, 1, 2]), np.array([0, 1, 2, 1, 2, 2]))
-_FULL = np.array([[0, 1, 2], [1, 3, 4], [2, 4, 5]])
+_UPPER = np.array([0, 1, 2, 4, 5, 8])  # of the 9 entries, row by row
+_FULL = np.array([0, 1, 2, 1, 3, 4, 2, 4, 5])  # of the 6
+
+
+def _symmetric_bits(a):
+    """Is each 3×3 of a (n, 3, 3, C order) symmetric bit for bit (NaN too)? On the bits, no
+    temporaries of the whole array: a float comparison would need NaN masks."""
+    v = a.reshape(len(a), 9).view(np.uint64)
+    return bool((v[:, 1] == v[:, 3]).all() and (v[:, 2] == v[:, 6]).all() and (v[:, 5] == v[:, 7]).all())
+
+
+def _packed(name, arr):
+    """arr as it is written to disk (see _SYMMETRIC)."""
+    if (name in _SYMMETRIC and arr.ndim == 3 and arr.shape[1:] == (3, 3) and arr.dtype == np.float64
+            and _symmetric_bits(arr)):
+        return np.take(arr.reshape(len(arr), 9), _UPPER, axis=1)
+    return arr
 
 
 class _Spill:
@@ -128,28 +143,27 @@ class _Spill:
 
     def _put(self, k, name, arr):
         arr = np.ascontiguousarray(arr)
-        if name in _SYMMETRIC and arr.ndim == 3 and arr.shape[1:] == (3, 3):
-            if np.array_equal(arr, arr.transpose(0, 2, 1), equal_nan=True):
-                arr = np.ascontiguousarray(arr[:, _UPPER[0], _UPPER[1]])
         if self.dir is None and self.held + arr.nbytes > self.limit:
             import tempfile
 
             self.dir = tempfile.TemporaryDirectory(prefix="nearbit-offline-")
             for key, a in self.mem.items():  # everything goes to disk from here on
-                np.save(self._file(key), a)
+                np.save(self._file(key), _packed(key[1], a))
             self.mem.clear()
             self.held = 0
         if self.dir is None:
             self.mem[(k, name)] = arr
             self.held += arr.nbytes
         else:
-            np.save(self._file((k, name)), arr)
+            np.save(self._file((k, name)), _packed(name, arr))
 
     def get(self, k, name):
         with self.lock:
-            arr = self.mem[(k, name)] if self.dir is None else np.load(self._file((k, name)))
+            if self.dir is None:
+                return self.mem[(k, name)]
+            arr = np.load(self._file((k, name)))
         if name in _SYMMETRIC and arr.ndim == 2 and arr.shape[1] == 6:
-            arr = np.ascontiguousarray(arr[:, _FULL])
+            arr = np.take(arr, _FULL, axis=1).reshape(len(arr), 3, 3)
         return arr
 
     def _file(self, key):

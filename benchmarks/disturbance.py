@@ -111,7 +111,9 @@ def coverage_table(methods, names=("lab", "interference", "field", "disturbance"
           "(honest: 68 / 95 %)")
     if ensemble:
         drawn = [x for x, on in (("accelerometer N(0, 0.003 m/s²)", "accel" in draw),
-                                  ("gyro N(0, 0.2 °/s)", "gyro" in draw)) if on]
+                                  ("gyro N(0, 0.2 °/s)", "gyro" in draw),
+                                  ("the fluxgate triad turned against the accelerometers' by N(0, 0.1°) about each "
+                                   "axis (the chain's mag_misalignment_deg)", "misalign" in draw)) if on]
         print(f"  over {ensemble} runs a scenario: each its own noise (seeds 500-{499 + ensemble})"
               + (f" and its own sensor biases drawn from the filter's priors ({', '.join(drawn)} per axis; the others "
                  f"as shipped)" if drawn else "") + "; the shipped run's biases are one draw, shared by all its rows")
@@ -129,6 +131,12 @@ def coverage_table(methods, names=("lab", "interference", "field", "disturbance"
                 sc = copy.deepcopy(base)
                 sc.seed = 500 + i
                 acc_b, gyr_b = rng.normal(0.0, 0.003, 3), rng.normal(0.0, 0.2, 3)
+                rx, ry, rz = np.radians(rng.normal(0.0, 0.1, 3))
+                if "misalign" in draw:
+                    # the fluxgate triad turned by r against the accelerometers' (which are the tool
+                    # frame, the truth's): its readings (I − [r×]) S b, S the scenario's soft iron
+                    turn = np.array([[1.0, rz, -ry], [-rz, 1.0, rx], [ry, -rx, 1.0]])
+                    sc.mag.soft_iron = tuple(map(tuple, turn @ np.asarray(sc.mag.soft_iron, float)))
                 if "accel" in draw:
                     sc.accel.bias_ms2 = tuple(acc_b)
                 if "gyro" in draw:
@@ -146,12 +154,13 @@ def main(argv=None) -> int:
     ap.add_argument("--ensemble", type=int, default=0, metavar="N",
                     help="the coverage over N runs of each scenario, noise and sensor biases drawn anew each run")
     ap.add_argument("--draw", default="accel,gyro",
-                    help="with --ensemble: which biases are drawn from the filter's priors (accel, gyro; 'none')")
+                    help="with --ensemble: which errors are drawn from the filter's priors (accel, gyro, misalign: "
+                         "the triads' misalignment; 'none')")
     args = ap.parse_args(argv)
     disturbance_table(args.methods)
     if args.coverage or args.ensemble:
         coverage_table([m for m in args.methods if m != "paper"] or args.methods, ensemble=args.ensemble,
-                       draw=tuple(x for x in args.draw.split(",") if x in ("accel", "gyro")))
+                       draw=tuple(x for x in args.draw.split(",") if x in ("accel", "gyro", "misalign")))
     print(f"\npeak RSS {peak_rss_mb():.0f} MiB")
     return 0
 

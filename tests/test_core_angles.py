@@ -71,9 +71,9 @@ def _wrapped_close(a, b, atol):
     assert d.size == 0 or d.max() <= atol, d.max()
 
 
-def _assert_sigmas(sc, sp, rtol=SIG_RTOL):
+def _assert_sigmas(sc, sp, rtol=SIG_RTOL, atol=SIG_ATOL):
     np.testing.assert_array_equal(np.isnan(sc), np.isnan(sp))
-    tol = rtol * np.nan_to_num(sp) + SIG_ATOL
+    tol = rtol * np.nan_to_num(sp) + atol
     d = np.nan_to_num(np.abs(sc - sp))
     assert np.all(d <= tol), (d.max(), np.unravel_index(np.argmax(d - tol), d.shape))
     return np.max(d / (np.nan_to_num(sp) + SIG_ATOL), initial=0.0)
@@ -212,10 +212,14 @@ def test_angle_sigmas_equal_the_reference(kind):
         q = q.copy()
         q[5] = np.nan  # a row before the alignment
         fold = kind == "rank1" and geometry in ("vertical", "near_vertical", "upside_down")
-        for tilt in (0.0, 3.06e-4):  # with the floor isotropic and heading_only P have a repeated eigenvalue
-            sp = angle_sigmas(q, p, M_N, tilt_floor_rad=tilt)
-            sc = A.angle_sigmas(q, p, M_N, tilt_floor_rad=tilt)
-            worst = max(worst, _assert_sigmas(sc, sp, SIG_RTOL_FOLD if fold else SIG_RTOL))
+        # with the floor isotropic and heading_only P have a repeated eigenvalue
+        for tilt, heading in ((0.0, 0.0), (3.06e-4, 0.0), (0.0, 1.745e-3), (3.06e-4, 1.745e-3)):
+            sp = angle_sigmas(q, p, M_N, tilt_floor_rad=tilt, heading_floor_rad=heading)
+            sc = A.angle_sigmas(q, p, M_N, tilt_floor_rad=tilt, heading_floor_rad=heading)
+            # a heading floor alone (P = 0 but for it, rank 1 about the vertical) leaves inclination
+            # a σ of rounding, 1e-17 of it: the builds' sums differ there by 5e-14 rad
+            worst = max(worst, _assert_sigmas(sc, sp, SIG_RTOL_FOLD if fold else SIG_RTOL,
+                                              SIG_ATOL + 1e-10 * heading))
             assert np.isnan(sc[5]).all() and np.isfinite(sc[np.arange(n) != 5]).all()
     if kind == "wide":  # both branches are exercised
         tr = np.einsum("nii->n", p)
@@ -659,19 +663,19 @@ def test_settings_defaults_match_the_c_header():
 DRIVER = r"""
 #include <stdio.h>
 #include "nb_angles.h"
-/* stdin: rows of q[4] P[9] m_n[3] tilt_floor; stdout per row: inc azi gtf mtf sig[4] */
+/* stdin: rows of q[4] P[9] m_n[3] tilt_floor heading_floor; stdout per row: inc azi gtf mtf sig[4] */
 int main(void) {
-    double v[17];
+    double v[18];
     nb_real q[4], P[9], m[3], a[4], s[4];
     int i;
     for (;;) {
-        for (i = 0; i < 17; ++i)
+        for (i = 0; i < 18; ++i)
             if (scanf("%lf", &v[i]) != 1) return 0;
         for (i = 0; i < 4; ++i) q[i] = (nb_real)v[i];
         for (i = 0; i < 9; ++i) P[i] = (nb_real)v[4 + i];
         for (i = 0; i < 3; ++i) m[i] = (nb_real)v[13 + i];
         nb_attitude_angles(q, m, a);
-        nb_angle_sigmas(q, P, m, NB_ANGLE_SIGMAS_EPS, (nb_real)v[16], s);
+        nb_angle_sigmas(q, P, m, NB_ANGLE_SIGMAS_EPS, (nb_real)v[16], (nb_real)v[17], s);
         for (i = 0; i < 4; ++i) printf("%.17g ", (double)a[i]);
         for (i = 0; i < 4; ++i) printf("%.17g ", (double)s[i]);
         printf("\n");
@@ -719,8 +723,9 @@ def test_plain_c_single_and_double_builds(tmp_path):
                            rng.uniform(0, 2 * np.pi, n))
     L = rng.normal(size=(n, 3, 3)) * np.radians(10 ** rng.uniform(-1.5, 1.3, size=(n, 1, 1)))
     p = L @ np.swapaxes(L, 1, 2)
-    tilt = 3.06e-4
-    text = "\n".join(" ".join(repr(float(x)) for x in (*q[k], *p[k].ravel(), *M_N, tilt)) for k in range(n)) + "\n"
+    tilt, heading = 3.06e-4, 1.745e-3
+    text = "\n".join(" ".join(repr(float(x)) for x in (*q[k], *p[k].ravel(), *M_N, tilt, heading))
+                     for k in range(n)) + "\n"
     out = {}
     for name, extra in (("double", []), ("single", ["-DNB_SINGLE"])):
         exe = tmp_path / f"driver_{name}"
@@ -730,10 +735,10 @@ def test_plain_c_single_and_double_builds(tmp_path):
         assert r.returncode == 0, r.stderr
         out[name] = np.array([[float(x) for x in line.split()] for line in r.stdout.splitlines()])
     d = out["double"]
-    np.testing.assert_array_equal(d[:, 4:], A.angle_sigmas(q, p, M_N, tilt_floor_rad=tilt))
+    np.testing.assert_array_equal(d[:, 4:], A.angle_sigmas(q, p, M_N, tilt_floor_rad=tilt, heading_floor_rad=heading))
     np.testing.assert_array_equal(d[:, :4], np.stack(A.attitude_angles(q, M_N), axis=-1))
     s = out["single"]
     _wrapped_close(s[:, :4], d[:, :4], 1e-5)
-    sp = angle_sigmas(q, p, M_N, tilt_floor_rad=tilt)
+    sp = angle_sigmas(q, p, M_N, tilt_floor_rad=tilt, heading_floor_rad=heading)
     rel = np.abs(s[:, 4:] - sp) / sp
     assert rel.max() < 3e-5 and np.percentile(rel, 99) < 5e-6, (rel.max(), np.percentile(rel, 99))

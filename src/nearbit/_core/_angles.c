@@ -14,7 +14,8 @@
  *   attitude_angles(q, field_ned_ut) -> (inc, azi, gtf, mtf)   PaperPipeline._finish's first lines
  *   toolface_offset(inc, azi_mag, dip) -> delta         formulas.toolface_offset
  *   survey_angles(g, b) -> dict                         formulas.survey_angles
- *   angle_sigmas(q, p_att, field_ned_ut, eps=1e-6, tilt_floor_rad=0.0) -> (n, 4)   kf1.angle_sigmas
+ *   angle_sigmas(q, p_att, field_ned_ut, eps=1e-6, tilt_floor_rad=0.0, heading_floor_rad=0.0) -> (n, 4)
+ *                                                               kf1.angle_sigmas
  *       (eps accepted and unused, as in the reference: the Jacobian is in closed form)
  *   chol3(a) -> (l (..., 3, 3), ok (...) bool)          lower Cholesky factor (numpy.linalg.cholesky's role)
  *   eigh3(a) -> (w (..., 3), v (..., 3, 3))             the Jacobi solver (numpy.linalg.eigh's role)
@@ -414,14 +415,14 @@ fail:
 }
 
 static PyObject *f_angle_sigmas(PyObject *self, PyObject *args, PyObject *kwargs) {
-    static char *kw[] = {"q", "p_att", "field_ned_ut", "eps", "tilt_floor_rad", NULL};
+    static char *kw[] = {"q", "p_att", "field_ned_ut", "eps", "tilt_floor_rad", "heading_floor_rad", NULL};
     PyObject *qo, *po, *mo;
-    double eps = NB_ANGLE_SIGMAS_EPS, tilt = 0.0;
+    double eps = NB_ANGLE_SIGMAS_EPS, tilt = 0.0, heading = 0.0;
     in_t q, p, m;
     out_t o;
     Py_ssize_t k;
     (void)self;
-    if (!PyArg_ParseTupleAndKeywords(args, kwargs, "OOO|dd:angle_sigmas", kw, &qo, &po, &mo, &eps, &tilt))
+    if (!PyArg_ParseTupleAndKeywords(args, kwargs, "OOO|ddd:angle_sigmas", kw, &qo, &po, &mo, &eps, &tilt, &heading))
         return NULL;
     in_init(&q);
     in_init(&p);
@@ -436,7 +437,7 @@ static PyObject *f_angle_sigmas(PyObject *self, PyObject *args, PyObject *kwargs
     }
     if (out_new(&o, &q, 1, 4, 0, str_float64) < 0) goto fail;
     Py_BEGIN_ALLOW_THREADS
-    for (k = 0; k < q.rows; ++k) nb_angle_sigmas(q.p + 4 * k, p.p + 9 * k, m.p, eps, tilt, (double *)o.p + 4 * k);
+    for (k = 0; k < q.rows; ++k) nb_angle_sigmas(q.p + 4 * k, p.p + 9 * k, m.p, eps, tilt, heading, (double *)o.p + 4 * k);
     Py_END_ALLOW_THREADS
     in_release(&q);
     in_release(&p);
@@ -889,7 +890,8 @@ static PyMethodDef methods[] = {
     {"survey_angles", (PyCFunction)(void (*)(void))f_survey_angles, METH_FASTCALL,
      "survey_angles(g, b) -> dict (formulas.survey_angles)"},
     {"angle_sigmas", (PyCFunction)(void (*)(void))f_angle_sigmas, METH_VARARGS | METH_KEYWORDS,
-     "angle_sigmas(q, p_att, field_ned_ut, eps=1e-6, tilt_floor_rad=0.0) -> (n, 4) (kf1.angle_sigmas; eps unused)"},
+     "angle_sigmas(q, p_att, field_ned_ut, eps=1e-6, tilt_floor_rad=0.0, heading_floor_rad=0.0) -> (n, 4) "
+     "(kf1.angle_sigmas; eps unused)"},
     {"chol3", f_chol3, METH_O, "chol3(a) -> (l, ok): lower Cholesky factors of symmetric 3x3 matrices (l NaN where not ok)"},
     {"eigh3", f_eigh3, METH_O, "eigh3(a) -> (w, v): Jacobi eigen-decomposition of symmetric 3x3 matrices"},
     {"near_vertical", (PyCFunction)(void (*)(void))f_near_vertical, METH_FASTCALL,

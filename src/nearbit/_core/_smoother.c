@@ -14,7 +14,7 @@
  *         per original row), the outputs written at the original rows.
  *     state() -> bytes, restore(bytes), sizeof_state() (static)
  *   Smoother(field_ned_ut, gravity, accel_bias_ms2, dip_deg, declination_deg,
- *            vertical_inc_deg=1.0, along_field_deg=3.0)
+ *            vertical_inc_deg=1.0, along_field_deg=3.0, mag_misalignment_deg=0.1)
  *     update(q_f, p_f, status_f, q_b, p_b, status_b, flags=0, dead=False) -> (8 values, status)
  *     batch(q_f, p_f, status_f, q_b, p_b, status_b, flags, dead, out, status_out)
  *         q (n, 4), p (n, 3, 3) float64, status_* (n,) int8, flags (n,) uint8, dead (n,) bool
@@ -304,7 +304,7 @@ typedef struct {
 
 static int smoother_init(SmootherObject *self, PyObject *args, PyObject *kwargs) {
     static char *kwlist[] = {"field_ned_ut", "gravity", "accel_bias_ms2", "dip_deg", "declination_deg",
-                             "vertical_inc_deg", "along_field_deg", NULL};
+                             "vertical_inc_deg", "along_field_deg", "mag_misalignment_deg", NULL};
     nb_smoother_settings s = NB_SMOOTHER_SETTINGS_DEFAULT;
     PyObject *o_mn;
     double v = 1.0, a = 3.0;
@@ -312,8 +312,8 @@ static int smoother_init(SmootherObject *self, PyObject *args, PyObject *kwargs)
         PyErr_SetString(PyExc_RuntimeError, "the object is running a batch in another thread");
         return -1;
     }
-    if (!PyArg_ParseTupleAndKeywords(args, kwargs, "Odddd|dd:Smoother", kwlist, &o_mn, &s.gravity, &s.accel_bias_ms2,
-                                     &s.dip_deg, &s.declination_deg, &v, &a))
+    if (!PyArg_ParseTupleAndKeywords(args, kwargs, "Odddd|ddd:Smoother", kwlist, &o_mn, &s.gravity, &s.accel_bias_ms2,
+                                     &s.dip_deg, &s.declination_deg, &v, &a, &s.mag_misalignment_deg))
         return -1;
     if (read_n(o_mn, s.field_ned_ut, 3, "field_ned_ut") < 0) return -1;
     s.toolface.vertical_inc_deg = v;
@@ -423,7 +423,7 @@ static PyTypeObject SmootherType = {
     .tp_basicsize = sizeof(SmootherObject),
     .tp_flags = Py_TPFLAGS_DEFAULT | Py_TPFLAGS_BASETYPE,
     .tp_doc = "The offline smoother's fused rows in C (nb_smoother_row): Smoother(field_ned_ut, gravity, "
-              "accel_bias_ms2, dip_deg, declination_deg, vertical_inc_deg=1.0, along_field_deg=3.0)",
+              "accel_bias_ms2, dip_deg, declination_deg, vertical_inc_deg=1.0, along_field_deg=3.0, mag_misalignment_deg=0.1)",
     .tp_methods = smoother_methods,
     .tp_init = (initproc)smoother_init,
     .tp_new = PyType_GenericNew,

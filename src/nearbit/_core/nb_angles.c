@@ -357,7 +357,7 @@ static void ut_sqrt(const nb_real s[9], nb_real l[9]) {
 
 /* kf1.angle_sigmas for one row (eps: unused, kept for the callers) */
 void nb_angle_sigmas(const nb_real q[4], const nb_real P[9], const nb_real m_n[3], nb_real eps,
-                     nb_real tilt_floor_rad, nb_real sig[4]) {
+                     nb_real tilt_floor_rad, nb_real heading_floor_rad, nb_real sig[4]) {
     nb_real pp[3][3], c[9], jac[4][3], var[4], rv[3], var_inc_jac;
     int i, j, k;
     (void)eps;
@@ -368,11 +368,12 @@ void nb_angle_sigmas(const nb_real q[4], const nb_real P[9], const nb_real m_n[3
     for (i = 0; i < 3; ++i)
         for (j = 0; j < 3; ++j) pp[i][j] = P[3 * i + j];
     nb_dcm_from_quat(q, c);
-    if (tilt_floor_rad > NB_R(0.0)) {
+    if (tilt_floor_rad > NB_R(0.0) || heading_floor_rad > NB_R(0.0)) {
         /* kf1._tilt_floor_shape: pp + tilt^2 (e1 e1^T + r r^T), gb the vertical in the tool
          * frame (row 2 of C_bn), h the field there, e1 = gb x h / |gb x h|, r = h / |gb x h|
-         * (a pure tilt, I - gb gb^T, without a field) */
-        nb_real tf2 = tilt_floor_rad * tilt_floor_rad, h[3], e1[3], r[3], hn, cd;
+         * (a pure tilt, I - gb gb^T, without a field); then kf1._heading_floor:
+         * + (heading^2 / |gb x h|^2) gb gb^T (none without a field) */
+        nb_real tf2 = tilt_floor_rad * tilt_floor_rad, h[3], e1[3], r[3], hn, cd, hf2;
         for (i = 0; i < 3; ++i) h[i] = (c[i] * m_n[0] + c[3 + i] * m_n[1]) + c[6 + i] * m_n[2];
         hn = nb_sqrt((h[0] * h[0] + h[1] * h[1]) + h[2] * h[2]);
         if (hn > NB_R(0.0)) {
@@ -385,9 +386,13 @@ void nb_angle_sigmas(const nb_real q[4], const nb_real P[9], const nb_real m_n[3
                 e1[i] = e1[i] / cd;
                 r[i] = h[i] / cd;
             }
+            hf2 = (heading_floor_rad * heading_floor_rad) / (cd * cd);
             for (i = 0; i < 3; ++i)
-                for (j = 0; j < 3; ++j) pp[i][j] = pp[i][j] + tf2 * (e1[i] * e1[j] + r[i] * r[j]);
-        } else {
+                for (j = 0; j < 3; ++j) {
+                    if (tilt_floor_rad > NB_R(0.0)) pp[i][j] = pp[i][j] + tf2 * (e1[i] * e1[j] + r[i] * r[j]);
+                    if (heading_floor_rad > NB_R(0.0)) pp[i][j] = pp[i][j] + hf2 * (c[6 + i] * c[6 + j]);
+                }
+        } else if (tilt_floor_rad > NB_R(0.0)) {
             for (i = 0; i < 3; ++i)
                 for (j = 0; j < 3; ++j)
                     pp[i][j] = pp[i][j] + tf2 * (((i == j) ? NB_R(1.0) : NB_R(0.0)) - c[6 + i] * c[6 + j]);

@@ -114,7 +114,7 @@ void nb_attitude_angles(const nb_real q[4], const nb_real m_n[3], nb_real out[4]
  * vertical or upside down: azimuth and GTF; along the field: MTF) the sigma stay finite: the
  * dividing sine is held at NB_ANGLE_SIN_MIN. */
 void nb_angle_sigmas(const nb_real q[4], const nb_real P[9], const nb_real m_n[3], nb_real eps,
-                     nb_real tilt_floor_rad, nb_real sig[4]);
+                     nb_real tilt_floor_rad, nb_real heading_floor_rad, nb_real sig[4]);
 
 /* Lower Cholesky factor of a symmetric 3x3 (row-major; only the lower triangle is read):
  * a = l l^T, l[3 r + c] zero above the diagonal. Returns 0, or -1 where a pivot is not

@@ -96,12 +96,14 @@ void nb_chain_init(nb_chain_state *st, const nb_chain_settings *settings) {
     {
         const nb_real rv = NB_RD(s->rest_vibration_g) * st->g;
         st->tilt_floor = NB_RD(s->accel_bias_ms2) / st->g;
+        st->heading_floor = NB_RD(s->mag_misalignment_deg) * (nb_real)(3.14159265358979323846 / 180.0);
         st->rest_var3 = NB_R(3.0) * (rv * rv);
         st->gross_acc = (nb_real)NB_CHAIN_GROSS_ACC_G * st->g;
         st->gross_mag = (nb_real)NB_CHAIN_GROSS_MAG_FACTOR * st->total;
     }
 #else
     st->tilt_floor = (nb_real)(s->accel_bias_ms2 / s->gravity);
+    st->heading_floor = (nb_real)(s->mag_misalignment_deg * (3.14159265358979323846 / 180.0));
     st->rest_var3 = (nb_real)(3.0 * ((s->rest_vibration_g * s->gravity) * (s->rest_vibration_g * s->gravity)));
     st->gross_acc = (nb_real)(NB_CHAIN_GROSS_ACC_G * s->gravity);
     st->gross_mag = (nb_real)(NB_CHAIN_GROSS_MAG_FACTOR * s->total_ut);
@@ -248,7 +250,7 @@ void nb_chain_step(nb_chain_state *st, const nb_chain_sample *in, nb_chain_row *
     gtf1 = a4[2];
     mtf1 = a4[3];
     NB_STAGE_MARK(6);
-    nb_angle_sigmas(q, p3, st->m_n, NB_ANGLE_SIGMAS_EPS, st->tilt_floor, sig);
+    nb_angle_sigmas(q, p3, st->m_n, NB_ANGLE_SIGMAS_EPS, st->tilt_floor, st->heading_floor, sig);
     NB_STAGE_MARK(7);
 
     /* KF2 on a = g cos I - acc_z, at rest below rest_rpm with little vibration */

@@ -151,6 +151,7 @@ typedef struct {
     nb_real total;         /* F, uT */
     nb_real declination;   /* rad */
     nb_real tilt_floor;    /* accel_bias_ms2 / g, rad */
+    nb_real heading_floor; /* mag_misalignment_deg, rad */
     nb_real rest_rpm;
     nb_real rest_var3;     /* 3 (rest_vibration_g g)^2, (m/s^2)^2 */
     nb_real reopen_thr;    /* reopen_correction_ut */

@@ -159,6 +159,7 @@ void nb_smoother_init(nb_smoother_state *st, const nb_smoother_settings *setting
     int i;
     for (i = 0; i < 3; ++i) st->m_n[i] = (nb_real)s->field_ned_ut[i];
     st->tilt_floor = (nb_real)(s->accel_bias_ms2 / s->gravity);
+    st->heading_floor = (nb_real)(s->mag_misalignment_deg * (3.14159265358979323846 / 180.0));
     st->declination = (nb_real)(s->declination_deg * (3.14159265358979323846 / 180.0));
     nb_toolface_init(&st->tf, &s->toolface, (nb_real)s->dip_deg);
 }
@@ -171,7 +172,7 @@ uint32_t nb_smoother_row(const nb_smoother_state *st, const nb_real q_f[4], cons
     int i, have, heading, no_heading, vertical, along, disturbed;
     nb_smoother_fuse(q_f, P_f, q_b, P_b, q, P);
     nb_attitude_angles(q, st->m_n, a);
-    nb_angle_sigmas(q, P, st->m_n, NB_ANGLE_SIGMAS_EPS, st->tilt_floor, sig);
+    nb_angle_sigmas(q, P, st->m_n, NB_ANGLE_SIGMAS_EPS, st->tilt_floor, st->heading_floor, sig);
     vertical = nb_near_vertical(a[0], sig[0], st->tf.vertical_inc);
     along = nb_along_field(a[0], a[1] - st->declination, st->tf.dip, st->tf.cos_along);
     have = all_finite(q, 4);

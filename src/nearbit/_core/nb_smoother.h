@@ -98,17 +98,19 @@ typedef struct {
     double field_ned_ut[3];        /* ReferenceField.ned_ut(), uT */
     double gravity;                /* m/s^2 */
     double accel_bias_ms2;         /* PaperSettings.accel_bias_ms2: the tilt floor is its ratio to gravity */
+    double mag_misalignment_deg;   /* PaperSettings.mag_misalignment_deg: the heading floor */
     double dip_deg;                /* reference dip, deg, down positive */
     double declination_deg;        /* deg, east positive */
     nb_toolface_settings toolface; /* PaperSettings.toolface (vertical_inc_deg, along_field_deg) */
 } nb_smoother_settings;
 
-#define NB_SMOOTHER_SETTINGS_DEFAULT {{NAN, NAN, NAN}, 9.80665, 0.003, NAN, 0.0, NB_TOOLFACE_SETTINGS_DEFAULT}
+#define NB_SMOOTHER_SETTINGS_DEFAULT {{NAN, NAN, NAN}, 9.80665, 0.003, 0.1, NAN, 0.0, NB_TOOLFACE_SETTINGS_DEFAULT}
 
 /* What the row needs, derived once from the settings (constant per run). */
 typedef struct {
     nb_real m_n[3];         /* reference field, NED, uT */
     nb_real tilt_floor;     /* accel_bias_ms2 / gravity, rad */
+    nb_real heading_floor;  /* mag_misalignment_deg, rad */
     nb_real declination;    /* radians(declination_deg) */
     nb_toolface_state tf;   /* dip, vertical_inc, cos_along */
 } nb_smoother_state;

@@ -1105,7 +1105,32 @@ def _ut_sqrt(s):
     return v * np.sqrt(np.maximum(w, 0.0))[:, None, :]
 
 
-def angle_sigmas(q, p_att, field_ned_ut, eps=1e-6, tilt_floor_rad=0.0):
+def _heading_floor(c, m_n, heading_floor_rad):
+    """(n, 3, 3): the body-frame attitude covariance a misalignment of the fluxgate triad
+    against the accelerometers' (1σ heading_floor_rad about each axis, tool-fixed: no rotation
+    averages it) leaves in a filter whose tilt is the accelerometers'. The readings turn by r,
+    so the attitude turns by r plus any turn about the field (the fluxgates cannot see one)
+    and by none off the vertical (gravity holds the tilt): with r = r_n n + r_e e + r_v v
+    (magnetic north, east, down) that is the heading turn r_v − r_n·tan(dip) about the
+    vertical (r_e changes the dip the tool sees, which the dip's σ carries), of variance
+    σ²(1 + tan² dip) = σ²/cos² dip. The cosine of the dip is |ĝ × ĥ| of the estimate, as in
+    :func:`_tilt_floor_shape`; no field, no heading: nothing."""
+    gb = c[:, 2, :]
+    hb = (c[:, 0, :] * m_n[0] + c[:, 1, :] * m_n[1]) + c[:, 2, :] * m_n[2]
+    hn = np.sqrt((hb[:, 0] * hb[:, 0] + hb[:, 1] * hb[:, 1]) + hb[:, 2] * hb[:, 2])
+    out = np.zeros((len(c), 3, 3))
+    ok = hn > 0.0
+    if not ok.any():
+        return out
+    hb = hb[ok] / hn[ok][:, None]
+    e1 = np.cross(gb[ok], hb)
+    cd = np.maximum(np.sqrt((e1[:, 0] * e1[:, 0] + e1[:, 1] * e1[:, 1]) + e1[:, 2] * e1[:, 2]), TILT_FLOOR_MIN_COS_DIP)
+    hf2 = (heading_floor_rad * heading_floor_rad) / (cd * cd)
+    out[ok] = hf2[:, None, None] * (gb[ok][:, :, None] * gb[ok][:, None, :])
+    return out
+
+
+def angle_sigmas(q, p_att, field_ned_ut, eps=1e-6, tilt_floor_rad=0.0, heading_floor_rad=0.0):
     """1σ (rad) of inclination, azimuth, GTF and MTF from the attitude covariance, by the
     larger of the Jacobian's J P Jᵀ and, where the attitude is uncertain (trace P above
     UT_MIN_TRACE_RAD2; below it the two agree), the unscented transform of the body-frame
@@ -1166,7 +1191,12 @@ def angle_sigmas(q, p_att, field_ned_ut, eps=1e-6, tilt_floor_rad=0.0):
     tilt_floor_rad: 1σ of a tilt error the filter does not model (an accelerometer bias b
     tilts the measured gravity by b/g however long it is averaged), added to the covariance
     before the angles' σ are read, as the attitude error such a tilt leaves (see
-    :func:`_tilt_floor_shape`)."""
+    :func:`_tilt_floor_shape`).
+
+    heading_floor_rad: 1σ of the fluxgate triad's misalignment against the accelerometers'
+    about each axis, added likewise as the heading error it leaves (:func:`_heading_floor`).
+    Without it (before this release) a 0.1° misalignment drawn in the field scenario's
+    ensemble left azimuth within its 1σ on 32 % of the rows (2σ: 59 %)."""
     from ..conventions.rotations import quat_from_rotvec
 
     del eps  # unused: the Jacobian is in closed form
@@ -1181,6 +1211,8 @@ def angle_sigmas(q, p_att, field_ned_ut, eps=1e-6, tilt_floor_rad=0.0):
     c = dcm_from_quat(qq)
     if tilt_floor_rad > 0.0:
         pp = pp + tilt_floor_rad**2 * _tilt_floor_shape(c, m_n)
+    if heading_floor_rad > 0.0:
+        pp = pp + _heading_floor(c, m_n, heading_floor_rad)
 
     # the local (Jacobian) σ: near vertical inclination folds at zero (|tilt|), which shrinks
     # the sigma points' spread but not the error, so it stays where it is the larger

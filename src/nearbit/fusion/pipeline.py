@@ -64,7 +64,7 @@ from ..settings import SettingError, Settings, setting, table
 from ..streams.results import SurveyResult, join_status
 from ..streams.stream import FLAG_GAP, FLAG_NAN, FLAG_SATURATED, ReferenceField, SensorStream, flag_reasons
 from .accel_assist import AccelAssistSettings, FluxgateAssistedAccel
-from .kf1 import AttitudeEKF, AttitudeFilterSettings, angle_sigmas
+from .kf1 import DEG, AttitudeEKF, AttitudeFilterSettings, angle_sigmas
 from .kf2 import DepthFilter, DepthFilterSettings
 from .kf3 import TrajectoryFilterSettings, TrajectoryUKF, angles_of, axis, extrapolate_arc
 from .magnetic import MagneticCorrectionSettings, MagneticInterferenceCorrector
@@ -112,7 +112,10 @@ class PaperSettings(Settings):
         "rotation averages it: the fluxgates can pin inclination no better, so it adds to the reference dip's σ "
         "in KF1's dip state. Without it, against an exactly known dip (the simulator's), 0.1-0.2° of soft-iron "
         "cross-axis error held inclination 2-4σ off on 240 s holds at 0.3 g; with it the lab's inclination "
-        "errors do not change (0.148 → 0.143° mean)")
+        "errors do not change (0.148 → 0.143° mean). It also turns the heading, by r_v − r_n·tan(dip) (the "
+        "components about the vertical and magnetic north), so the reported σ of azimuth and MTF include "
+        "(this/cos dip)² about the vertical (kf1._heading_floor): without it, with 0.1° drawn per axis, the "
+        "field scenario's azimuth was within its 1σ on 32 % of the rows")
 
     def to_toml(self, table: str = "paper") -> str:
         """The settings as a TOML file that ``--config`` reads back: each key with its meaning,
@@ -528,7 +531,8 @@ class PaperPipeline:
         inc1, azi1, gtf1 = angles_from_quat(rows.q)
         hm = np.einsum("nji,j->ni", dcm_from_quat(rows.q), self.m_n)
         mtf1 = np.mod(np.arctan2(hm[:, 0], hm[:, 1]), TWO_PI)
-        sig = angle_sigmas(rows.q, rows.p, self.m_n, tilt_floor_rad=s.accel_bias_ms2 / self.ref.gravity)
+        sig = angle_sigmas(rows.q, rows.p, self.m_n, tilt_floor_rad=s.accel_bias_ms2 / self.ref.gravity,
+                           heading_floor_rad=s.mag_misalignment_deg * DEG)
         # KF2: along-hole acceleration a = g cos I − acc_z (eq. 13 in our signs)
         a_ax = self.ref.gravity * np.cos(inc1) - rows.acc_c[:, 2]
         rest = (np.abs(rows.gyr[:, 2]) * 60.0 / TWO_PI < s.rest_rpm) & (

@@ -39,7 +39,7 @@ from ..conventions.rotations import angles_from_quat, dcm_from_quat, quat_from_r
 from ..streams.results import SurveyResult, join_status
 from ..streams.stream import FLAG_GAP, ReferenceField, SensorStream, flag_reasons
 from .accel_assist import FluxgateAssistedAccel
-from .kf1 import AttitudeEKF, angle_sigmas
+from .kf1 import DEG, AttitudeEKF, angle_sigmas
 from .pipeline import PaperPipeline, PaperSettings, assist_and_attitude, usable_readings
 from .toolface import along_field, near_vertical
 
@@ -434,7 +434,7 @@ def _offline_passes(blocks, reference, s_given, pipe, spill):
         else:
             forward.result()
         args = (pipe.m_n, reference.gravity, s.accel_bias_ms2, reference.dip_deg, reference.declination_deg,
-                s.toolface.vertical_inc_deg, s.toolface.along_field_deg)
+                s.toolface.vertical_inc_deg, s.toolface.along_field_deg, s.mag_misalignment_deg)
         rows = [core.Smoother(*args), core.Smoother(*args)]
         try:
             for k in range(n_blocks):
@@ -519,7 +519,8 @@ def _offline_rows(t, b, q_f, p_f, st_f, q_b, p_b, st_b, pipe, s, reference, md):
     inc, azi, gtf = angles_from_quat(q)
     hm = np.einsum("nji,j->ni", dcm_from_quat(q), pipe.m_n)
     mtf = np.mod(np.arctan2(hm[:, 0], hm[:, 1]), TWO_PI)
-    sig = angle_sigmas(q, p, pipe.m_n, tilt_floor_rad=s.accel_bias_ms2 / reference.gravity)
+    sig = angle_sigmas(q, p, pipe.m_n, tilt_floor_rad=s.accel_bias_ms2 / reference.gravity,
+                       heading_floor_rad=s.mag_misalignment_deg * DEG)
     vertical = near_vertical(inc, sig[:, 0], s.toolface.vertical_inc_deg)
     along = along_field(inc, azi - np.radians(reference.declination_deg), np.radians(reference.dip_deg),
                         s.toolface.along_field_deg)

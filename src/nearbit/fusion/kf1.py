@@ -1032,18 +1032,28 @@ def _tilt_floor_shape(c, m_n):
     pure tilt gave 0.022, 0.010 and 0.0015° of σ and this gives 0.041, 0.019 and 0.027°;
     inclination and GTF are as before. The offline method's fusion, which shrinks the
     filters' own σ, left the azimuth short by that heading term (tests/test_sigma.py)."""
-    # the sums written out left to right, as the C core forms them (the σ agree to rounding)
-    gb = c[:, 2, :]  # the vertical in the tool frame
-    hb = (c[:, 0, :] * m_n[0] + c[:, 1, :] * m_n[1]) + c[:, 2, :] * m_n[2]  # the field in the tool frame
-    hn = np.sqrt((hb[:, 0] * hb[:, 0] + hb[:, 1] * hb[:, 1]) + hb[:, 2] * hb[:, 2])
-    if not (hn > 0.0).all():  # no field: a pure tilt
+    gb, hb, e1, cd, has_field = _vertical_and_field(c, m_n)
+    if not has_field.all():  # no field: a pure tilt
         return np.eye(3)[None] - gb[:, :, None] * gb[:, None, :]
-    hb = hb / hn[:, None]
-    e1 = np.cross(gb, hb)
-    cd = np.maximum(np.sqrt((e1[:, 0] * e1[:, 0] + e1[:, 1] * e1[:, 1]) + e1[:, 2] * e1[:, 2]), TILT_FLOOR_MIN_COS_DIP)
     e1 = e1 / cd[:, None]
     r = hb / cd[:, None]
     return e1[:, :, None] * e1[:, None, :] + r[:, :, None] * r[:, None, :]
+
+
+def _vertical_and_field(c, m_n):
+    """The floors' geometry at attitudes C_bn = c (n, 3, 3), all in the tool frame: the
+    vertical ĝ, the reference field's direction ĥ, e1 = ĝ × ĥ, cos(dip) = |e1| (at least
+    TILT_FLOOR_MIN_COS_DIP) and where there is a field at all (ĥ, e1 and cos dip are
+    meaningless elsewhere). The sums are written out left to right, as the C core forms them
+    (nb_angle_sigmas: the σ agree to rounding)."""
+    gb = c[:, 2, :]
+    hb = (c[:, 0, :] * m_n[0] + c[:, 1, :] * m_n[1]) + c[:, 2, :] * m_n[2]
+    hn = np.sqrt((hb[:, 0] * hb[:, 0] + hb[:, 1] * hb[:, 1]) + hb[:, 2] * hb[:, 2])
+    has_field = hn > 0.0
+    hb = hb / np.where(has_field, hn, 1.0)[:, None]
+    e1 = np.cross(gb, hb)
+    cd = np.maximum(np.sqrt((e1[:, 0] * e1[:, 0] + e1[:, 1] * e1[:, 1]) + e1[:, 2] * e1[:, 2]), TILT_FLOOR_MIN_COS_DIP)
+    return gb, hb, e1, cd, has_field
 
 
 #: attitude covariance trace (rad²) above which angle_sigmas also takes the sigma points: 3 × (3°)²
@@ -1115,19 +1125,9 @@ def _heading_floor(c, m_n, heading_floor_rad):
     vertical (r_e changes the dip the tool sees, which the dip's σ carries), of variance
     σ²(1 + tan² dip) = σ²/cos² dip. The cosine of the dip is |ĝ × ĥ| of the estimate, as in
     :func:`_tilt_floor_shape`; no field, no heading: nothing."""
-    gb = c[:, 2, :]
-    hb = (c[:, 0, :] * m_n[0] + c[:, 1, :] * m_n[1]) + c[:, 2, :] * m_n[2]
-    hn = np.sqrt((hb[:, 0] * hb[:, 0] + hb[:, 1] * hb[:, 1]) + hb[:, 2] * hb[:, 2])
-    out = np.zeros((len(c), 3, 3))
-    ok = hn > 0.0
-    if not ok.any():
-        return out
-    hb = hb[ok] / hn[ok][:, None]
-    e1 = np.cross(gb[ok], hb)
-    cd = np.maximum(np.sqrt((e1[:, 0] * e1[:, 0] + e1[:, 1] * e1[:, 1]) + e1[:, 2] * e1[:, 2]), TILT_FLOOR_MIN_COS_DIP)
-    hf2 = (heading_floor_rad * heading_floor_rad) / (cd * cd)
-    out[ok] = hf2[:, None, None] * (gb[ok][:, :, None] * gb[ok][:, None, :])
-    return out
+    gb, _, _, cd, has_field = _vertical_and_field(c, m_n)
+    hf2 = np.where(has_field, (heading_floor_rad * heading_floor_rad) / (cd * cd), 0.0)
+    return hf2[:, None, None] * (gb[:, :, None] * gb[:, None, :])
 
 
 def angle_sigmas(q, p_att, field_ned_ut, eps=1e-6, tilt_floor_rad=0.0, heading_floor_rad=0.0):

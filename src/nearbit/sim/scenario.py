@@ -237,7 +237,8 @@ RANGES = {
     "noise_ms2": (0.0, math.inf, True), "noise_ut": (0.0, math.inf, True), "noise_dps": (0.0, math.inf, True),
     "range_g": (0.0, math.inf, False), "range_ut": (0.0, math.inf, False), "range_dps": (0.0, math.inf, False),
     "lsb_ms2": (0.0, math.inf, False), "lsb_ut": (0.0, math.inf, False), "lsb_dps": (0.0, math.inf, False),
-    "delay_s": (0.0, 1.0, True), "edge_m": (0.0, math.inf, True), "edge_s": (0.0, math.inf, True), "length_m": (0.0, math.inf, False),
+    "delay_s": (0.0, 1.0, True),
+    "edge_m": (0.0, math.inf, True), "edge_s": (0.0, math.inf, True), "length_m": (0.0, math.inf, False),
 }
 
 

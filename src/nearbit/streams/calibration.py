@@ -22,6 +22,8 @@ from dataclasses import dataclass
 
 import numpy as np
 
+from ..conventions.rotations import skew
+
 
 @dataclass(frozen=True)
 class DelayEstimate:
@@ -79,13 +81,6 @@ def fluxgate_delay(time, gyr, mag, *, max_delay_s: float = 0.05, step_s: float |
     tg, wg = t[good], w[good]
     step = 0.25 * ts if step_s is None else float(step_s)
     delays = np.arange(-max_delay_s, max_delay_s + 0.5 * step, step)
-
-    def skew(v):
-        a = np.zeros((len(v), 3, 3))
-        a[:, 0, 1], a[:, 0, 2] = -v[:, 2], v[:, 1]
-        a[:, 1, 0], a[:, 1, 2] = v[:, 2], -v[:, 0]
-        a[:, 2, 0], a[:, 2, 1] = -v[:, 1], v[:, 0]
-        return a
 
     sm = skew(mk)
 
